@@ -1,0 +1,287 @@
+r"""MaxViT backbone of SuperEvent / E-S2Feat: window and grid attention, no MBConv.
+
+Structure (REFERENCE §2, checked against the public SuperEvent code): three stages with 32/64/128
+channels at strides 2/4/8. Each stage is
+
+1. a 3×3 stride-2 convolution without bias, followed by a channels-last LayerNorm (eps 1e-5);
+2. one (window-attention, grid-attention) pair. Each attention block is pre-norm:
+
+   .. math::
+
+       x \leftarrow x + \mathrm{LS}_1(\mathrm{Attn}(\mathrm{LN}_1(x))), \qquad
+       x \leftarrow x + \mathrm{LS}_2(\mathrm{MLP}(\mathrm{LN}_2(x)))
+
+   with LayerScale :math:`\mathrm{LS}(x) = \gamma \odot x` (γ initialised to 5e-5), LN eps 5e-5,
+   and :math:`\mathrm{MLP} = \mathrm{Linear}(d, 4d) \to \mathrm{GELU} \to \mathrm{Linear}(4d, d)`.
+   The first LN of the window block is an identity (the stage's downsampling LN already normalised).
+
+Attention is plain multi-head softmax attention inside 5×5 token groups, head dimension 8, scale
+:math:`d_h^{-1/2}`, no relative-position bias and no positional embedding. The *window* partition
+groups 5×5 neighbouring tokens; the *grid* partition groups 5×5 tokens spaced ``H/5`` (``W/5``)
+apart, i.e. a dilated, image-wide sparse pattern.
+
+Every GELU is its own ``nn.GELU`` module (one per block, six in the backbone) so that
+``neurons.convert`` can replace each site by a spiking GELU. Attention uses
+``F.scaled_dot_product_attention``; it stays a non-spiking operation in the SNN.
+
+Tensors: the backbone takes and returns channels-first ``[B, C, H, W]``; the attention blocks work
+channels-last ``[B, H, W, C]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = [
+    "MaxViTConfig",
+    "LayerScale",
+    "PartitionSelfAttention",
+    "PartitionAttentionBlock",
+    "MaxViTStage",
+    "MaxViTBackbone",
+    "window_partition",
+    "window_reverse",
+    "grid_partition",
+    "grid_reverse",
+]
+
+
+@dataclass(frozen=True)
+class MaxViTConfig:
+    """Configuration of the MaxViT backbone (defaults are SuperEvent's).
+
+    Attributes:
+        in_channels: input channels (10 for MCTS).
+        stage_channels: channels of each stage (32, 64, 128).
+        partition_size: side of the window / grid token group (5).
+        dim_head: channels per attention head (8).
+        mlp_ratio: hidden width of the MLP relative to the stage width (4).
+        layer_scale_init: initial LayerScale γ (5e-5).
+        block_norm_eps: LayerNorm eps inside the attention blocks (5e-5).
+        downsample_norm_eps: LayerNorm eps after each stage's stride-2 convolution (1e-5).
+    """
+
+    in_channels: int = 10
+    stage_channels: tuple[int, ...] = (32, 64, 128)
+    partition_size: int = 5
+    dim_head: int = 8
+    mlp_ratio: int = 4
+    layer_scale_init: float = 5e-5
+    block_norm_eps: float = 5e-5
+    downsample_norm_eps: float = 1e-5
+
+    def __post_init__(self) -> None:
+        if self.in_channels < 1:
+            raise ValueError(f"in_channels must be >= 1, got {self.in_channels}")
+        if len(self.stage_channels) < 1:
+            raise ValueError("stage_channels must name at least one stage")
+        for c in self.stage_channels:
+            if c < 1 or c % self.dim_head != 0:
+                raise ValueError(
+                    f"stage_channels entries must be positive multiples of dim_head="
+                    f"{self.dim_head}, got {self.stage_channels}"
+                )
+        if self.partition_size < 1:
+            raise ValueError(f"partition_size must be >= 1, got {self.partition_size}")
+        if self.mlp_ratio < 1:
+            raise ValueError(f"mlp_ratio must be >= 1, got {self.mlp_ratio}")
+
+    @property
+    def stride(self) -> int:
+        """Total downsampling factor of the backbone (2 per stage)."""
+        return 2 ** len(self.stage_channels)
+
+
+# --------------------------------------------------------------------------- partitions (pure)
+
+
+def window_partition(x: torch.Tensor, p: int) -> torch.Tensor:
+    """Split ``x`` [B, H, W, C] into non-overlapping p×p windows -> [B·(H/p)·(W/p), p·p, C]."""
+    b, h, w, c = x.shape
+    x = x.view(b, h // p, p, w // p, p, c).permute(0, 1, 3, 2, 4, 5)
+    return x.reshape(-1, p * p, c)
+
+
+def window_reverse(windows: torch.Tensor, p: int, h: int, w: int) -> torch.Tensor:
+    """Inverse of :func:`window_partition`: [B·(H/p)·(W/p), p·p, C] -> [B, H, W, C]."""
+    c = windows.shape[-1]
+    x = windows.view(-1, h // p, w // p, p, p, c).permute(0, 1, 3, 2, 4, 5)
+    return x.reshape(-1, h, w, c)
+
+
+def grid_partition(x: torch.Tensor, p: int) -> torch.Tensor:
+    """Split ``x`` [B, H, W, C] into p×p token groups spaced (H/p, W/p) apart.
+
+    Group ``(i, j)`` holds the tokens at rows ``i + k·H/p`` and columns ``j + l·W/p`` for
+    ``k, l = 0..p-1``. Output ``[B·(H/p)·(W/p), p·p, C]``.
+    """
+    b, h, w, c = x.shape
+    x = x.view(b, p, h // p, p, w // p, c).permute(0, 2, 4, 1, 3, 5)
+    return x.reshape(-1, p * p, c)
+
+
+def grid_reverse(groups: torch.Tensor, p: int, h: int, w: int) -> torch.Tensor:
+    """Inverse of :func:`grid_partition`: [B·(H/p)·(W/p), p·p, C] -> [B, H, W, C]."""
+    c = groups.shape[-1]
+    x = groups.view(-1, h // p, w // p, p, p, c).permute(0, 3, 1, 4, 2, 5)
+    return x.reshape(-1, h, w, c)
+
+
+# --------------------------------------------------------------------------------- modules
+
+
+class LayerScale(nn.Module):
+    r"""Per-channel scale :math:`\gamma \odot x` on the last axis, γ initialised to ``init``."""
+
+    def __init__(self, dim: int, init: float) -> None:
+        super().__init__()
+        self.gamma = nn.Parameter(torch.full((dim,), float(init)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.gamma
+
+    def extra_repr(self) -> str:
+        return f"dim={self.gamma.numel()}"
+
+
+class PartitionSelfAttention(nn.Module):
+    r"""Multi-head self-attention over token groups, channels-last.
+
+    .. math::
+
+        \mathrm{Attn}(X) = \mathrm{softmax}\!\left(\frac{Q K^\top}{\sqrt{d_h}}\right) V\,W_o + b_o
+
+    ``qkv`` is one ``Linear(d, 3d)``; its output is laid out head-major, ``[heads, (q, k, v), d_h]``
+    along the channel axis, as in the public SuperEvent weights.
+
+    Input and output ``[N, L, C]`` (N token groups of L tokens).
+    """
+
+    def __init__(self, dim: int, dim_head: int = 8) -> None:
+        super().__init__()
+        if dim % dim_head != 0:
+            raise ValueError(f"dim={dim} must be a multiple of dim_head={dim_head}")
+        self.dim = dim
+        self.dim_head = dim_head
+        self.num_heads = dim // dim_head
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.proj = nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n, length, c = x.shape
+        qkv = self.qkv(x).view(n, length, self.num_heads, 3 * self.dim_head).transpose(1, 2)
+        q, k, v = qkv.chunk(3, dim=-1)  # each [N, heads, L, d_h]
+        out = F.scaled_dot_product_attention(q, k, v)
+        return self.proj(out.transpose(1, 2).reshape(n, length, c))
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}, heads={self.num_heads}, dim_head={self.dim_head}"
+
+
+class PartitionAttentionBlock(nn.Module):
+    """Pre-norm window or grid attention block with MLP, channels-last ``[B, H, W, C]``.
+
+    H and W must be multiples of ``partition_size``.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        partition: str,
+        config: MaxViTConfig,
+        skip_first_norm: bool = False,
+    ) -> None:
+        super().__init__()
+        if partition not in ("window", "grid"):
+            raise ValueError(f"partition must be 'window' or 'grid', got {partition!r}")
+        self.dim = dim
+        self.partition = partition
+        self.partition_size = config.partition_size
+        eps = config.block_norm_eps
+        self.norm1 = nn.Identity() if skip_first_norm else nn.LayerNorm(dim, eps=eps)
+        self.attn = PartitionSelfAttention(dim, config.dim_head)
+        self.ls1 = LayerScale(dim, config.layer_scale_init)
+        self.norm2 = nn.LayerNorm(dim, eps=eps)
+        hidden = dim * config.mlp_ratio
+        # One nn.GELU instance per block: each is its own spiking-GELU site after conversion.
+        self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
+        self.ls2 = LayerScale(dim, config.layer_scale_init)
+
+    def _attend(self, x: torch.Tensor) -> torch.Tensor:
+        _, h, w, _ = x.shape
+        p = self.partition_size
+        if self.partition == "window":
+            return window_reverse(self.attn(window_partition(x, p)), p, h, w)
+        return grid_reverse(self.attn(grid_partition(x, p)), p, h, w)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x + self.ls1(self._attend(self.norm1(x)))
+        return x + self.ls2(self.mlp(self.norm2(x)))
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}, partition={self.partition!r}, size={self.partition_size}"
+
+
+class MaxViTStage(nn.Module):
+    """Stride-2 3×3 conv (no bias) + LayerNorm, then one window and one grid attention block.
+
+    Input ``[B, C_in, H, W]``, output ``[B, C_out, H/2, W/2]``.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, config: MaxViTConfig) -> None:
+        super().__init__()
+        self.downsample = nn.Conv2d(
+            in_channels, out_channels, kernel_size=3, stride=2, padding=1, bias=False
+        )
+        self.norm = nn.LayerNorm(out_channels, eps=config.downsample_norm_eps)
+        self.window_attn = PartitionAttentionBlock(
+            out_channels, "window", config, skip_first_norm=True
+        )
+        self.grid_attn = PartitionAttentionBlock(out_channels, "grid", config)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.norm(self.downsample(x).permute(0, 2, 3, 1))  # -> [B, H, W, C]
+        x = self.grid_attn(self.window_attn(x))
+        return x.permute(0, 3, 1, 2)  # -> [B, C, H, W]
+
+
+class MaxViTBackbone(nn.Module):
+    """Three MaxViT stages; returns the feature map of every stage.
+
+    Input ``[B, in_channels, H, W]`` with H, W multiples of ``stride · partition_size`` (40 for the
+    defaults: the last stage at 1/8 must split into 5×5 groups). Output: a list of
+    ``[B, C_s, H/2^s, W/2^s]`` for s = 1..3.
+    """
+
+    def __init__(self, config: MaxViTConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or MaxViTConfig()
+        stages = []
+        c_in = self.config.in_channels
+        for c_out in self.config.stage_channels:
+            stages.append(MaxViTStage(c_in, c_out, self.config))
+            c_in = c_out
+        self.stages = nn.ModuleList(stages)
+
+    @property
+    def out_channels(self) -> tuple[int, ...]:
+        """Channels of each returned feature map."""
+        return self.config.stage_channels
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        features = []
+        for stage in self.stages:
+            x = stage(x)
+            features.append(x)
+        return features
+
+    def extra_repr(self) -> str:
+        c = self.config
+        return (
+            f"in_channels={c.in_channels}, stage_channels={c.stage_channels}, "
+            f"partition_size={c.partition_size}, dim_head={c.dim_head}"
+        )
