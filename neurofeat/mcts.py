@@ -1,0 +1,385 @@
+r"""Multi-Channel Time Surfaces (MCTS), the input representation of SuperEvent and E-S2Feat.
+
+Paper (E-S2Feat, Sec. III-A, following SuperEvent): five approximately logarithmically spaced
+windows :math:`\Delta t \in \{1, 3, 10, 30, 100\}` ms and two polarities give a 10-channel
+representation. For every pixel :math:`(x, y)` and polarity :math:`p` keep the timestamp of the
+latest event, :math:`t_{last}(p, y, x)`; the surface taken at time :math:`t_{ref}` is
+
+.. math::
+
+    \mathrm{MCTS}_{p \cdot K + k}(y, x) =
+        \max\Bigl(0,\ 1 - \frac{t_{ref} - t_{last}(p, y, x)}{\Delta t_k}\Bigr),
+    \qquad k = 0 \dots K-1,
+
+and 0 for a pixel/polarity that has never seen an event. Channel ``c = p * K + k`` with
+``p = 0`` negative and ``p = 1`` positive (``K = 5`` by default: channels 0-4 negative, 5-9
+positive, windows in increasing order). Values lie in ``[0, 1]``; the output is float32
+``[2K, H, W]``.
+
+Timestamps stay at full precision (int64 microseconds or float64 seconds, stated with
+``time_unit``; see :mod:`neurofeat.events`); only the final decay values are float32.
+
+The per-pixel reduction "latest timestamp" is computed as a **maximum** with ``np.maximum.at``,
+whose semantics are guaranteed for repeated indices (unbuffered, every index applied). NumPy
+documents that a fancy assignment ``a[idx] = t`` with repeated indices gives an unspecified
+winner, so it is not used. For a time-sorted stream the maximum *is* the last event; it is also
+order independent, which is what makes the streaming accumulator equal to the batch function
+for any chunking, bit for bit. ``benchmarks/mcts.py`` measures the alternatives.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from neurofeat.events import (
+    EventArray,
+    PolarityConvention,
+    TimeUnit,
+    check_sensor_size,
+    check_time_unit,
+    validate_events,
+)
+
+__all__ = [
+    "DEFAULT_WINDOWS_MS",
+    "MCTSAccumulator",
+    "mcts",
+    "mcts_batch",
+    "mcts_from_events",
+    "mcts_num_channels",
+]
+
+DEFAULT_WINDOWS_MS: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0, 100.0)
+"""The five MCTS windows of the paper, in milliseconds."""
+
+_NEVER_US = np.iinfo(np.int64).min  # "never hit" marker for int64 microsecond timestamps
+
+
+def mcts_num_channels(windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS) -> int:
+    """Number of MCTS channels, ``2 * len(windows_ms)`` (10 for the paper's windows)."""
+    return 2 * len(_check_windows(windows_ms))
+
+
+def _check_windows(windows_ms: Any) -> tuple[float, ...]:
+    try:
+        windows = tuple(float(w) for w in windows_ms)
+    except (TypeError, ValueError):
+        raise TypeError(
+            f"windows_ms must be a sequence of positive numbers (ms), got {windows_ms!r}"
+        ) from None
+    if not windows:
+        raise ValueError("windows_ms is empty: pass at least one window in milliseconds")
+    for k, w in enumerate(windows):
+        if not math.isfinite(w) or w <= 0:
+            raise ValueError(f"windows_ms[{k}] = {w} ms: every window must be positive and finite")
+    return windows
+
+
+def _empty_last_timestamps(height: int, width: int, time_unit: TimeUnit) -> np.ndarray:
+    """``[2 * H * W]`` latest-timestamp store, every pixel "never hit"."""
+    if time_unit == "us":
+        return np.full(2 * height * width, _NEVER_US, dtype=np.int64)
+    return np.full(2 * height * width, -np.inf, dtype=np.float64)
+
+
+def _reduce_latest(t_last: np.ndarray, t: np.ndarray, x, y, positive, height, width) -> None:
+    """In place: ``t_last[(p * H + y) * W + x] = max(t_last[...], t)`` over all events."""
+    # Linear index (p * H + y) * W + x, polarity-major like the channel layout c = p * K + k.
+    index = (positive * height + y) * width + x
+    if index.dtype != np.int64:
+        index = index.astype(np.int64)
+    np.maximum.at(t_last, index, t)
+
+
+def _check_t_ref(t_ref: Any, time_unit: TimeUnit) -> int | float:
+    if isinstance(t_ref, bool) or not isinstance(t_ref, (int, float, np.integer, np.floating)):
+        raise TypeError(f"t_ref must be a number in {time_unit}, got {t_ref!r}")
+    if time_unit == "us":
+        if isinstance(t_ref, (float, np.floating)):
+            if not math.isfinite(t_ref) or not float(t_ref).is_integer():
+                raise ValueError(
+                    f"t_ref={t_ref} is not an integer number of microseconds (time_unit='us')"
+                )
+        return int(t_ref)
+    t_ref = float(t_ref)
+    if not math.isfinite(t_ref):
+        raise ValueError(f"t_ref={t_ref} is not a finite time in seconds")
+    return t_ref
+
+
+def _decay(
+    t_last: np.ndarray,
+    t_ref: int | float,
+    windows_ms: tuple[float, ...],
+    time_unit: TimeUnit,
+    height: int,
+    width: int,
+) -> np.ndarray:
+    """Eq. of the module docstring: ``[2 * H * W]`` latest timestamps -> ``[2K, H, W]`` float32."""
+    if time_unit == "us":
+        hit = t_last != _NEVER_US
+        # Age in exact int64 microseconds (never-hit pixels get age 0 and are masked below).
+        age = (t_ref - np.where(hit, t_last, t_ref)).astype(np.float64)
+        window_in_unit = [w * 1e3 for w in windows_ms]
+    else:
+        hit = np.isfinite(t_last)
+        age = np.where(hit, t_ref - t_last, np.inf)
+        window_in_unit = [w * 1e-3 for w in windows_ms]
+    num_windows = len(windows_ms)
+    out = np.empty((2, num_windows, height * width), dtype=np.float32)
+    age = age.reshape(2, height * width)
+    hit = hit.reshape(2, height * width)
+    for k, window in enumerate(window_in_unit):
+        value = np.maximum(0.0, 1.0 - age / window)
+        value[~hit] = 0.0
+        out[:, k] = value
+    return out.reshape(2 * num_windows, height, width)
+
+
+def mcts(
+    t: Any,
+    x: Any,
+    y: Any,
+    p: Any,
+    *,
+    height: int,
+    width: int,
+    time_unit: TimeUnit,
+    t_ref: int | float | None = None,
+    windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
+    sort: bool = False,
+) -> np.ndarray:
+    """MCTS of an event stream, taken at ``t_ref``.
+
+    Args:
+        t: timestamps ``[N]``: integer microseconds (``time_unit="us"``) or float64 seconds
+            (``time_unit="s"``).
+        x: pixel columns ``[N]`` in ``[0, width)``.
+        y: pixel rows ``[N]`` in ``[0, height)``.
+        p: polarities ``[N]`` in ``{0, 1}`` or ``{-1, 1}`` (detected).
+        height: sensor rows; width: sensor columns.
+        time_unit: ``"us"`` or ``"s"``; required (never guessed).
+        t_ref: time the surface is taken at, same unit as ``t``; default: the latest event.
+            Must not be earlier than the latest event.
+        windows_ms: decay windows in ms (default ``(1, 3, 10, 30, 100)``).
+        sort: accept timestamps out of order. The result is the surface of the time-sorted
+            stream; no sort is performed, because the per-pixel reduction is a maximum.
+
+    Returns:
+        ``[2K, H, W]`` float32 in ``[0, 1]``, channel ``c = p * K + k``.
+
+    Raises:
+        ValueError / TypeError: see :func:`neurofeat.events.validate_events`; also an empty
+            stream and ``t_ref`` earlier than the latest event.
+    """
+    windows = _check_windows(windows_ms)
+    events = validate_events(t, x, y, p, height=height, width=width, time_unit=time_unit, sort=sort)
+    height, width = int(height), int(width)
+    t_last = _empty_last_timestamps(height, width, events.time_unit)
+    _reduce_latest(t_last, events.t, events.x, events.y, events.positive, height, width)
+    t_latest = events.t[-1] if events.is_sorted else events.t.max()
+    return _decay(
+        t_last,
+        _resolve_t_ref(t_ref, t_latest, events.time_unit),
+        windows,
+        events.time_unit,
+        height,
+        width,
+    )
+
+
+def _resolve_t_ref(t_ref: Any, t_latest: Any, time_unit: TimeUnit) -> int | float:
+    if t_ref is None:
+        return int(t_latest) if time_unit == "us" else float(t_latest)
+    t_ref = _check_t_ref(t_ref, time_unit)
+    if t_ref < t_latest:
+        raise ValueError(
+            f"t_ref={t_ref} {time_unit} is earlier than the latest event (t={t_latest} "
+            f"{time_unit}); a surface can only be taken at or after the events it contains"
+        )
+    return t_ref
+
+
+def mcts_from_events(
+    events: EventArray,
+    *,
+    t_ref: int | float | None = None,
+    windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
+) -> np.ndarray:
+    """MCTS ``[2K, H, W]`` of a validated :class:`~neurofeat.events.EventArray`."""
+    if not isinstance(events, EventArray):
+        raise TypeError(f"events must be an EventArray, got {type(events).__name__}")
+    return mcts(
+        events.t,
+        events.x,
+        events.y,
+        events.p,
+        height=events.height,
+        width=events.width,
+        time_unit=events.time_unit,
+        t_ref=t_ref,
+        windows_ms=windows_ms,
+    )
+
+
+def mcts_batch(
+    streams: Sequence[EventArray],
+    *,
+    t_refs: Sequence[int | float | None] | None = None,
+    windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
+) -> np.ndarray:
+    """MCTS of several streams of the same sensor, stacked: ``[B, 2K, H, W]`` float32.
+
+    Args:
+        streams: B EventArrays with equal ``height``, ``width`` and ``time_unit``.
+        t_refs: B reference times (None entries: that stream's latest event), or None for all.
+        windows_ms: decay windows in ms.
+    """
+    if isinstance(streams, EventArray) or not isinstance(streams, Sequence) or not streams:
+        raise TypeError("streams must be a non-empty sequence of EventArray")
+    for i, s in enumerate(streams):
+        if not isinstance(s, EventArray):
+            raise TypeError(f"streams[{i}] must be an EventArray, got {type(s).__name__}")
+    first = streams[0]
+    for i, s in enumerate(streams):
+        if (s.height, s.width, s.time_unit) != (first.height, first.width, first.time_unit):
+            raise ValueError(
+                f"streams[{i}] is {s.height}x{s.width} in {s.time_unit!r} but streams[0] is "
+                f"{first.height}x{first.width} in {first.time_unit!r}; a batch needs one sensor "
+                "size and one time unit"
+            )
+    if t_refs is None:
+        t_refs = [None] * len(streams)
+    if len(t_refs) != len(streams):
+        raise ValueError(f"t_refs has {len(t_refs)} entries but there are {len(streams)} streams")
+    return np.stack(
+        [
+            mcts_from_events(s, t_ref=r, windows_ms=windows_ms)
+            for s, r in zip(streams, t_refs, strict=True)
+        ]
+    )
+
+
+class MCTSAccumulator:
+    """Streaming MCTS: feed event chunks with :meth:`update`, read surfaces with :meth:`surface`.
+
+    Keeps the ``[2, H, W]`` latest-timestamp store between calls (memory ``16 * H * W`` bytes), so
+    surfaces can be taken at any time without keeping the events. For any split of a stream into
+    chunks, ``surface(t_ref)`` equals ``mcts(<whole stream>, t_ref=t_ref)`` exactly.
+
+    Args:
+        height, width: sensor size in pixels.
+        time_unit: ``"us"`` or ``"s"`` for every chunk.
+        windows_ms: decay windows in ms.
+        sort: accept events out of time order, within and across chunks (the reduction is a
+            maximum, so the surface is that of the time-sorted stream). By default a chunk whose
+            timestamps decrease, or that starts before the previous chunk's latest event, is
+            refused.
+
+    Empty chunks are accepted (a reader may return none for a time slice). The polarity set must
+    stay the same across chunks.
+    """
+
+    def __init__(
+        self,
+        *,
+        height: int,
+        width: int,
+        time_unit: TimeUnit,
+        windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
+        sort: bool = False,
+    ) -> None:
+        self.height, self.width = check_sensor_size(height, width)
+        self.time_unit: TimeUnit = check_time_unit(time_unit)
+        self.windows_ms = _check_windows(windows_ms)
+        self.sort = bool(sort)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every event (all pixels "never hit")."""
+        self._t_last = _empty_last_timestamps(self.height, self.width, self.time_unit)
+        self.num_events = 0
+        self.t_latest: int | float | None = None
+        self.polarity_convention: PolarityConvention | None = None
+
+    @property
+    def num_channels(self) -> int:
+        """``2 * len(windows_ms)``."""
+        return 2 * len(self.windows_ms)
+
+    def update(self, t: Any, x: Any, y: Any, p: Any) -> None:
+        """Add a chunk of events (arrays ``[N]``, same conventions as :func:`mcts`)."""
+        events = validate_events(
+            t,
+            x,
+            y,
+            p,
+            height=self.height,
+            width=self.width,
+            time_unit=self.time_unit,
+            sort=self.sort,
+            allow_empty=True,
+        )
+        n = events.t.shape[0]
+        if n == 0:
+            return
+        convention = events.polarity_convention
+        if (
+            convention is not None
+            and self.polarity_convention is not None
+            and convention != self.polarity_convention
+        ):
+            raise ValueError(
+                f"polarity convention changed between chunks: earlier chunks used "
+                f"{_describe(self.polarity_convention)}, this one uses {_describe(convention)}"
+            )
+        chunk_first = events.t[0] if events.is_sorted else events.t.min()
+        chunk_latest = events.t[-1] if events.is_sorted else events.t.max()
+        if not self.sort and self.t_latest is not None and chunk_first < self.t_latest:
+            raise ValueError(
+                f"timestamps go backwards across chunks: this chunk starts at t={chunk_first} "
+                f"{self.time_unit}, before the previous chunk's latest event t={self.t_latest} "
+                f"{self.time_unit}; feed chunks in time order or create the accumulator with "
+                "sort=True"
+            )
+        _reduce_latest(
+            self._t_last, events.t, events.x, events.y, events.positive, self.height, self.width
+        )
+        self.num_events += n
+        if convention is not None:
+            self.polarity_convention = convention
+        latest = int(chunk_latest) if self.time_unit == "us" else float(chunk_latest)
+        self.t_latest = latest if self.t_latest is None else max(self.t_latest, latest)
+
+    def surface(self, t_ref: int | float | None = None) -> np.ndarray:
+        """MCTS ``[2K, H, W]`` float32 at ``t_ref`` (default: the latest event seen).
+
+        With no events yet, ``t_ref`` must be given and the surface is all zeros.
+        """
+        if self.t_latest is None:
+            if t_ref is None:
+                raise ValueError(
+                    "surface(): no events have been added yet, so there is no latest event to "
+                    "take the surface at; pass t_ref or call update() first"
+                )
+            resolved = _check_t_ref(t_ref, self.time_unit)
+        else:
+            resolved = _resolve_t_ref(t_ref, self.t_latest, self.time_unit)
+        return _decay(
+            self._t_last, resolved, self.windows_ms, self.time_unit, self.height, self.width
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"MCTSAccumulator(sensor={self.height}x{self.width}, time_unit={self.time_unit!r}, "
+            f"windows_ms={self.windows_ms}, num_events={self.num_events}, "
+            f"t_latest={self.t_latest}, sort={self.sort})"
+        )
+
+
+def _describe(convention: PolarityConvention) -> str:
+    return "{0, 1}" if convention == "01" else "{-1, 1}"
