@@ -1,0 +1,731 @@
+"""Training losses of SuperEvent / E-S2Feat (paper Sec. III-D, "Loss Functions").
+
+Three terms, summed as in the paper's total-loss equation
+
+.. math::
+
+    L_{total} = L_{det} + \\lambda_{desc} L_{desc} + L_{sem}, \\qquad \\lambda_{desc} = 10.
+
+* :func:`detector_loss` -- cross-entropy over 8x8 cells with a 65th "no keypoint" dustbin class
+  (SuperPoint's detector loss, used unchanged by SuperEvent).
+* :func:`descriptor_loss` -- SuperPoint's hinge loss on the coarse (1/8) descriptors,
+
+  .. math::
+
+      l_d(d, d', s) = \\lambda_d\\, s \\max(0, m_p - d^T d') + (1 - s) \\max(0, d^T d' - m_n)
+
+  with positive margin :math:`m_p = 1`, negative margin :math:`m_n = 0.2` and
+  :math:`\\lambda_d = 0.5` (SuperEvent's values). The correspondence ``s`` between the cells of
+  two views is an explicit boolean tensor ``[B, N, N]`` (``N = Hc * Wc``); build it with
+  :func:`correspondence_from_homography` or :func:`correspondence_from_matches`.
+* :func:`semantic_loss` -- the paper's pixel-wise binary cross-entropy (its semantic-loss equation),
+  computed from logits for numerical stability.
+
+Cell layout: a cell label ``k`` in ``0..63`` is the pixel ``(dy, dx) = (k // 8, k % 8)`` inside the
+8x8 cell, the channel order of ``torch.nn.functional.pixel_shuffle`` / ``pixel_unshuffle``, i.e. the
+order in which the detector head's 64 non-dustbin logits are shuffled back to full resolution.
+Pixel coordinates in public APIs are ``(x, y)`` = (column, row).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = [
+    "LossConfig",
+    "LossComponents",
+    "PairTargets",
+    "keypoint_map_to_cell_labels",
+    "detector_loss",
+    "detector_loss_from_labels",
+    "correspondence_from_homography",
+    "correspondence_from_matches",
+    "descriptor_loss",
+    "semantic_loss",
+    "total_loss",
+    "pair_loss",
+    "ES2FeatLoss",
+]
+
+TieBreak = Literal["score", "random"]
+DescNormalization = Literal["rows", "pairs"]
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Weights and margins of the total loss (defaults: SuperEvent / paper values).
+
+    Attributes:
+        lambda_desc: weight of the descriptor term in the total loss (paper: 10).
+        lambda_d: weight of the positive hinge term inside the descriptor loss (SuperEvent: 0.5).
+        positive_margin: ``m_p``, positives are pushed to ``d^T d' >= m_p`` (1.0).
+        negative_margin: ``m_n``, negatives are pushed to ``d^T d' <= m_n`` (0.2).
+        cell_size: side of a detector / descriptor cell in pixels (8).
+        tie_break: how one keypoint is chosen when a cell holds several, see
+            :func:`keypoint_map_to_cell_labels`.
+        desc_normalization: ``"rows"`` (SuperEvent: sum over pairs / number of valid cells of
+            view A) or ``"pairs"`` (SuperPoint: mean over valid cell pairs).
+        semantic_weight: weight of the semantic term (paper: 1).
+    """
+
+    lambda_desc: float = 10.0
+    lambda_d: float = 0.5
+    positive_margin: float = 1.0
+    negative_margin: float = 0.2
+    cell_size: int = 8
+    tie_break: TieBreak = "score"
+    desc_normalization: DescNormalization = "rows"
+    semantic_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("lambda_desc", "lambda_d", "semantic_weight"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"LossConfig.{name} must be a finite number >= 0, got {value!r}")
+        if not (np.isfinite(self.positive_margin) and np.isfinite(self.negative_margin)):
+            raise ValueError(
+                "LossConfig margins must be finite, got positive_margin="
+                f"{self.positive_margin!r}, negative_margin={self.negative_margin!r}"
+            )
+        if self.negative_margin >= self.positive_margin:
+            raise ValueError(
+                "LossConfig.negative_margin must be below positive_margin, got "
+                f"negative_margin={self.negative_margin!r} >= "
+                f"positive_margin={self.positive_margin!r}"
+            )
+        if not isinstance(self.cell_size, int) or self.cell_size < 1:
+            raise ValueError(f"LossConfig.cell_size must be a positive int, got {self.cell_size!r}")
+        if self.tie_break not in ("score", "random"):
+            raise ValueError(
+                f"LossConfig.tie_break must be 'score' or 'random', got {self.tie_break!r}"
+            )
+        if self.desc_normalization not in ("rows", "pairs"):
+            raise ValueError(
+                "LossConfig.desc_normalization must be 'rows' or 'pairs', got "
+                f"{self.desc_normalization!r}"
+            )
+
+
+@dataclass
+class LossComponents:
+    """The loss terms of one step; ``total`` is what the optimiser differentiates.
+
+    ``det`` is the detector loss summed over the views given, ``desc`` the *unweighted* descriptor
+    loss, ``sem`` the semantic loss summed over the views (zero tensors where a term is absent), and
+    ``total = det + lambda_desc * desc + semantic_weight * sem``.
+    """
+
+    total: Tensor
+    det: Tensor
+    desc: Tensor
+    sem: Tensor
+
+    def as_floats(self) -> dict[str, float]:
+        """Detached Python floats, for logs (``{"total": ..., "det": ..., ...}``)."""
+        return {k: float(getattr(self, k).detach()) for k in ("total", "det", "desc", "sem")}
+
+
+@dataclass
+class PairTargets:
+    """Labels of a training pair (views A and B), as the trainer hands them to :func:`pair_loss`.
+
+    Attributes:
+        keypoint_map_a, keypoint_map_b: ``[B, H, W]`` keypoint maps (> 0 marks a keypoint; the value
+            is its score when ``tie_break="score"``).
+        correspondence: ``[B, N, N]`` bool, cell ``i`` of A corresponds to cell ``j`` of B
+            (``N = (H / 8) * (W / 8)``), or None to skip the descriptor loss.
+        pair_valid: ``[B, N, N]`` bool, cell pairs that take part in the descriptor loss, or None
+            (all).
+        valid_mask_a, valid_mask_b: ``[B, H, W]`` bool pixel masks for the detector loss, or None.
+        semantic_a, semantic_b: ``[B, H, W]`` or ``[B, 1, H, W]`` targets in ``[0, 1]``
+            (1 = geometrically unreliable), or None to skip the semantic term.
+    """
+
+    keypoint_map_a: Tensor
+    keypoint_map_b: Tensor | None = None
+    correspondence: Tensor | None = None
+    pair_valid: Tensor | None = None
+    valid_mask_a: Tensor | None = None
+    valid_mask_b: Tensor | None = None
+    semantic_a: Tensor | None = None
+    semantic_b: Tensor | None = None
+
+
+# --------------------------------------------------------------------------- validation helpers
+
+
+def _check_tensor(value: object, name: str) -> Tensor:
+    if not isinstance(value, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(value).__name__}")
+    return value
+
+
+def _check_map(value: object, name: str, cell_size: int) -> Tensor:
+    t = _check_tensor(value, name)
+    if t.dim() != 3:
+        raise ValueError(f"{name} must have shape [B, H, W], got {tuple(t.shape)}")
+    _, h, w = t.shape
+    if h % cell_size or w % cell_size or h == 0 or w == 0:
+        raise ValueError(
+            f"{name} height and width must be positive multiples of cell_size={cell_size}, "
+            f"got {h}x{w}"
+        )
+    return t
+
+
+# --------------------------------------------------------------------------- detector
+
+
+def keypoint_map_to_cell_labels(
+    keypoint_map: Tensor,
+    cell_size: int = 8,
+    tie_break: TieBreak = "score",
+    generator: torch.Generator | None = None,
+    valid_mask: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Turn a full-resolution keypoint map into per-cell class labels with a dustbin.
+
+    Args:
+        keypoint_map: ``[B, H, W]``; a pixel is a keypoint where the value is > 0 (bool, 0/1 or a
+            score). ``H`` and ``W`` must be multiples of ``cell_size``.
+        cell_size: cell side ``c`` (8); there are ``c*c`` position classes plus the dustbin.
+        tie_break: a cell with several keypoints is labelled with one of them:
+            ``"score"`` -- the highest value, equal values resolved to the first in raster order;
+            ``"random"`` -- uniformly at random among them (SuperPoint / SuperEvent add noise before
+            the argmax for this), drawn from ``generator``.
+        generator: random source for ``tie_break="random"`` (on the map's device), or None.
+        valid_mask: optional ``[B, H, W]`` bool; a cell counts only where *all* its pixels are valid
+            (SuperPoint's rule for homographically warped images).
+
+    Returns:
+        ``(labels, cell_valid)``: ``labels`` is int64 ``[B, H/c, W/c]`` with values in
+        ``0..c*c`` -- ``k < c*c`` is pixel ``(k // c, k % c)`` of the cell, ``c*c`` the dustbin (no
+        keypoint); ``cell_valid`` is bool ``[B, H/c, W/c]``.
+    """
+    kp = _check_map(keypoint_map, "keypoint_map", cell_size)
+    if tie_break not in ("score", "random"):
+        raise ValueError(f"tie_break must be 'score' or 'random', got {tie_break!r}")
+    kp = kp.detach()
+    scores = kp.float() if kp.dtype != torch.bool else kp.to(torch.float32)
+    cells = F.pixel_unshuffle(scores[:, None], cell_size)  # [B, c*c, Hc, Wc]
+    is_kp = cells > 0
+    if tie_break == "score":
+        ranked = torch.where(is_kp, cells, torch.full_like(cells, -torch.inf))
+    else:
+        noise = torch.rand(cells.shape, generator=generator, device=cells.device)
+        ranked = torch.where(is_kp, noise, torch.full_like(cells, -1.0))
+    best = ranked.argmax(dim=1)  # first maximum on ties
+    dustbin = cell_size * cell_size
+    labels = torch.where(is_kp.any(dim=1), best, torch.full_like(best, dustbin))
+    if valid_mask is None:
+        cell_valid = torch.ones_like(labels, dtype=torch.bool)
+    else:
+        vm = _check_map(valid_mask, "valid_mask", cell_size)
+        if vm.shape != kp.shape:
+            raise ValueError(
+                f"valid_mask shape {tuple(vm.shape)} must equal keypoint_map shape "
+                f"{tuple(kp.shape)}"
+            )
+        cell_valid = F.pixel_unshuffle(vm.detach().to(torch.float32)[:, None], cell_size)
+        cell_valid = cell_valid.amin(dim=1) > 0
+    return labels, cell_valid
+
+
+def detector_loss_from_labels(
+    logits: Tensor, labels: Tensor, cell_valid: Tensor | None = None
+) -> Tensor:
+    """Cross-entropy of the detector logits against cell labels (mean over valid cells).
+
+    .. math::
+
+        L_{det} = \\frac{1}{|V|} \\sum_{(h, w) \\in V}
+            -\\log \\operatorname{softmax}(x_{hw})_{y_{hw}}
+
+    Args:
+        logits: ``[B, K+1, Hc, Wc]`` raw detector outputs (``K+1 = 65``: 64 positions + dustbin).
+        labels: int ``[B, Hc, Wc]`` in ``0..K`` (see :func:`keypoint_map_to_cell_labels`).
+        cell_valid: optional bool ``[B, Hc, Wc]``; cells outside it are ignored.
+
+    Returns:
+        Scalar tensor; 0 (connected to the graph) when no cell is valid.
+    """
+    logits = _check_tensor(logits, "logits")
+    labels = _check_tensor(labels, "labels")
+    if logits.dim() != 4:
+        raise ValueError(f"logits must have shape [B, 65, Hc, Wc], got {tuple(logits.shape)}")
+    b, k1, hc, wc = logits.shape
+    if tuple(labels.shape) != (b, hc, wc):
+        raise ValueError(
+            f"labels shape {tuple(labels.shape)} must be (B, Hc, Wc) = {(b, hc, wc)} to match "
+            f"logits {tuple(logits.shape)}"
+        )
+    if labels.dtype.is_floating_point or labels.dtype == torch.bool:
+        raise TypeError(f"labels must be an integer tensor, got {labels.dtype}")
+    if labels.numel() and (int(labels.min()) < 0 or int(labels.max()) >= k1):
+        raise ValueError(
+            f"labels must lie in 0..{k1 - 1} (logits have {k1} classes), got range "
+            f"{int(labels.min())}..{int(labels.max())}"
+        )
+    per_cell = F.cross_entropy(logits, labels.long(), reduction="none")  # [B, Hc, Wc]
+    if cell_valid is None:
+        return per_cell.mean()
+    cell_valid = _check_tensor(cell_valid, "cell_valid")
+    if tuple(cell_valid.shape) != (b, hc, wc):
+        raise ValueError(
+            f"cell_valid shape {tuple(cell_valid.shape)} must be (B, Hc, Wc) = {(b, hc, wc)}"
+        )
+    weight = cell_valid.to(per_cell.dtype)
+    return (per_cell * weight).sum() / weight.sum().clamp(min=1.0)
+
+
+def detector_loss(
+    logits: Tensor,
+    keypoint_map: Tensor,
+    valid_mask: Tensor | None = None,
+    cell_size: int = 8,
+    tie_break: TieBreak = "score",
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """Detector loss from a full-resolution keypoint map: cell labels, then cross-entropy.
+
+    Args:
+        logits: ``[B, c*c+1, H/c, W/c]`` detector logits (``[B, 65, H/8, W/8]``).
+        keypoint_map: ``[B, H, W]`` keypoint map (> 0 = keypoint).
+        valid_mask: optional ``[B, H, W]`` bool pixel mask.
+        cell_size, tie_break, generator: see :func:`keypoint_map_to_cell_labels`.
+
+    Returns:
+        Scalar tensor.
+    """
+    logits = _check_tensor(logits, "logits")
+    kp = _check_map(keypoint_map, "keypoint_map", cell_size)
+    if logits.dim() != 4:
+        raise ValueError(f"logits must have shape [B, 65, Hc, Wc], got {tuple(logits.shape)}")
+    b, h, w = kp.shape
+    expected = (b, cell_size * cell_size + 1, h // cell_size, w // cell_size)
+    if tuple(logits.shape) != expected:
+        raise ValueError(
+            f"logits shape {tuple(logits.shape)} does not fit keypoint_map {tuple(kp.shape)}: "
+            f"expected {expected} for cell_size={cell_size}"
+        )
+    labels, cell_valid = keypoint_map_to_cell_labels(
+        kp, cell_size, tie_break, generator=generator, valid_mask=valid_mask
+    )
+    return detector_loss_from_labels(logits, labels, None if valid_mask is None else cell_valid)
+
+
+# --------------------------------------------------------------------------- descriptor
+
+
+def _cell_centres(hc: int, wc: int, cell_size: int, device: torch.device) -> Tensor:
+    """``[N, 2]`` float64 pixel ``(x, y)`` of the cell centres, raster order (row-major)."""
+    ys, xs = torch.meshgrid(
+        torch.arange(hc, device=device, dtype=torch.float64),
+        torch.arange(wc, device=device, dtype=torch.float64),
+        indexing="ij",
+    )
+    # Pixel centres are integers; the centre of cell [c*i, c*i + c - 1] is c*i + (c - 1) / 2.
+    off = (cell_size - 1) / 2.0
+    return torch.stack([xs.reshape(-1) * cell_size + off, ys.reshape(-1) * cell_size + off], dim=1)
+
+
+def correspondence_from_homography(
+    homography: Tensor,
+    image_shape: tuple[int, int],
+    cell_size: int = 8,
+    threshold_px: float | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Cell correspondences between two views related by a homography (SuperPoint's ``s``).
+
+    .. math::
+
+        s_{hw,h'w'} = 1 \\iff \\lVert \\widehat{H p_{hw}} - p_{h'w'} \\rVert \\le \\text{threshold}
+
+    with ``p`` the cell centres in pixels and ``\\widehat{\\cdot}`` the dehomogenisation.
+
+    Args:
+        homography: ``[B, 3, 3]`` (or ``[3, 3]``) mapping pixel ``(x, y, 1)`` of view A to view B.
+        image_shape: ``(H, W)`` of both views in pixels (multiples of ``cell_size``).
+        cell_size: cell side in pixels (8).
+        threshold_px: distance bound; default ``cell_size - 0.5`` (7.5 px). The SuperPoint paper
+            writes ``<= 8``, but with centres 8 px apart that also makes the four neighbours of
+            the true cell positives; ``cell_size - 0.5`` (as in common SuperPoint
+            re-implementations) keeps at most the nearest cell.
+
+    Returns:
+        ``(correspondence, pair_valid)``, both bool ``[B, N, N]`` with ``N = (H/c)*(W/c)`` in raster
+        order: ``pair_valid`` keeps the rows of A-cells whose warped centre lands inside view B.
+    """
+    hom = _check_tensor(homography, "homography")
+    if hom.dim() == 2:
+        hom = hom[None]
+    if hom.dim() != 3 or tuple(hom.shape[1:]) != (3, 3):
+        raise ValueError(f"homography must have shape [B, 3, 3] or [3, 3], got {tuple(hom.shape)}")
+    if not torch.isfinite(hom).all():
+        raise ValueError("homography contains non-finite values")
+    if len(image_shape) != 2:
+        raise ValueError(f"image_shape must be (H, W), got {image_shape!r}")
+    h, w = (int(v) for v in image_shape)
+    if h <= 0 or w <= 0 or h % cell_size or w % cell_size:
+        raise ValueError(
+            f"image_shape must be positive multiples of cell_size={cell_size}, got {(h, w)}"
+        )
+    thr = float(cell_size - 0.5 if threshold_px is None else threshold_px)
+    if not thr > 0:
+        raise ValueError(f"threshold_px must be > 0, got {threshold_px!r}")
+    hc, wc = h // cell_size, w // cell_size
+    centres = _cell_centres(hc, wc, cell_size, hom.device)  # [N, 2]
+    homog = torch.cat([centres, torch.ones_like(centres[:, :1])], dim=1)  # [N, 3]
+    warped = torch.einsum("bij,nj->bni", hom.detach().to(torch.float64), homog)  # [B, N, 3]
+    z = warped[..., 2:]
+    in_front = z[..., 0] > 1e-12
+    xy = warped[..., :2] / torch.where(in_front[..., None], z, torch.ones_like(z))
+    dist = torch.cdist(xy, centres[None].expand(xy.shape[0], -1, -1))  # [B, N, N]
+    corr = (dist <= thr) & in_front[..., None]
+    inside = (
+        in_front
+        & (xy[..., 0] >= -0.5)
+        & (xy[..., 0] <= w - 0.5)
+        & (xy[..., 1] >= -0.5)
+        & (xy[..., 1] <= h - 0.5)
+    )
+    n = hc * wc
+    valid = inside[..., None].expand(-1, -1, n).clone()
+    return corr, valid
+
+
+def correspondence_from_matches(
+    matches: Sequence[tuple[Tensor | np.ndarray, Tensor | np.ndarray]],
+    image_shape: tuple[int, int],
+    cell_size: int = 8,
+    device: torch.device | str | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Cell correspondences from matched keypoints of two views (SuperEvent's pseudo-labels).
+
+    Cell ``i`` of A corresponds to cell ``j`` of B when some match has its A point in cell ``i``
+    and its B point in cell ``j``. As in SuperEvent, only cells that hold a matched keypoint in both
+    views take part: ``pair_valid[b, i, j] = has_match_a[i] and has_match_b[j]``, so matched cells
+    are pulled together and pushed away from all other matched cells.
+
+    Args:
+        matches: one ``(xy_a, xy_b)`` per batch item, each ``[M, 2]`` pixel ``(x, y)`` of the
+            matched points (row ``m`` of ``xy_a`` matches row ``m`` of ``xy_b``).
+        image_shape: ``(H, W)`` in pixels (multiples of ``cell_size``).
+        cell_size: cell side (8).
+        device: device of the returned tensors (default CPU).
+
+    Returns:
+        ``(correspondence, pair_valid)``, bool ``[B, N, N]``, ``N = (H/c)*(W/c)``.
+    """
+    if isinstance(matches, (Tensor, np.ndarray)) or not isinstance(matches, Sequence):
+        raise TypeError(
+            "matches must be a sequence of (xy_a, xy_b) pairs, one per batch item, got "
+            f"{type(matches).__name__}"
+        )
+    h, w = (int(v) for v in image_shape)
+    if h <= 0 or w <= 0 or h % cell_size or w % cell_size:
+        raise ValueError(
+            f"image_shape must be positive multiples of cell_size={cell_size}, got {(h, w)}"
+        )
+    hc, wc = h // cell_size, w // cell_size
+    n = hc * wc
+    b = len(matches)
+    corr = torch.zeros(b, n, n, dtype=torch.bool)
+    has_a = torch.zeros(b, n, dtype=torch.bool)
+    has_b = torch.zeros(b, n, dtype=torch.bool)
+    for i, item in enumerate(matches):
+        if len(item) != 2:
+            raise ValueError(f"matches[{i}] must be a pair (xy_a, xy_b), got {len(item)} items")
+        cells = []
+        for name, pts in zip(("xy_a", "xy_b"), item, strict=True):
+            arr = pts.detach().cpu().numpy() if isinstance(pts, Tensor) else np.asarray(pts)
+            arr = arr.astype(np.float64).reshape(-1, 2) if arr.size else np.zeros((0, 2))
+            if arr.ndim != 2 or arr.shape[1] != 2:
+                raise ValueError(f"matches[{i}].{name} must have shape [M, 2], got {arr.shape}")
+            if not np.isfinite(arr).all():
+                raise ValueError(f"matches[{i}].{name} contains non-finite coordinates")
+            col = np.floor(arr[:, 0] + 0.5).astype(np.int64)
+            row = np.floor(arr[:, 1] + 0.5).astype(np.int64)
+            if arr.shape[0] and (
+                col.min() < 0 or col.max() >= w or row.min() < 0 or row.max() >= h
+            ):
+                raise ValueError(
+                    f"matches[{i}].{name} has points outside the {w}x{h} image "
+                    f"(x in [{arr[:, 0].min():.1f}, {arr[:, 0].max():.1f}], "
+                    f"y in [{arr[:, 1].min():.1f}, {arr[:, 1].max():.1f}])"
+                )
+            cells.append(torch.from_numpy((row // cell_size) * wc + col // cell_size))
+        ca, cb = cells
+        if ca.shape != cb.shape:
+            raise ValueError(
+                f"matches[{i}]: xy_a has {ca.shape[0]} points but xy_b has {cb.shape[0]}"
+            )
+        corr[i, ca, cb] = True
+        has_a[i, ca] = True
+        has_b[i, cb] = True
+    valid = has_a[:, :, None] & has_b[:, None, :]
+    return corr.to(device or "cpu"), valid.to(device or "cpu")
+
+
+def descriptor_loss(
+    desc_a: Tensor,
+    desc_b: Tensor,
+    correspondence: Tensor,
+    pair_valid: Tensor | None = None,
+    lambda_d: float = 0.5,
+    positive_margin: float = 1.0,
+    negative_margin: float = 0.2,
+    normalization: DescNormalization = "rows",
+    eps: float = 1e-6,
+) -> Tensor:
+    """SuperPoint's descriptor hinge loss on the coarse descriptors of two views.
+
+    .. math::
+
+        l_d = \\lambda_d\\, s \\max(0, m_p - d^T d') + (1 - s) \\max(0, d^T d' - m_n),
+
+    summed over valid cell pairs, divided by the number of valid A-cells (``"rows"``, SuperEvent) or
+    by the number of valid pairs (``"pairs"``, SuperPoint's :math:`1/(H_c W_c)^2`). Descriptors are
+    L2-normalised over channels first (``d / max(||d||, eps)``), so ``d^T d'`` is a cosine in
+    ``[-1, 1]`` and the margins 1 / 0.2 have their meaning. (SuperEvent's code also clamps the dot
+    product at 0 and renormalises it over rows and columns; that is not SuperPoint's formula and is
+    not done here.)
+
+    Args:
+        desc_a, desc_b: ``[B, C, Hc, Wc]`` raw 1/8 descriptors (``desc_raw`` of the model).
+        correspondence: bool ``[B, N, N]`` (``N = Hc*Wc``, raster order), ``s`` above.
+        pair_valid: optional bool ``[B, N, N]``; pairs outside it are ignored.
+        lambda_d, positive_margin, negative_margin: see :class:`LossConfig`.
+        normalization: ``"rows"`` or ``"pairs"`` as above.
+        eps: floor of the descriptor norm.
+
+    Returns:
+        Scalar tensor (0, connected to the graph, when no pair is valid).
+    """
+    desc_a = _check_tensor(desc_a, "desc_a")
+    desc_b = _check_tensor(desc_b, "desc_b")
+    corr = _check_tensor(correspondence, "correspondence")
+    if desc_a.dim() != 4:
+        raise ValueError(f"desc_a must have shape [B, C, Hc, Wc], got {tuple(desc_a.shape)}")
+    if desc_a.shape != desc_b.shape:
+        raise ValueError(
+            f"desc_a {tuple(desc_a.shape)} and desc_b {tuple(desc_b.shape)} must have equal shapes"
+        )
+    b, _, hc, wc = desc_a.shape
+    n = hc * wc
+    if tuple(corr.shape) != (b, n, n):
+        raise ValueError(
+            f"correspondence must have shape [B, Hc*Wc, Hc*Wc] = {(b, n, n)} for descriptors "
+            f"{tuple(desc_a.shape)}, got {tuple(corr.shape)}"
+        )
+    if normalization not in ("rows", "pairs"):
+        raise ValueError(f"normalization must be 'rows' or 'pairs', got {normalization!r}")
+    da = F.normalize(desc_a.flatten(2), dim=1, eps=eps)  # [B, C, N]
+    db = F.normalize(desc_b.flatten(2), dim=1, eps=eps)
+    dot = torch.einsum("bcn,bcm->bnm", da, db)  # [B, N, N]
+    s = corr.to(dot.dtype)
+    per_pair = lambda_d * s * (positive_margin - dot).clamp(min=0) + (1 - s) * (
+        dot - negative_margin
+    ).clamp(min=0)
+    if pair_valid is None:
+        valid = torch.ones_like(s)
+    else:
+        pv = _check_tensor(pair_valid, "pair_valid")
+        if tuple(pv.shape) != (b, n, n):
+            raise ValueError(f"pair_valid must have shape {(b, n, n)}, got {tuple(pv.shape)}")
+        valid = pv.to(dot.dtype)
+    total = (per_pair * valid).sum()
+    if normalization == "pairs":
+        count = valid.sum()
+    else:
+        count = (valid.sum(dim=2) > 0).to(dot.dtype).sum()
+    return total / count.clamp(min=1.0)
+
+
+# --------------------------------------------------------------------------- semantic
+
+
+def semantic_loss(
+    semantic_logits: Tensor, target: Tensor, valid_mask: Tensor | None = None
+) -> Tensor:
+    """The paper's pixel-wise binary cross-entropy of the semantic (unreliable-region) head.
+
+    .. math::
+
+        L_{sem} = -\\frac{1}{|\\Omega|} \\sum_{(i,j) \\in \\Omega}
+            \\bigl[ y_{ij} \\log p_{ij} + (1 - y_{ij}) \\log (1 - p_{ij}) \\bigr],
+        \\qquad p = \\sigma(\\text{logit}),
+
+    evaluated from logits (``binary_cross_entropy_with_logits``), over the valid pixels ``Ω``.
+
+    Args:
+        semantic_logits: ``[B, 1, H, W]`` logits.
+        target: ``[B, H, W]`` or ``[B, 1, H, W]``, values in ``[0, 1]`` (1 = unreliable, e.g. sky).
+        valid_mask: optional bool ``[B, H, W]`` or ``[B, 1, H, W]``.
+
+    Returns:
+        Scalar tensor.
+    """
+    logits = _check_tensor(semantic_logits, "semantic_logits")
+    target = _check_tensor(target, "target")
+    if logits.dim() != 4 or logits.shape[1] != 1:
+        raise ValueError(f"semantic_logits must have shape [B, 1, H, W], got {tuple(logits.shape)}")
+    if target.dim() == 3:
+        target = target[:, None]
+    if target.shape != logits.shape:
+        raise ValueError(
+            f"target shape must be [B, H, W] or [B, 1, H, W] matching semantic_logits "
+            f"{tuple(logits.shape)}, got {tuple(target.shape)}"
+        )
+    target = target.to(logits.dtype)
+    if target.numel() and (float(target.min()) < 0 or float(target.max()) > 1):
+        raise ValueError(
+            "target values must lie in [0, 1], got range "
+            f"{float(target.min())}..{float(target.max())}"
+        )
+    per_pixel = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    if valid_mask is None:
+        return per_pixel.mean()
+    vm = _check_tensor(valid_mask, "valid_mask")
+    if vm.dim() == 3:
+        vm = vm[:, None]
+    if vm.shape != logits.shape:
+        raise ValueError(
+            f"valid_mask shape must match semantic_logits {tuple(logits.shape)}, "
+            f"got {tuple(vm.shape)}"
+        )
+    weight = vm.to(per_pixel.dtype)
+    return (per_pixel * weight).sum() / weight.sum().clamp(min=1.0)
+
+
+# --------------------------------------------------------------------------- total
+
+
+def _zero_like(ref: Tensor) -> Tensor:
+    return ref.new_zeros(())
+
+
+def total_loss(
+    det: Tensor,
+    desc: Tensor | None = None,
+    sem: Tensor | None = None,
+    lambda_desc: float = 10.0,
+    semantic_weight: float = 1.0,
+) -> LossComponents:
+    """Combine the terms: ``L_total = L_det + lambda_desc * L_desc + semantic_weight * L_sem``.
+
+    Missing terms (None) count as zero.
+    """
+    det = _check_tensor(det, "det")
+    desc_t = _zero_like(det) if desc is None else _check_tensor(desc, "desc")
+    sem_t = _zero_like(det) if sem is None else _check_tensor(sem, "sem")
+    for name, t in (("det", det), ("desc", desc_t), ("sem", sem_t)):
+        if t.dim() != 0:
+            raise ValueError(f"{name} must be a scalar tensor, got shape {tuple(t.shape)}")
+    total = det + lambda_desc * desc_t + semantic_weight * sem_t
+    return LossComponents(total=total, det=det, desc=desc_t, sem=sem_t)
+
+
+def _output(outputs: Mapping[str, Tensor], key: str, view: str) -> Tensor:
+    if not isinstance(outputs, Mapping):
+        raise TypeError(f"outputs_{view} must be a mapping of model outputs, got {type(outputs)}")
+    if key not in outputs:
+        raise KeyError(
+            f"outputs_{view} has no {key!r} entry (keys: {sorted(outputs)}); "
+            "the model must return it"
+        )
+    return outputs[key]
+
+
+def pair_loss(
+    outputs_a: Mapping[str, Tensor],
+    targets: PairTargets,
+    outputs_b: Mapping[str, Tensor] | None = None,
+    config: LossConfig | None = None,
+    generator: torch.Generator | None = None,
+) -> LossComponents:
+    """Total loss of one training step from the model outputs of one or two views.
+
+    Uses ``outputs["logits"]`` ``[B, 65, H/8, W/8]``, ``outputs["desc_raw"]`` ``[B, 256, H/8, W/8]``
+    and, where the model has a semantic head and a target is given, ``outputs["semantic_logits"]``
+    ``[B, 1, H, W]``. The detector and semantic terms are summed over the views present (SuperEvent
+    sums ``det_loss0 + det_loss1``); the descriptor term needs both views and
+    ``targets.correspondence``.
+    """
+    cfg = config or LossConfig()
+    if not isinstance(targets, PairTargets):
+        raise TypeError(f"targets must be a PairTargets, got {type(targets).__name__}")
+    det = detector_loss(
+        _output(outputs_a, "logits", "a"),
+        targets.keypoint_map_a,
+        targets.valid_mask_a,
+        cfg.cell_size,
+        cfg.tie_break,
+        generator,
+    )
+    sem = None
+    if targets.semantic_a is not None:
+        sem = semantic_loss(_output(outputs_a, "semantic_logits", "a"), targets.semantic_a)
+    desc = None
+    if outputs_b is not None:
+        if targets.keypoint_map_b is not None:
+            det = det + detector_loss(
+                _output(outputs_b, "logits", "b"),
+                targets.keypoint_map_b,
+                targets.valid_mask_b,
+                cfg.cell_size,
+                cfg.tie_break,
+                generator,
+            )
+        if targets.semantic_b is not None:
+            sem_b = semantic_loss(_output(outputs_b, "semantic_logits", "b"), targets.semantic_b)
+            sem = sem_b if sem is None else sem + sem_b
+        if targets.correspondence is not None:
+            desc = descriptor_loss(
+                _output(outputs_a, "desc_raw", "a"),
+                _output(outputs_b, "desc_raw", "b"),
+                targets.correspondence,
+                targets.pair_valid,
+                cfg.lambda_d,
+                cfg.positive_margin,
+                cfg.negative_margin,
+                cfg.desc_normalization,
+            )
+    elif targets.correspondence is not None:
+        raise ValueError("targets.correspondence is given but outputs_b is None: need both views")
+    return total_loss(det, desc, sem, cfg.lambda_desc, cfg.semantic_weight)
+
+
+class ES2FeatLoss(nn.Module):
+    """Module wrapper of :func:`pair_loss` holding a :class:`LossConfig` (no parameters)."""
+
+    def __init__(self, config: LossConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or LossConfig()
+
+    def forward(
+        self,
+        outputs_a: Mapping[str, Tensor],
+        targets: PairTargets,
+        outputs_b: Mapping[str, Tensor] | None = None,
+        generator: torch.Generator | None = None,
+    ) -> LossComponents:
+        return pair_loss(outputs_a, targets, outputs_b, self.config, generator)
+
+    def extra_repr(self) -> str:
+        c = self.config
+        return (
+            f"lambda_desc={c.lambda_desc}, lambda_d={c.lambda_d}, m_p={c.positive_margin}, "
+            f"m_n={c.negative_margin}, cell_size={c.cell_size}, tie_break={c.tie_break!r}, "
+            f"desc_normalization={c.desc_normalization!r}, semantic_weight={c.semantic_weight}"
+        )
