@@ -75,9 +75,11 @@ class FeatureOutputs:
 
 
 def nearest_valid_sizes(n: int, multiple: int = SIZE_MULTIPLE) -> tuple[int, ...]:
-    """The multiples of ``multiple`` just below and above ``n`` (only positive ones)."""
+    """The positive multiples of ``multiple`` just below and above ``n``; ``(n,)`` if n is one."""
+    if n > 0 and n % multiple == 0:
+        return (n,)
     lower = (n // multiple) * multiple
-    return tuple(s for s in (lower, lower + multiple) if s > 0 and s != n)
+    return tuple(s for s in (lower, lower + multiple) if s > 0)
 
 
 def check_input(

@@ -1,0 +1,303 @@
+"""Checkpoints of the feature networks: atomic save, safe load, clear errors.
+
+A checkpoint is one ``torch.save`` file holding only plain containers and tensors, so it loads with
+``torch.load(weights_only=True)`` (no pickled code runs)::
+
+    {
+        "format": "neurofeat.checkpoint",
+        "format_version": 1,
+        "model_name": "superevent" | "ann" | "snn" | <user name>,
+        "state_dict": {...},                  # model.state_dict()
+        "neuron_bounds": {qualified name: {"attr": "x_max" | "y_max", "value": float}},
+        "conversion": {"D": int, "gamma": float} | None,   # how an SNN was converted
+        "extra": <user data: dict/list/str/int/float/bool/None/tensor, nested>,
+    }
+
+Neuron bounds are stored by name besides the state dict, because a calibrated bound is what makes
+an SNN usable and it need not be a registered buffer.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+__all__ = [
+    "CheckpointError",
+    "CheckpointMismatchError",
+    "LoadedCheckpoint",
+    "save_checkpoint",
+    "load_checkpoint",
+]
+
+FORMAT = "neurofeat.checkpoint"
+FORMAT_VERSION = 1
+_BOUND_ATTRS = ("x_max", "y_max")
+_MAX_LISTED = 8
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be read: missing, corrupt, truncated or of another format."""
+
+
+class CheckpointMismatchError(CheckpointError):
+    """A checkpoint whose architecture does not match the model it is loaded into."""
+
+
+@dataclass
+class LoadedCheckpoint:
+    """Result of :func:`load_checkpoint`.
+
+    Attributes:
+        model: the model with the checkpoint's weights and neuron bounds, in eval mode.
+        model_name: the architecture name stored in the file.
+        extra: the user data stored with :func:`save_checkpoint` (None if none).
+        neuron_bounds: ``{qualified neuron name: bound}`` restored onto the model.
+    """
+
+    model: nn.Module
+    model_name: str
+    extra: Any = None
+    neuron_bounds: dict[str, float] = field(default_factory=dict)
+
+
+def _multi_level_nodes(model: nn.Module) -> list[tuple[str, nn.Module]]:
+    try:
+        import neurons
+    except ImportError:  # the neurons package is optional for pure-ANN checkpoints
+        return []
+    base = getattr(neurons, "MultiLevelNode", None)
+    if base is None:
+        return []
+    return [(n, m) for n, m in model.named_modules() if isinstance(m, base)]
+
+
+def _neuron_bounds(model: nn.Module) -> dict[str, dict[str, Any]]:
+    bounds: dict[str, dict[str, Any]] = {}
+    for name, module in _multi_level_nodes(model):
+        for attr in _BOUND_ATTRS:
+            value = getattr(module, attr, None)
+            if value is not None:
+                bounds[name] = {"attr": attr, "value": float(value)}
+                break
+    return bounds
+
+
+def _conversion(model: nn.Module) -> dict[str, Any] | None:
+    nodes = _multi_level_nodes(model)
+    if not nodes:
+        return None
+    conv: dict[str, Any] = {}
+    for _, module in nodes:
+        if "D" not in conv and isinstance(getattr(module, "D", None), int):
+            conv["D"] = int(module.D)
+        if "gamma" not in conv and isinstance(getattr(module, "gamma", None), float):
+            conv["gamma"] = float(module.gamma)
+    return conv
+
+
+def _check_plain(value: Any, where: str) -> None:
+    """Refuse data that ``torch.load(weights_only=True)`` could not read back."""
+    if value is None or isinstance(value, (bool, int, float, str, torch.Tensor)):
+        return
+    if isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_plain(v, f"{where}[{i}]")
+        return
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            if not isinstance(k, (str, int)):
+                raise TypeError(f"{where} has a key {k!r} of type {type(k).__name__}; use str/int")
+            _check_plain(v, f"{where}[{k!r}]")
+        return
+    raise TypeError(
+        f"{where} is a {type(value).__name__}; checkpoint extra data may only hold "
+        "dict/list/tuple/str/int/float/bool/None/torch.Tensor"
+    )
+
+
+def save_checkpoint(
+    path: str | os.PathLike[str],
+    model: nn.Module,
+    *,
+    model_name: str,
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write ``model``'s weights, architecture name and neuron bounds to ``path`` atomically.
+
+    The file is written to a temporary file in the same directory and moved into place with
+    ``os.replace``, so a crash never leaves a half-written checkpoint under ``path``.
+
+    Args:
+        path: destination file; its directory must exist.
+        model: the network to save.
+        model_name: architecture name (``"superevent"``, ``"ann"``, ``"snn"`` for
+            :func:`neurofeat.models.build_model` to rebuild it on load).
+        extra: optional user data (e.g. epoch, metrics) of plain types and tensors.
+
+    Returns:
+        The path written.
+
+    Raises:
+        TypeError: ``model`` is not a module or ``extra`` holds other types.
+        ValueError: empty ``model_name`` or a missing directory.
+    """
+    if not isinstance(model, nn.Module):
+        raise TypeError(f"model must be a torch.nn.Module, got {type(model)}")
+    if not isinstance(model_name, str) or not model_name:
+        raise ValueError(f"model_name must be a non-empty str, got {model_name!r}")
+    _check_plain(extra, "extra")
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir():
+        raise ValueError(f"cannot write checkpoint {path}: directory {directory} does not exist")
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "model_name": model_name,
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "neuron_bounds": _neuron_bounds(model),
+        "conversion": _conversion(model),
+        "extra": extra,
+    }
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return path
+
+
+def _listed(keys: list[str]) -> str:
+    shown = ", ".join(keys[:_MAX_LISTED])
+    more = len(keys) - _MAX_LISTED
+    return f"{shown} (+{more} more)" if more > 0 else shown
+
+
+def _require(payload: dict[str, Any], key: str, kind: type | tuple[type, ...], path: Path) -> Any:
+    if key not in payload:
+        raise CheckpointError(f"checkpoint {path} has no field {key!r}")
+    if not isinstance(payload[key], kind):
+        raise CheckpointError(
+            f"checkpoint {path}: field {key!r} is a {type(payload[key]).__name__}, expected {kind}"
+        )
+    return payload[key]
+
+
+def _build(model_name: str, conversion: dict[str, Any] | None, path: Path) -> nn.Module:
+    from .models import MODEL_NAMES, build_model
+
+    if model_name not in MODEL_NAMES:
+        raise CheckpointError(
+            f"checkpoint {path} holds model {model_name!r}, which neurofeat cannot build; "
+            f"pass the model to load into, or use one of {', '.join(MODEL_NAMES)}"
+        )
+    options = {k: v for k, v in (conversion or {}).items() if k in ("D", "gamma")}
+    return build_model(model_name, **options) if model_name == "snn" else build_model(model_name)
+
+
+def load_checkpoint(
+    path: str | os.PathLike[str], model: nn.Module | None = None
+) -> LoadedCheckpoint:
+    """Load a checkpoint written by :func:`save_checkpoint` (``torch.load(weights_only=True)``).
+
+    Args:
+        path: the checkpoint file.
+        model: the module to load into. ``None`` builds the stored architecture with
+            :func:`neurofeat.models.build_model` (an ``"snn"`` is rebuilt uncalibrated and gets
+            its bounds from the file).
+
+    Returns:
+        :class:`LoadedCheckpoint` with the model in eval mode.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        CheckpointError: unreadable, corrupt or truncated file, or not a neurofeat checkpoint.
+        CheckpointMismatchError: the architecture differs from ``model`` (the message names the
+            missing, unexpected and mis-shaped parameter keys).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint file not found: {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        reason = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+        raise CheckpointError(
+            f"cannot read checkpoint {path}: the file is corrupt, truncated or not a torch "
+            f"checkpoint ({type(exc).__name__}: {reason})"
+        ) from exc
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(
+            f"{path} is not a neurofeat checkpoint (no 'format': {FORMAT!r} field); "
+            "write checkpoints with neurofeat.checkpoint.save_checkpoint"
+        )
+    version = payload.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path} has format_version {version!r}; this neurofeat reads "
+            f"version {FORMAT_VERSION}"
+        )
+    model_name = _require(payload, "model_name", str, path)
+    state = _require(payload, "state_dict", dict, path)
+    bounds = _require(payload, "neuron_bounds", dict, path)
+    conversion = payload.get("conversion")
+
+    if model is None:
+        model = _build(model_name, conversion, path)
+    elif not isinstance(model, nn.Module):
+        raise TypeError(f"model must be a torch.nn.Module or None, got {type(model)}")
+    own_name = getattr(model, "model_name", None)
+    names = f"checkpoint {path} holds a {model_name!r} model" + (
+        f", the model is {own_name!r}" if own_name is not None else ""
+    )
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    misshaped = sorted(
+        f"{k} (checkpoint {tuple(state[k].shape)}, model {tuple(own[k].shape)})"
+        for k in set(own) & set(state)
+        if isinstance(state[k], torch.Tensor) and state[k].shape != own[k].shape
+    )
+    if missing or unexpected or misshaped:
+        parts = []
+        if missing:
+            parts.append(f"missing keys: {_listed(missing)}")
+        if unexpected:
+            parts.append(f"unexpected keys: {_listed(unexpected)}")
+        if misshaped:
+            parts.append(f"mis-shaped keys: {_listed(misshaped)}")
+        raise CheckpointMismatchError(f"{names}; the architectures differ: " + "; ".join(parts))
+    from .models import MODEL_NAMES
+
+    if own_name in MODEL_NAMES and model_name in MODEL_NAMES and own_name != model_name:
+        raise CheckpointMismatchError(f"{names}; load it into a {model_name!r} model instead")
+    model.load_state_dict(state, strict=True)
+
+    modules = dict(model.named_modules())
+    restored: dict[str, float] = {}
+    absent = sorted(name for name in bounds if name not in modules)
+    if absent:
+        raise CheckpointMismatchError(
+            f"checkpoint {path} has neuron bounds for modules the model lacks: {_listed(absent)}"
+        )
+    for name, entry in bounds.items():
+        if not isinstance(entry, dict) or entry.get("attr") not in _BOUND_ATTRS:
+            raise CheckpointError(f"checkpoint {path}: malformed neuron bound for {name!r}")
+        setattr(modules[name], entry["attr"], float(entry["value"]))
+        restored[name] = float(entry["value"])
+    model.eval()
+    return LoadedCheckpoint(model, model_name, payload.get("extra"), restored)

@@ -1,0 +1,122 @@
+"""E-S2Feat ANN: parameter budget, semantic outputs, Eq. (9) modulation and Eq. (10) fusion."""
+
+import pytest
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from neurofeat.models import ES2Feat, build_model, parameter_breakdown
+
+
+def mcts_like(b: int = 1, h: int = 80, w: int = 120, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    hit = torch.rand(b, 10, h, w, generator=g) < 0.1
+    return torch.rand(b, 10, h, w, generator=g) * hit
+
+
+@pytest.fixture(scope="module")
+def ann() -> ES2Feat:
+    return build_model("ann")
+
+
+def test_ann_parameter_counts_within_3_percent_of_paper(ann):
+    parts = parameter_breakdown(ann)
+    assert parts == {
+        "backbone": 617_856,
+        "fpn": 243_328,
+        "detector": 312_515,
+        "descriptor": 361_984,
+        "semantic_head": 58_704,
+        "semantic_attention": 37_571,
+        "semantic_fusion": 765_969,
+        "total": 2_397_927,
+    }
+    assert abs(parts["total"] - 2.39e6) / 2.39e6 < 0.03
+
+
+def test_ann_outputs_include_full_resolution_semantic_mask(ann):
+    with torch.no_grad():
+        out = ann(mcts_like(2))
+    assert out.keys() == ["logits", "prob", "desc_raw", "desc", "semantic_logits", "semantic_prob"]
+    assert out.logits.shape == (2, 65, 10, 15) and out.prob.shape == (2, 80, 120)
+    assert out.desc_raw.shape == (2, 256, 10, 15) and out.desc.shape == (2, 256, 80, 120)
+    assert out.semantic_logits.shape == (2, 80, 120)
+    torch.testing.assert_close(out.semantic_prob, torch.sigmoid(out.semantic_logits))
+
+
+def test_alpha_is_learnable_and_starts_at_half_beta_is_fixed_half(ann):
+    alpha = ann.semantic_attention.alpha
+    assert isinstance(alpha, nn.Parameter) and alpha.requires_grad and alpha.item() == 0.5
+    assert ann.semantic_fusion.beta == 0.5
+    assert "beta" not in dict(ann.named_parameters())
+
+
+def _parts(model: ES2Feat, x: torch.Tensor):
+    f = model.features(x)
+    sem_cells = F.pixel_unshuffle(torch.sigmoid(model.semantic_head(f)), 8)
+    return f, sem_cells
+
+
+def test_keypoint_modulation_follows_eq9(ann):
+    x = mcts_like()
+    with torch.no_grad():
+        out = ann(x)
+        f, sem_cells = _parts(ann, x)
+        w_s = ann.semantic_attention.weights(sem_cells)
+        f_det = ann.detector.hidden(f)
+        expected = ann.detector.classifier(f_det * (1 + 0.5 * w_s))
+    assert w_s.shape == (1, 1, 10, 15) and 0 <= w_s.min() and w_s.max() <= 1
+    torch.testing.assert_close(out.logits, expected)
+
+
+def test_spatial_weights_can_approach_zero_so_modulation_vanishes():
+    model = build_model("ann")
+    with torch.no_grad():
+        model.semantic_attention.map2.bn.bias.fill_(-30.0)
+        x = mcts_like()
+        out = model(x)
+        f = model.features(x)
+        unmodulated = model.detector(f)
+    torch.testing.assert_close(out.logits, unmodulated)
+
+
+def test_descriptor_fusion_follows_eq10(ann):
+    x = mcts_like(seed=1)
+    fusion = ann.semantic_fusion
+    with torch.no_grad():
+        out = ann(x)
+        f, sem_cells = _parts(ann, x)
+        d = ann.descriptor(f)
+        f_sem = fusion.encode2(fusion.encode1(sem_cells))
+        assert f_sem.shape == (1, 48, 10, 15)
+        pooled = d.mean(dim=(2, 3))
+        w_ch = torch.sigmoid(fusion.se_expand(torch.relu(fusion.se_reduce(pooled))))
+        w_sp = torch.sigmoid(fusion.spatial(f_sem))
+        d_m = d * w_ch[:, :, None, None] * w_sp
+        expected = d + 0.5 * fusion.fuse(torch.cat([d_m, f_sem], 1))
+    assert fusion.se_reduce.out_features == 256 // 8
+    torch.testing.assert_close(out.desc_raw, expected)
+
+
+def test_detector_and_descriptor_losses_train_the_semantic_head():
+    model = build_model("ann").train()
+    out = model(mcts_like(2))
+    (out.logits.square().mean() + out.desc_raw.square().mean()).backward()
+    grad = model.semantic_head.hidden.conv.weight.grad
+    assert grad is not None and grad.abs().sum() > 0
+    assert model.semantic_attention.alpha.grad is not None
+
+
+def test_ann_site_names_put_relus_in_heads_and_semantic_branch(ann):
+    relus = sorted(n for n, m in ann.named_modules() if isinstance(m, nn.ReLU))
+    assert relus == [
+        "descriptor.hidden.act",
+        "detector.hidden.act",
+        "semantic_attention.map1.act",
+        "semantic_fusion.encode1.act",
+        "semantic_fusion.encode2.act",
+        "semantic_fusion.se_act",
+        "semantic_head.hidden.act",
+    ]
+    assert sum(isinstance(m, nn.GELU) for m in ann.modules()) == 6
+    assert sum(isinstance(m, nn.SiLU) for m in ann.modules()) == 32
