@@ -1,0 +1,47 @@
+"""Operator-level energy accounting for ANNs and (multi-level, signed) SNNs.
+
+``energy.profile(model, x)`` counts MACs (dense inputs) and synaptic operations (spike inputs,
+known by their origin at SpikingJelly / ``neurons`` neurons), neuron updates, normalisation,
+softmax, elementwise operations and optionally memory traffic, per module, and bills them with
+CMOS cost presets (Horowitz 2014, 45 nm). See :mod:`energy.counting` for the exact rules.
+"""
+
+from .costs import (
+    FP16_45NM,
+    FP32_45NM,
+    INT8_45NM,
+    INT32_45NM,
+    PRESETS,
+    SRAM_64BIT_READ_PJ,
+    Costs,
+    get_costs,
+    with_sram,
+)
+from .counting import CATEGORIES, COMPUTE_CATEGORIES, CONVENTIONS, OpCounter
+from .plots import plot_energy, plot_firing_rates
+from .profiling import profile
+from .report import Comparison, EnergyReport, compare
+from .spikes import SpikeInfo
+
+__all__ = [
+    "CATEGORIES",
+    "COMPUTE_CATEGORIES",
+    "CONVENTIONS",
+    "Comparison",
+    "Costs",
+    "EnergyReport",
+    "FP16_45NM",
+    "FP32_45NM",
+    "INT32_45NM",
+    "INT8_45NM",
+    "OpCounter",
+    "PRESETS",
+    "SRAM_64BIT_READ_PJ",
+    "SpikeInfo",
+    "compare",
+    "get_costs",
+    "plot_energy",
+    "plot_firing_rates",
+    "profile",
+    "with_sram",
+]

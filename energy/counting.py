@@ -1,0 +1,766 @@
+"""Operator-level counting of MACs, synaptic operations and the other categories.
+
+:class:`OpCounter` is a :class:`~torch.utils._python_dispatch.TorchDispatchMode`: every aten
+operator of the forward pass goes through it, so ``torch.matmul``, ``@``, ``F.linear``,
+``F.conv2d``, ``einsum`` and ``F.scaled_dot_product_attention`` are all seen, not only
+``nn.Conv2d`` / ``nn.Linear`` modules. Forward pre/post hooks on the model's modules keep a stack
+of qualified names (the technique of ``torch.utils.flop_counter.FlopCounterMode``), and each
+operator is attributed to the innermost module running it (``"(root)"`` outside any child).
+
+Linear operators (count per call)
+---------------------------------
+Dense input: MACs as in ``FlopCounterMode`` (its FLOPs / 2), padding positions included:
+
+- conv (any dims, stride, padding, dilation, groups): ``N·C_out·ΠH_out·(C_in/G)·ΠK``;
+  transposed conv: ``N·ΠH_in·C_in·(C_out/G)·ΠK``.
+- ``mm``/``addmm`` ``[M,K]@[K,N]``: ``M·K·N``; ``bmm``/``baddbmm``: ``B·M·K·N``; ``linear`` on
+  ``[..., K]``: ``(numel/K)·K·N``; fused attention: ``B·H·S_q·S_k·(D + D_v)`` (QK^T and AV).
+
+Spike input (a tensor marked by :mod:`energy.spikes`): synaptic operations, exactly
+``Σ_i c(n_i)·fanout_i`` where ``fanout_i`` is the number of outputs input element ``i`` reaches
+and ``c`` is the convention's per-element cost:
+
+- ``count``: ``c(n) = |n|`` (a spike of value k costs |k| accumulations, SpikeYOLO).
+- ``bitplane``: ``c(n) = popcount(|n|)``, plus ``P - 1`` shift-adds per output element, where
+  ``P = bit_length(max(|count_min|, count_max))`` is the number of bit planes of the spike
+  source (6 for MSF with D = 32). The count ``n = sgn(n)·Σ_b 2^b·bit_b(|n|)`` drives the layer once
+  per plane with signed accumulations only, and the plane partial sums are combined by Horner's
+  rule ``y = (((y_{P-1})·2 + y_{P-2})·2 + …) + y_0``: one shift and one add per plane after the
+  first. Binary spikes (P = 1) cost the same under both conventions.
+
+The fan-out of a conv input element is ``(C_out/G)·Π_d f_d(i_d)`` with the 1-D fan-out
+``f_d(i) = #{(o, k): o·s + k·dil − p = i, 0 ≤ o < H_out, 0 ≤ k < K}`` (transposed:
+``#{k: 0 ≤ i·s + k·dil − p < H_out}``), so padding, stride and dilation are exact; the layer's
+synops are ``(C_out/G)·Σ_pos (Σ_{n,c} c(x))[pos]·F[pos]``, one reduction over the input.
+Matmul ``[M,K]@[K,N]``: spike left operand ``Σ c(a)·N``, spike right operand ``Σ c(b)·M``; when
+both are spikes the cheaper side is billed. Biases cost one addition per output element (per
+token for ``[B, N, C]`` inputs), in ``bias_adds``.
+
+Other categories
+----------------
+- ``neuron``: one update per neuron element per call (``numel`` of a ``BaseNode`` output, so
+  ``T·B·…`` in multi-step mode); operators inside a neuron module are not counted elsewhere.
+- ``norm``: inference BatchNorm is a folded affine, 1 MAC per element; LayerNorm, GroupNorm and
+  training BatchNorm: per element 2 adds (sum, x−μ), 2 MACs ((x−μ)², affine), 1 mul (·rstd),
+  plus 1 special (rsqrt) per normalised group.
+- ``softmax``: per element 3 adds (max, x−max, sum), 1 special (exp), 1 mul (normalise); fused
+  attention adds 1 mul per score for the scale (and 1 add for a mask).
+- ``elementwise``: one operation per output element whatever the inputs: add-class (add, sub,
+  neg, abs, compare/select: relu, clamp, max, min, where, rounding), mul-class (mul, div), MAC
+  (addcmul, addcdiv, lerp), special (exp, log, sqrt, rsqrt, sigmoid, tanh, erf, GELU, SiLU, pow
+  ...); reductions per input element (sum/max: 1 add; mean: 1 add + 1 mul per output; vector
+  norm: 1 MAC + 1 sqrt per output); pooling (avg: ΠK adds + 1 mul per output, max: ΠK − 1
+  compares); bilinear upsampling 3 MACs + 3 adds per output. Data movement (views, copies,
+  cat, pad, nearest upsampling, pixel shuffle, indexing) is free.
+- ``memory`` (only with ``memory=True``): for each counted operator, the weights read (values),
+  the dense activations read and written (values) and spike activations (``storage_bits`` per
+  element, ``ceil(log2(levels))``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from spikingjelly.activation_based.neuron import BaseNode
+from torch import nn
+from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils.weak import WeakIdKeyDictionary
+
+from .spikes import (
+    SpikeInfo,
+    bitplane_count,
+    count_range_of,
+    num_planes,
+    propagate,
+    spike_preserving_ops,
+)
+
+__all__ = [
+    "CATEGORIES",
+    "COMPUTE_CATEGORIES",
+    "CONVENTIONS",
+    "COUNT_COLUMNS",
+    "OpCounter",
+    "conv_fanout_1d",
+    "conv_macs",
+]
+
+aten = torch.ops.aten
+
+CONVENTIONS = ("bitplane", "count")
+COMPUTE_CATEGORIES = ("linear", "neuron", "norm", "softmax", "elementwise")
+CATEGORIES = (*COMPUTE_CATEGORIES, "memory")
+COUNT_COLUMNS = (
+    "calls",
+    "macs",
+    "synops",
+    "shift_adds",
+    "bias_adds",
+    "adds",
+    "muls",
+    "specials",
+    "neuron_updates",
+    "weight_values",
+    "act_values",
+    "spike_bits",
+)
+ROOT = "(root)"
+
+# (macs, adds, muls, specials) per output element.
+_ADD = (0, 1, 0, 0)
+_MUL = (0, 0, 1, 0)
+_MAC = (1, 0, 0, 0)
+_SPECIAL = (0, 0, 0, 1)
+_ZERO = (0, 0, 0, 0)
+_ELEMENTWISE_PER_OUTPUT: dict[str, tuple[int, int, int, int]] = {
+    **dict.fromkeys(
+        "add sub rsub neg abs relu clamp clamp_min clamp_max maximum minimum fmax fmin where "
+        "gt ge lt le eq ne sign floor ceil round trunc hardtanh threshold".split(),
+        _ADD,
+    ),
+    **dict.fromkeys("mul div square leaky_relu".split(), _MUL),
+    **dict.fromkeys("addcmul addcdiv".split(), _MAC),
+    "lerp": (1, 1, 0, 0),
+    **dict.fromkeys(
+        "exp exp2 expm1 log log2 log10 log1p sqrt rsqrt reciprocal sigmoid tanh erf erfc gelu "
+        "silu mish softplus elu selu celu hardswish hardsigmoid pow sin cos atan".split(),
+        _SPECIAL,
+    ),
+    "upsample_linear1d": (1, 1, 0, 0),
+    "upsample_bilinear2d": (3, 3, 0, 0),
+    "_upsample_bilinear2d_aa": (3, 3, 0, 0),
+    "upsample_trilinear3d": (7, 7, 0, 0),
+    "upsample_bicubic2d": (20, 0, 0, 0),
+}
+# ((per input element), (per output element)) for reductions.
+_REDUCTIONS: dict[str, tuple[tuple[int, int, int, int], tuple[int, int, int, int]]] = {
+    **dict.fromkeys("sum amax amin max min cumsum logsumexp".split(), (_ADD, _ZERO)),
+    "mean": (_ADD, _MUL),
+    "prod": (_MUL, _ZERO),
+    "linalg_vector_norm": (_MAC, _SPECIAL),
+    "norm": (_MAC, _SPECIAL),
+    "var": ((1, 2, 0, 0), _MUL),
+    "var_mean": ((1, 2, 0, 0), _MUL),
+    "std": ((1, 2, 0, 0), (0, 0, 1, 1)),
+    "std_mean": ((1, 2, 0, 0), (0, 0, 1, 1)),
+    "_adaptive_avg_pool2d": (_ADD, _MUL),
+    "_adaptive_avg_pool3d": (_ADD, _MUL),
+    "adaptive_max_pool2d": (_ADD, _ZERO),
+}
+_SOFTMAX = {"_softmax", "_log_softmax", "_safe_softmax"}
+_NORMS = {
+    "native_batch_norm",
+    "_native_batch_norm_legit",
+    "_native_batch_norm_legit_no_training",
+    "native_layer_norm",
+    "native_group_norm",
+}
+_FUSED_ATTENTION = {
+    "_scaled_dot_product_flash_attention_for_cpu",
+    "_scaled_dot_product_flash_attention",
+    "_scaled_dot_product_efficient_attention",
+    "_scaled_dot_product_cudnn_attention",
+}
+_MAX_POOL = {"max_pool1d", "max_pool2d", "max_pool3d", "max_pool2d_with_indices"}
+_MAX_POOL |= {"max_pool3d_with_indices"}
+_AVG_POOL = {"avg_pool1d", "avg_pool2d", "avg_pool3d"}
+
+
+def conv_macs(
+    x_shape: Sequence[int], w_shape: Sequence[int], out_shape: Sequence[int], transposed: bool
+) -> int:
+    """Dense MACs of one convolution (``FlopCounterMode``'s FLOPs / 2, bias excluded).
+
+    Args:
+        x_shape: input ``[N, C_in, *S_in]``.
+        w_shape: weight ``[C_out, C_in/G, *K]`` (transposed: ``[C_in, C_out/G, *K]``).
+        out_shape: output ``[N, C_out, *S_out]``.
+        transposed: whether the conv is transposed.
+    """
+    spatial = x_shape[2:] if transposed else out_shape[2:]
+    return x_shape[0] * math.prod(spatial) * math.prod(w_shape)
+
+
+def conv_fanout_1d(
+    in_size: int,
+    out_size: int,
+    kernel: int,
+    stride: int,
+    padding: int,
+    dilation: int,
+    transposed: bool,
+) -> list[int]:
+    """How many (output position, kernel tap) pairs each input position reaches, along one dim.
+
+    Regular conv: ``f(i) = #{(o, k): o·stride + k·dilation − padding = i}``; transposed conv:
+    ``f(i) = #{k: 0 <= i·stride + k·dilation − padding < out_size}``; ``0 <= o < out_size``,
+    ``0 <= k < kernel``.
+    """
+    fan = [0] * in_size
+    if transposed:
+        for i in range(in_size):
+            base = i * stride - padding
+            fan[i] = sum(1 for k in range(kernel) if 0 <= base + k * dilation < out_size)
+        return fan
+    for o in range(out_size):
+        base = o * stride - padding
+        for k in range(kernel):
+            i = base + k * dilation
+            if 0 <= i < in_size:
+                fan[i] += 1
+    return fan
+
+
+@dataclass
+class _Row:
+    values: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNT_COLUMNS, 0))
+    synops_parts: list[torch.Tensor] = field(default_factory=list)
+
+
+@dataclass
+class _Firing:
+    neuron_type: str
+    count_min: int
+    count_max: int
+    histogram: torch.Tensor
+
+
+class OpCounter(TorchDispatchMode):
+    """Dispatch mode that counts every aten operator of a forward pass, per module.
+
+    Use :func:`energy.profile` rather than this class directly. Entering the counter installs
+    forward hooks on ``model``'s modules; leaving removes them.
+
+    Args:
+        model: the network whose modules are tracked.
+        convention: ``"bitplane"`` or ``"count"`` (see the module docstring).
+        memory: also count memory traffic.
+    """
+
+    def __init__(self, model: nn.Module, convention: str = "bitplane", memory: bool = False):
+        super().__init__()
+        if convention not in CONVENTIONS:
+            raise ValueError(f"convention={convention!r}: expected one of {CONVENTIONS}")
+        self.model = model
+        self.convention = convention
+        self.memory = bool(memory)
+        self._stack: list[str] = []
+        self._neuron_depth = 0
+        self._marks: WeakIdKeyDictionary = WeakIdKeyDictionary()
+        self._rows: dict[tuple[str, str, str, str], _Row] = {}
+        self._firing: dict[str, _Firing] = {}
+        self._rules: dict[Any, Callable[..., None] | None] = {}
+        self._fanouts: dict[tuple[Any, ...], torch.Tensor] = {}
+        self._handles: list[Any] = []
+        self._neuron_input: Any = None
+        self._preserving = spike_preserving_ops()
+
+    # ------------------------------------------------------------------ module tracking
+    def __enter__(self) -> OpCounter:
+        for name, module in self.model.named_modules():
+            qualified = name or ROOT
+            is_neuron = isinstance(module, BaseNode)
+            self._handles.append(module.register_forward_pre_hook(self._pre_hook(qualified)))
+            post = self._post_hook(qualified, is_neuron)
+            self._handles.append(module.register_forward_hook(post, always_call=True))
+        return super().__enter__()
+
+    def __exit__(self, *exc: Any) -> None:
+        for handle in self._handles:
+            handle.remove()
+        self._handles.clear()
+        super().__exit__(*exc)
+
+    def _pre_hook(self, name: str) -> Callable[..., None]:
+        def hook(module: nn.Module, inputs: Any) -> None:
+            self._stack.append(name)
+            if isinstance(module, BaseNode):
+                if self._neuron_depth == 0:
+                    self._neuron_input = inputs[0] if inputs else None
+                self._neuron_depth += 1
+
+        return hook
+
+    def _post_hook(self, name: str, is_neuron: bool) -> Callable[..., None]:
+        def hook(module: nn.Module, inputs: Any, output: Any) -> None:
+            if self._stack and self._stack[-1] == name:
+                self._stack.pop()
+            if is_neuron:
+                # Record while still "inside" the neuron, so the bookkeeping ops are not billed.
+                if self._neuron_depth == 1 and isinstance(output, torch.Tensor):
+                    self._record_neuron(name, module, output)
+                self._neuron_depth -= 1
+
+        return hook
+
+    @property
+    def _current(self) -> str:
+        return self._stack[-1] if self._stack else ROOT
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _row(self, op: str, category: str, kind: str, name: str | None = None) -> _Row:
+        key = (name or self._current, op, category, kind)
+        row = self._rows.get(key)
+        if row is None:
+            row = self._rows[key] = _Row()
+        row.values["calls"] += 1
+        return row
+
+    def _lookup(self, t: Any) -> SpikeInfo | None:
+        if not self._marks or not isinstance(t, torch.Tensor):
+            return None
+        return self._marks.get(t)
+
+    def _kind(self, info: SpikeInfo | None) -> str:
+        return "dense" if info is None else info.label
+
+    def _cost_sum(self, t: torch.Tensor, info: SpikeInfo, dim: tuple[int, ...] | None = None):
+        """``Σ c(n)`` over ``dim`` (all if None), float64, under the convention."""
+        counts = t if info.counts is None else info.counts
+        if self.convention == "count":
+            per = counts.detach().abs()
+        else:
+            per = bitplane_count(counts.detach(), info.level_max)
+        if dim is None:
+            return per.sum(dtype=torch.float64)
+        return per.sum(dim=dim, dtype=torch.float64)
+
+    def _shift_adds(self, info: SpikeInfo, outputs: int) -> int:
+        if self.convention != "bitplane":
+            return 0
+        return (num_planes(info.level_max) - 1) * outputs
+
+    def _act_memory(self, row: _Row, t: torch.Tensor, info: SpikeInfo | None) -> None:
+        if info is None:
+            row.values["act_values"] += t.numel()
+        else:
+            row.values["spike_bits"] += t.numel() * info.storage_bits
+
+    def _record_neuron(self, name: str, module: nn.Module, output: torch.Tensor) -> None:
+        counts = getattr(module, "last_counts", None)
+        if not isinstance(counts, torch.Tensor) or counts.shape != output.shape:
+            counts = output
+        lo, hi = count_range_of(module, counts)
+        inp = getattr(self, "_neuron_input", None)
+        in_info = self._lookup(inp)
+        row = self._row(type(module).__name__, "neuron", self._kind(in_info), name)
+        row.values["neuron_updates"] += output.numel()
+        if self.memory and isinstance(inp, torch.Tensor):
+            self._act_memory(row, inp, in_info)
+            row.values["spike_bits"] += output.numel() * max(1, (hi - lo).bit_length())
+        info = SpikeInfo(None if counts is output else counts, lo, hi, name)
+        self._marks[output] = info
+        idx = (counts.detach().reshape(-1) - lo).long()
+        hist = torch.bincount(idx, minlength=hi - lo + 1)
+        if hist.numel() > hi - lo + 1:
+            raise ValueError(
+                f"neuron {name!r} ({type(module).__name__}) emitted counts above its "
+                f"count_max={hi}; its count range does not match its output"
+            )
+        prev = self._firing.get(name)
+        if prev is None:
+            self._firing[name] = _Firing(type(module).__name__, lo, hi, hist)
+        else:
+            prev.histogram = prev.histogram + hist
+
+    # ------------------------------------------------------------------ dispatch
+    def __torch_dispatch__(self, func: Any, types: Any, args: tuple = (), kwargs: Any = None):
+        kwargs = kwargs or {}
+        out = func(*args, **kwargs)
+        if self._neuron_depth:
+            return out
+        try:
+            rule = self._rules[func]
+        except KeyError:
+            rule = self._rules[func] = self._classify(func)
+        if rule is not None:
+            rule(func, args, kwargs, out)
+        return out
+
+    def _classify(self, func: Any) -> Callable[..., None] | None:
+        packet = func._overloadpacket
+        name = packet.__name__
+        base = name[:-1] if name.endswith("_") and not name.startswith("_") else name
+        mutates = func._schema.is_mutable
+        if name in ("convolution", "_convolution"):
+            return self._conv
+        if name in ("mm", "addmm", "bmm", "baddbmm", "mv", "addmv", "dot"):
+            return self._matmul
+        if name == "linear":
+            return self._linear
+        if name in _FUSED_ATTENTION:
+            return self._attention
+        if name in _NORMS:
+            return self._norm
+        if name in _SOFTMAX:
+            return self._softmax
+        rules: list[Callable[..., None]] = []
+        if packet in self._preserving:
+            rules.append(self._preserve_rule(self._preserving[packet]))
+        if base in _ELEMENTWISE_PER_OUTPUT:
+            rules.append(self._elementwise_rule(base, _ELEMENTWISE_PER_OUTPUT[base], None))
+        elif base in _REDUCTIONS:
+            per_in, per_out = _REDUCTIONS[base]
+            rules.append(self._elementwise_rule(base, per_out, per_in))
+        elif base in _MAX_POOL:
+            rules.append(self._pool_rule(base, compare=True))
+        elif base in _AVG_POOL:
+            rules.append(self._pool_rule(base, compare=False))
+        if mutates:
+            rules.append(self._unmark_mutated)
+        if not rules:
+            return None
+        if len(rules) == 1:
+            return rules[0]
+
+        def combined(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+            for rule in rules:
+                rule(func, args, kwargs, out)
+
+        return combined
+
+    # ------------------------------------------------------------------ rules
+    def _unmark_mutated(self, func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+        # An in-place op changes values: the tensor is no longer the spike tensor it was.
+        if self._marks and args and isinstance(args[0], torch.Tensor) and args[0] in self._marks:
+            del self._marks[args[0]]
+
+    def _preserve_rule(self, condition: Callable[..., bool] | None) -> Callable[..., None]:
+        def rule(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+            if not self._marks:
+                return
+            if condition is not None and not condition(args, kwargs):
+                return
+            for tensor, info in propagate(func, args, kwargs, out, self._lookup):
+                self._marks[tensor] = info
+
+        return rule
+
+    def _elementwise_rule(
+        self,
+        op: str,
+        per_out: tuple[int, int, int, int],
+        per_in: tuple[int, int, int, int] | None,
+    ) -> Callable[..., None]:
+        def rule(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+            first = args[0] if args else None
+            result = out[0] if isinstance(out, (tuple, list)) else out
+            if not isinstance(result, torch.Tensor):
+                return
+            n_out = result.numel()
+            n_in = first.numel() if isinstance(first, torch.Tensor) else n_out
+            in_info = self._lookup(first)
+            row = self._row(op, "elementwise", self._kind(in_info))
+            v = row.values
+            v["macs"] += per_out[0] * n_out
+            v["adds"] += per_out[1] * n_out
+            v["muls"] += per_out[2] * n_out
+            v["specials"] += per_out[3] * n_out
+            if per_in is not None:
+                v["macs"] += per_in[0] * n_in
+                v["adds"] += per_in[1] * n_in
+                v["muls"] += per_in[2] * n_in
+                v["specials"] += per_in[3] * n_in
+            if self.memory:
+                for a in args:
+                    if isinstance(a, torch.Tensor):
+                        self._act_memory(row, a, self._lookup(a))
+                v["act_values"] += n_out
+
+        return rule
+
+    def _pool_rule(self, op: str, compare: bool) -> Callable[..., None]:
+        def rule(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+            result = out[0] if isinstance(out, (tuple, list)) else out
+            kernel = args[1] if len(args) > 1 else kwargs.get("kernel_size")
+            taps = math.prod(kernel) if isinstance(kernel, (list, tuple)) else int(kernel)
+            in_info = self._lookup(args[0])
+            row = self._row(op, "elementwise", self._kind(in_info))
+            n_out = result.numel()
+            if compare:
+                row.values["adds"] += (taps - 1) * n_out
+            else:
+                row.values["adds"] += taps * n_out
+                row.values["muls"] += n_out
+            if self.memory:
+                self._act_memory(row, args[0], in_info)
+                row.values["act_values"] += n_out
+
+        return rule
+
+    def _fanout_map(
+        self,
+        in_spatial: Sequence[int],
+        out_spatial: Sequence[int],
+        kernel: Sequence[int],
+        stride: Sequence[int],
+        padding: Sequence[int],
+        dilation: Sequence[int],
+        transposed: bool,
+        device: torch.device,
+    ) -> torch.Tensor:
+        key = (
+            tuple(in_spatial),
+            tuple(out_spatial),
+            tuple(kernel),
+            tuple(stride),
+            tuple(padding),
+            tuple(dilation),
+            transposed,
+            device,
+        )
+        fan = self._fanouts.get(key)
+        if fan is None:
+            dims = len(in_spatial)
+
+            def per_dim(values: Sequence[int], d: int) -> int:
+                return values[d] if len(values) > 1 else values[0]
+
+            fan = torch.ones((), dtype=torch.float64, device=device)
+            for d in range(dims):
+                f = conv_fanout_1d(
+                    in_spatial[d],
+                    out_spatial[d],
+                    kernel[d],
+                    per_dim(stride, d),
+                    per_dim(padding, d),
+                    per_dim(dilation, d),
+                    transposed,
+                )
+                vec = torch.tensor(f, dtype=torch.float64, device=device)
+                fan = fan.unsqueeze(-1) * vec
+            self._fanouts[key] = fan
+        return fan
+
+    def _conv(self, func: Any, args: tuple, kwargs: dict, out: torch.Tensor) -> None:
+        x, w, bias = args[0], args[1], args[2]
+        stride, padding, dilation, transposed = args[3], args[4], args[5], bool(args[6])
+        groups = int(args[8])
+        dims = w.dim() - 2
+        op = f"conv_transpose{dims}d" if transposed else f"conv{dims}d"
+        info = self._lookup(x)
+        row = self._row(op, "linear", self._kind(info))
+        v = row.values
+        if info is None:
+            v["macs"] += conv_macs(x.shape, w.shape, out.shape, transposed)
+        else:
+            c_out_per_group = w.shape[1] if transposed else w.shape[0] // groups
+            fan = self._fanout_map(
+                x.shape[2:],
+                out.shape[2:],
+                w.shape[2:],
+                stride,
+                padding,
+                dilation,
+                transposed,
+                x.device,
+            )
+            spatial = self._cost_sum(x, info, dim=(0, 1))
+            row.synops_parts.append((spatial * fan).sum() * c_out_per_group)
+            v["shift_adds"] += self._shift_adds(info, out.numel())
+        if bias is not None:
+            v["bias_adds"] += out.numel()
+        if self.memory:
+            v["weight_values"] += w.numel() + (bias.numel() if bias is not None else 0)
+            self._act_memory(row, x, info)
+            v["act_values"] += out.numel()
+
+    def _matmul(self, func: Any, args: tuple, kwargs: dict, out: torch.Tensor) -> None:
+        name = func._overloadpacket.__name__
+        has_bias = name in ("addmm", "baddbmm", "addmv")
+        a, b = (args[1], args[2]) if has_bias else (args[0], args[1])
+        if name in ("mm", "addmm"):
+            m, k, n = a.shape[0], a.shape[1], b.shape[1]
+            batch = 1
+        elif name in ("bmm", "baddbmm"):
+            batch, m, k, n = a.shape[0], a.shape[1], a.shape[2], b.shape[2]
+        elif name in ("mv", "addmv"):
+            batch, m, k, n = 1, a.shape[0], a.shape[1], 1
+        else:  # dot
+            batch, m, k, n = 1, 1, a.shape[0], 1
+        bias_values = args[0].numel() if has_bias else None
+        self._linear_counts(name, a, b, batch * m * k * n, n, m, out.numel(), bias_values)
+
+    def _linear(self, func: Any, args: tuple, kwargs: dict, out: torch.Tensor) -> None:
+        x, w = args[0], args[1]
+        bias = args[2] if len(args) > 2 else kwargs.get("bias")
+        n_out = w.shape[0] if w.dim() == 2 else 1
+        tokens = x.numel() // max(x.shape[-1], 1)
+        bias_values = bias.numel() if isinstance(bias, torch.Tensor) else None
+        macs = x.numel() * n_out
+        self._linear_counts("linear", x, w, macs, n_out, tokens, out.numel(), bias_values)
+
+    def _linear_counts(
+        self,
+        op: str,
+        a: torch.Tensor | None,
+        b: torch.Tensor,
+        macs: int,
+        fan_a: int,
+        fan_b: int,
+        outputs: int,
+        bias_values: int | None,
+        name: str | None = None,
+        shape_only_values: int = 0,
+    ) -> None:
+        """Bill ``a @ b`` (``a`` None: a dense operand of ``shape_only_values`` values that exists
+        only inside a fused kernel)."""
+        info_a, info_b = self._lookup(a), self._lookup(b)
+        kind = f"{self._kind(info_a)} x {self._kind(info_b)}"
+        row = self._row(op, "linear", kind, name)
+        v = row.values
+        if info_a is None and info_b is None:
+            v["macs"] += macs
+        else:
+            options = []
+            if info_a is not None:
+                options.append((self._cost_sum(a, info_a) * fan_a, info_a))
+            if info_b is not None:
+                options.append((self._cost_sum(b, info_b) * fan_b, info_b))
+            if len(options) == 2:
+                # Both operands are spikes: the cheaper one is streamed as events (one sync).
+                extra_a = self._shift_adds(info_a, outputs)
+                extra_b = self._shift_adds(info_b, outputs)
+                a_cheaper = bool(options[0][0] + extra_a <= options[1][0] + extra_b)
+                options = [options[0] if a_cheaper else options[1]]
+            synops, info = options[0]
+            row.synops_parts.append(synops)
+            v["shift_adds"] += self._shift_adds(info, outputs)
+        if bias_values is not None:
+            v["bias_adds"] += outputs
+        if self.memory:
+            for t, info in ((a, info_a), (b, info_b)):
+                if isinstance(t, nn.Parameter):
+                    v["weight_values"] += t.numel()
+                elif isinstance(t, torch.Tensor):
+                    self._act_memory(row, t, info)
+            v["weight_values"] += bias_values or 0
+            v["act_values"] += outputs + shape_only_values
+
+    def _attention(self, func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+        q, k, v_ = args[0], args[1], args[2]
+        batch, h_q, s_q, d = q.shape
+        h_kv, s_k, d_v = k.shape[1], k.shape[2], v_.shape[3]
+        rep = h_q // h_kv
+        scores = batch * h_q * s_q * s_k
+        name = self._current
+        self._linear_counts("sdpa.qk", q, k, scores * d, s_k, s_q * rep, scores, None, name=name)
+        mask = kwargs.get("attn_mask")
+        if mask is None and len(args) > 3 and isinstance(args[3], torch.Tensor):
+            mask = args[3]  # attn_bias of the efficient / cudnn kernels
+        row = self._row("sdpa.softmax", "softmax", "dense", name)
+        row.values["adds"] += 3 * scores + (scores if mask is not None else 0)
+        row.values["specials"] += scores
+        row.values["muls"] += 2 * scores  # scale and normalisation
+        if self.memory:
+            row.values["act_values"] += 2 * scores
+        outputs = batch * h_q * s_q * d_v
+        # The probabilities are dense and never materialised as a tensor here.
+        self._linear_counts(
+            "sdpa.av", None, v_, scores * d_v, d_v, s_q * rep, outputs, None, name, scores
+        )
+
+    def _norm(self, func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+        name = func._overloadpacket.__name__
+        x = args[0]
+        info = self._lookup(x)
+        n = x.numel()
+        if name == "native_batch_norm":
+            training = bool(args[5])
+        elif name == "_native_batch_norm_legit":
+            training = bool(args[3] if func._overloadname == "no_stats" else args[5])
+        else:
+            training = name != "_native_batch_norm_legit_no_training"
+        op = {
+            "native_layer_norm": "layer_norm",
+            "native_group_norm": "group_norm",
+        }.get(name, "batch_norm")
+        row = self._row(op, "norm", self._kind(info))
+        v = row.values
+        if op == "batch_norm" and not training:
+            v["macs"] += n
+        else:
+            if op == "layer_norm":
+                groups = n // max(math.prod(args[1]), 1)
+            elif op == "group_norm":
+                groups = int(args[3]) * int(args[6])
+            else:
+                groups = x.shape[1] if x.dim() > 1 else 1
+            v["adds"] += 2 * n
+            v["macs"] += 2 * n
+            v["muls"] += n
+            v["specials"] += groups
+        if self.memory:
+            self._act_memory(row, x, info)
+            v["act_values"] += n
+            channels = x.shape[-1] if op == "layer_norm" else (x.shape[1] if x.dim() > 1 else 1)
+            v["weight_values"] += 2 * channels
+
+    def _softmax(self, func: Any, args: tuple, kwargs: dict, out: torch.Tensor) -> None:
+        x = args[0]
+        info = self._lookup(x)
+        row = self._row(func._overloadpacket.__name__.lstrip("_"), "softmax", self._kind(info))
+        n = x.numel()
+        row.values["adds"] += 3 * n
+        row.values["specials"] += n
+        row.values["muls"] += n
+        if self.memory:
+            self._act_memory(row, x, info)
+            row.values["act_values"] += n
+
+    # ------------------------------------------------------------------ results
+    def rows(self) -> list[dict[str, Any]]:
+        """One dict per (module, op, category, input kind), synops resolved with one sync."""
+        keys = list(self._rows)
+        parts: list[torch.Tensor] = []
+        spans: list[tuple[int, int]] = []
+        for key in keys:
+            row = self._rows[key]
+            start = len(parts)
+            parts.extend(p.reshape(()).to(torch.float64) for p in row.synops_parts)
+            spans.append((start, len(parts)))
+        values = []
+        if parts:
+            device = parts[0].device
+            values = torch.stack([p.to(device) for p in parts]).tolist()
+        result = []
+        for key, (start, stop) in zip(keys, spans, strict=True):
+            name, op, category, kind = key
+            counts = dict(self._rows[key].values)
+            counts["synops"] += int(round(math.fsum(values[start:stop])))
+            result.append(
+                {"name": name, "op": op, "category": category, "input_kind": kind, **counts}
+            )
+        return result
+
+    def firing(self) -> list[dict[str, Any]]:
+        """Firing statistics of each neuron module, from its histogram of spike levels."""
+        result = []
+        for name, f in self._firing.items():
+            hist = [int(h) for h in f.histogram.tolist()]
+            levels = range(f.count_min, f.count_min + len(hist))
+            total = sum(hist)
+            sum_count = sum(c * h for c, h in zip(levels, hist, strict=True))
+            sum_abs = sum(abs(c) * h for c, h in zip(levels, hist, strict=True))
+            zero_index = -f.count_min
+            fired = total - (hist[zero_index] if 0 <= zero_index < len(hist) else 0)
+            level_max = max(-f.count_min, f.count_max, 1)
+            result.append(
+                {
+                    "name": name,
+                    "neuron_type": f.neuron_type,
+                    "count_min": f.count_min,
+                    "count_max": f.count_max,
+                    "elements": total,
+                    "mean_count": sum_count / total if total else 0.0,
+                    "mean_abs_count": sum_abs / total if total else 0.0,
+                    "mean_count_per_level": sum_abs / total / level_max if total else 0.0,
+                    "fired_fraction": fired / total if total else 0.0,
+                    "histogram": hist,
+                }
+            )
+        return result

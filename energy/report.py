@@ -1,0 +1,444 @@
+"""Energy reports: per-layer operation counts, their energy, exports, and ANN-vs-SNN comparison.
+
+Energy of one row (one module, operator, category and input kind)::
+
+    E_compute = e_mac·macs + e_ac·(synops + shift_adds + bias_adds + adds) + e_mul·muls
+                + e_special·specials + e_neuron·neuron_updates     (if its category is included)
+    E_memory  = e_sram·((weight_values + act_values)·bits + spike_bits) / 64  (if "memory" is)
+
+Every energy figure in a report sits next to the counts that produced it, so that a figure
+such as "7.50 mJ" can be audited (REFERENCE §6: 7.50 mJ is 1.63 GMAC × 4.6 pJ).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from .costs import Costs, get_costs
+from .counting import CATEGORIES, COMPUTE_CATEGORIES, CONVENTIONS, COUNT_COLUMNS
+
+__all__ = ["Comparison", "EnergyReport", "compare", "resolve_include", "write_atomic"]
+
+AC_COLUMNS = ("synops", "shift_adds", "bias_adds", "adds")
+FIRING_COLUMNS = ("mean_count", "mean_abs_count", "mean_count_per_level", "fired_fraction")
+FORMAT_VERSION = 1
+
+
+def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
+    target = Path(path)
+    if not target.parent.exists():
+        raise FileNotFoundError(
+            f"cannot write {str(target)!r}: folder {str(target.parent)!r} does not exist"
+        )
+    mode = "wb" if isinstance(data, bytes) else "w"
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode, **({} if mode == "wb" else {"encoding": "utf-8"})) as fh:
+            fh.write(data)
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return target
+
+
+def resolve_include(include: str | Iterable[str] | None, memory: bool) -> tuple[str, ...]:
+    """Validate the categories billed in energy.
+
+    ``None`` means all compute categories (``linear, neuron, norm, softmax, elementwise``) plus
+    ``memory`` when memory traffic was counted; ``"linear"`` alone reproduces the usual SNN-paper
+    recipe ``E = E_MAC·MACs + E_AC·SOPs``.
+    """
+    if include is None:
+        chosen = COMPUTE_CATEGORIES + (("memory",) if memory else ())
+    else:
+        chosen = (include,) if isinstance(include, str) else tuple(include)
+        bad = [c for c in chosen if c not in CATEGORIES]
+        if bad:
+            raise ValueError(
+                f"include={list(chosen)!r}: unknown category {bad}; expected any of {CATEGORIES}"
+            )
+        if "memory" in chosen and not memory:
+            raise ValueError(
+                "include contains 'memory' but memory traffic was not counted: "
+                "profile with memory=True"
+            )
+    return tuple(c for c in CATEGORIES if c in chosen)
+
+
+def _energy_columns(layers: pd.DataFrame, costs: Costs, include: Sequence[str]) -> pd.DataFrame:
+    df = layers.copy()
+    acs = sum(df[c] for c in AC_COLUMNS)
+    compute = (
+        costs.e_mac_pj * df["macs"]
+        + costs.e_ac_pj * acs
+        + costs.e_mul_pj * df["muls"]
+        + costs.e_special_pj * df["specials"]
+        + costs.e_neuron_pj * df["neuron_updates"]
+    )
+    mem_bits = (df["weight_values"] + df["act_values"]) * costs.bits + df["spike_bits"]
+    memory = costs.e_sram_pj * mem_bits / 64.0
+    billed = df["category"].isin([c for c in include if c != "memory"])
+    df["compute_pj"] = compute.where(billed, 0.0).astype(float)
+    df["memory_pj"] = (memory if "memory" in include else memory * 0.0).astype(float)
+    df["energy_pj"] = df["compute_pj"] + df["memory_pj"]
+    total = float(df["energy_pj"].sum())
+    df["share"] = df["energy_pj"] / total if total > 0 else 0.0
+    return df
+
+
+@dataclass
+class EnergyReport:
+    """Operation counts and energy of one profiled forward pass.
+
+    Attributes:
+        layers: one row per (module ``name``, ``op``, ``category``, ``input_kind``) with the
+            counts (:data:`energy.counting.COUNT_COLUMNS`), firing statistics for neuron rows,
+            ``compute_pj``, ``memory_pj``, ``energy_pj`` and ``share`` of the total energy.
+        firing: one row per neuron module: count range, elements, ``mean_count``,
+            ``mean_abs_count``, ``mean_count_per_level`` (mean |count| / max(|count_min|,
+            count_max)), ``fired_fraction`` (count != 0) and ``histogram`` (elements per level
+            from ``count_min`` to ``count_max``).
+        convention: ``"bitplane"`` or ``"count"``.
+        costs: the cost table used.
+        include: categories billed in the energy.
+        memory: whether memory traffic was counted.
+        model: class name of the profiled model.
+        input_shapes: shapes of the tensor inputs.
+    """
+
+    layers: pd.DataFrame
+    firing: pd.DataFrame
+    convention: str
+    costs: Costs
+    include: tuple[str, ...]
+    memory: bool = False
+    model: str = ""
+    input_shapes: list[list[int]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.convention not in CONVENTIONS:
+            raise ValueError(f"convention={self.convention!r}: expected one of {CONVENTIONS}")
+        self.include = resolve_include(self.include, self.memory)
+        self.layers = _energy_columns(self.layers, self.costs, self.include)
+
+    # ----------------------------------------------------------------- construction
+    @classmethod
+    def from_counts(
+        cls,
+        rows: list[dict[str, Any]],
+        firing: list[dict[str, Any]],
+        **meta: Any,
+    ) -> EnergyReport:
+        """Build a report from :meth:`energy.counting.OpCounter.rows` and ``.firing``."""
+        columns = ["name", "op", "category", "input_kind", *COUNT_COLUMNS]
+        layers = pd.DataFrame(rows, columns=columns)
+        for c in COUNT_COLUMNS:
+            layers[c] = layers[c].astype("int64")
+        fire = pd.DataFrame(
+            firing,
+            columns=["name", "neuron_type", "count_min", "count_max", "elements",
+                     *FIRING_COLUMNS, "histogram"],
+        )  # fmt: skip
+        stats = fire.set_index("name")[list(FIRING_COLUMNS)] if len(fire) else None
+        for c in FIRING_COLUMNS:
+            layers[c] = float("nan")
+        if stats is not None:
+            is_neuron = layers["category"] == "neuron"
+            for c in FIRING_COLUMNS:
+                layers.loc[is_neuron, c] = layers.loc[is_neuron, "name"].map(stats[c])
+        return cls(layers=layers, firing=fire, **meta)
+
+    def recost(
+        self, costs: Costs | str | None = None, include: str | Iterable[str] | None = None
+    ) -> EnergyReport:
+        """The same counts billed with other ``costs`` and/or ``include`` categories."""
+        return EnergyReport(
+            layers=self.layers[["name", "op", "category", "input_kind", *COUNT_COLUMNS,
+                                *FIRING_COLUMNS]],
+            firing=self.firing.copy(),
+            convention=self.convention,
+            costs=self.costs if costs is None else get_costs(costs),
+            include=self.include if include is None else include,  # type: ignore[arg-type]
+            memory=self.memory,
+            model=self.model,
+            input_shapes=list(self.input_shapes),
+        )  # fmt: skip
+
+    # ----------------------------------------------------------------- totals
+    @property
+    def energy_pj(self) -> float:
+        """Total billed energy in pJ."""
+        return float(self.layers["energy_pj"].sum())
+
+    @property
+    def energy_mj(self) -> float:
+        """Total billed energy in mJ."""
+        return self.energy_pj * 1e-9
+
+    @property
+    def totals(self) -> dict[str, Any]:
+        """Summed counts, energy per category and the total (pJ and mJ)."""
+        t: dict[str, Any] = {c: int(self.layers[c].sum()) for c in COUNT_COLUMNS if c != "calls"}
+        t["acs"] = int(sum(t[c] for c in AC_COLUMNS))
+        by_cat = self.layers.groupby("category")["compute_pj"].sum()
+        t["energy_pj_by_category"] = {
+            c: float(by_cat.get(c, 0.0)) for c in COMPUTE_CATEGORIES if c in self.include
+        }
+        if "memory" in self.include:
+            t["energy_pj_by_category"]["memory"] = float(self.layers["memory_pj"].sum())
+        t["energy_pj"] = self.energy_pj
+        t["energy_mj"] = self.energy_mj
+        return t
+
+    def by_layer(self) -> pd.DataFrame:
+        """Counts and energy summed per module name (in order of first appearance)."""
+        cols = [*COUNT_COLUMNS, "compute_pj", "memory_pj", "energy_pj", "share"]
+        grouped = self.layers.groupby("name", sort=False)[cols].sum().reset_index()
+        return grouped
+
+    def summary(self) -> str:
+        """One paragraph: total energy next to the counts and unit costs that produced it."""
+        t = self.totals
+        c = self.costs
+        lines = [
+            f"{self.model or 'model'} {self.input_shapes}: {t['energy_mj']:.4f} mJ "
+            f"({t['energy_pj']:.6g} pJ), convention={self.convention}, costs={c.name}, "
+            f"include={','.join(self.include)}",
+            f"  MACs {t['macs']:,} x {c.e_mac_pj} pJ; ACs {t['acs']:,} x {c.e_ac_pj} pJ "
+            f"(synops {t['synops']:,}, shift-adds {t['shift_adds']:,}, bias adds "
+            f"{t['bias_adds']:,}, other adds {t['adds']:,}); muls {t['muls']:,} x {c.e_mul_pj} pJ; "
+            f"specials {t['specials']:,} x {c.e_special_pj} pJ; neuron updates "
+            f"{t['neuron_updates']:,} x {c.e_neuron_pj} pJ",
+        ]
+        if self.memory:
+            lines.append(
+                f"  memory: weights {t['weight_values']:,} + activations {t['act_values']:,} "
+                f"values x {c.bits} bit, spikes {t['spike_bits']:,} bit; {c.e_sram_pj} pJ / 64 bit"
+            )
+        lines.append(
+            "  by category (pJ): "
+            + ", ".join(f"{k} {v:.6g}" for k, v in t["energy_pj_by_category"].items())
+        )
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.summary()
+
+    # ----------------------------------------------------------------- exports
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready content: metadata, costs, totals, layers and firing statistics."""
+        layers = self.layers.astype(object).where(self.layers.notna(), None)
+        return {
+            "format": "neurofeat.energy.report",
+            "version": FORMAT_VERSION,
+            "model": self.model,
+            "input_shapes": self.input_shapes,
+            "convention": self.convention,
+            "include": list(self.include),
+            "memory": self.memory,
+            "costs": self.costs.to_dict(),
+            "totals": self.totals,
+            "layers": layers.to_dict(orient="records"),
+            "firing": self.firing.to_dict(orient="records"),
+        }
+
+    def to_json(self, path: str | os.PathLike[str]) -> Path:
+        """Write :meth:`to_dict` as JSON, atomically."""
+        return write_atomic(path, json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def from_json(cls, path: str | os.PathLike[str]) -> EnergyReport:
+        """Read a report written by :meth:`to_json`."""
+        p = Path(path)
+        try:
+            data = json.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise FileNotFoundError(f"energy report {str(p)!r} does not exist") from None
+        except json.JSONDecodeError as e:
+            raise ValueError(f"energy report {str(p)!r} is not valid JSON: {e}") from None
+        if not isinstance(data, dict) or data.get("format") != "neurofeat.energy.report":
+            raise ValueError(f"{str(p)!r} is not a neurofeat energy report (field 'format')")
+        if data.get("version") != FORMAT_VERSION:
+            raise ValueError(
+                f"{str(p)!r}: report version {data.get('version')!r}, expected {FORMAT_VERSION}"
+            )
+        layers = pd.DataFrame(data["layers"])
+        keep = ["name", "op", "category", "input_kind", *COUNT_COLUMNS, *FIRING_COLUMNS]
+        layers = layers[keep] if len(layers) else pd.DataFrame(columns=keep)
+        for c in COUNT_COLUMNS:
+            layers[c] = layers[c].astype("int64")
+        for c in FIRING_COLUMNS:
+            layers[c] = layers[c].astype(float)
+        return cls(
+            layers=layers,
+            firing=pd.DataFrame(data["firing"]),
+            convention=data["convention"],
+            costs=Costs.from_dict(data["costs"]),
+            include=tuple(data["include"]),
+            memory=bool(data["memory"]),
+            model=data.get("model", ""),
+            input_shapes=data.get("input_shapes", []),
+        )
+
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
+        """Write the per-layer table as CSV, atomically."""
+        return write_atomic(path, self.layers.to_csv(index=False))
+
+    def to_markdown(self, path: str | os.PathLike[str] | None = None) -> str:
+        """Summary plus the per-layer table (counts next to energy) as Markdown.
+
+        Written atomically to ``path`` when given; the text is returned either way.
+        """
+        cols = ["name", "op", "category", "input_kind", "macs", "synops", "shift_adds",
+                "bias_adds", "adds", "muls", "specials", "neuron_updates", "fired_fraction",
+                "mean_count_per_level", "energy_pj", "share"]  # fmt: skip
+        table = self.layers[cols].copy()
+        table["share"] = (100 * table["share"]).map(lambda s: f"{s:.2f}%")
+        table["energy_pj"] = table["energy_pj"].map(lambda e: f"{e:.6g}")
+        for c in ("fired_fraction", "mean_count_per_level"):
+            table[c] = table[c].map(lambda f: "" if pd.isna(f) else f"{f:.4f}")
+        text = "\n".join(
+            [
+                f"# Energy report: {self.model or 'model'}",
+                "",
+                "```",
+                self.summary(),
+                "```",
+                "",
+                _markdown_table(table),
+                "",
+            ]
+        )
+        if path is not None:
+            write_atomic(path, text)
+        return text
+
+
+def _markdown_table(df: pd.DataFrame) -> str:
+    """A GitHub Markdown table (pandas' own needs the optional ``tabulate`` package)."""
+
+    def cell(v: Any) -> str:
+        if isinstance(v, float) and v.is_integer():
+            return f"{int(v):,}"
+        if isinstance(v, int):
+            return f"{v:,}"
+        return str(v).replace("|", "\\|")
+
+    header = "| " + " | ".join(map(str, df.columns)) + " |"
+    rule = "|" + "|".join("---" for _ in df.columns) + "|"
+    body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join([header, rule, *body])
+
+
+@dataclass
+class Comparison:
+    """Layer-by-layer comparison of two reports of the same network (e.g. ANN vs SNN).
+
+    Attributes:
+        table: one row per module name: ``macs``, ``synops``, ``acs`` (all accumulations) and
+            ``energy_pj`` of each report (suffixes ``_<label>``), and ``energy_ratio`` =
+            energy of the second / energy of the first (NaN where the first is 0).
+        labels: the two labels.
+        totals: the same columns summed over the network.
+    """
+
+    table: pd.DataFrame
+    labels: tuple[str, str]
+    totals: dict[str, float]
+    a: EnergyReport
+    b: EnergyReport
+
+    @property
+    def energy_ratio(self) -> float:
+        """Total energy of the second report / the first."""
+        return self.totals["energy_ratio"]
+
+    def to_markdown(self, path: str | os.PathLike[str] | None = None) -> str:
+        """The comparison as Markdown (written atomically when ``path`` is given)."""
+        la, lb = self.labels
+        t = self.totals
+        head = (
+            f"# Energy comparison: {la} vs {lb}\n\n"
+            f"- {la}: {self.a.summary()}\n- {lb}: {self.b.summary()}\n\n"
+            f"Total energy {lb}/{la}: {t['energy_ratio']:.4f} "
+            f"({t[f'energy_pj_{lb}']:.6g} pJ / {t[f'energy_pj_{la}']:.6g} pJ)\n\n"
+        )
+        table = self.table.copy()
+        for c in table.columns:
+            if c.startswith("energy"):
+                table[c] = table[c].map(lambda e: f"{e:.6g}")
+        text = head + _markdown_table(table) + "\n"
+        if path is not None:
+            write_atomic(path, text)
+        return text
+
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
+        """Write the per-layer comparison as CSV, atomically."""
+        return write_atomic(path, self.table.to_csv(index=False))
+
+    def to_json(self, path: str | os.PathLike[str]) -> Path:
+        """Write labels, totals, the table and both reports as JSON, atomically."""
+        data = {
+            "format": "neurofeat.energy.comparison",
+            "version": FORMAT_VERSION,
+            "labels": list(self.labels),
+            "totals": self.totals,
+            "table": self.table.astype(object).where(self.table.notna(), None).to_dict("records"),
+            "reports": [self.a.to_dict(), self.b.to_dict()],
+        }
+        return write_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def compare(
+    report_a: EnergyReport, report_b: EnergyReport, labels: tuple[str, str] = ("ANN", "SNN")
+) -> Comparison:
+    """Compare two reports module by module (outer join on the qualified module name).
+
+    Args:
+        report_a: the reference (e.g. the ANN).
+        report_b: the other (e.g. its spiking conversion).
+        labels: column suffixes for the two.
+    """
+    for arg, r in (("report_a", report_a), ("report_b", report_b)):
+        if not isinstance(r, EnergyReport):
+            raise TypeError(f"compare({arg}=...) expects an EnergyReport, got {type(r).__name__}")
+    if len(labels) != 2 or labels[0] == labels[1]:
+        raise ValueError(f"compare(labels={labels!r}): expected two different labels")
+    la, lb = labels
+    cols = ["macs", "synops", "acs", "energy_pj"]
+
+    def per_layer(r: EnergyReport) -> pd.DataFrame:
+        df = r.layers.copy()
+        df["acs"] = sum(df[c] for c in AC_COLUMNS)
+        return df.groupby("name", sort=False)[cols].sum()
+
+    pa, pb = per_layer(report_a), per_layer(report_b)
+    order = list(pa.index) + [n for n in pb.index if n not in pa.index]
+    table = pa.add_suffix(f"_{la}").join(pb.add_suffix(f"_{lb}"), how="outer").reindex(order)
+    for c in cols:
+        table[f"{c}_{la}"] = table[f"{c}_{la}"].fillna(0)
+        table[f"{c}_{lb}"] = table[f"{c}_{lb}"].fillna(0)
+    for c in ("macs", "synops", "acs"):
+        for lab in labels:
+            table[f"{c}_{lab}"] = table[f"{c}_{lab}"].astype("int64")
+    ea, eb = table[f"energy_pj_{la}"], table[f"energy_pj_{lb}"]
+    table["energy_ratio"] = (eb / ea).where(ea > 0)
+    table = table.reset_index().rename(columns={"index": "name"})
+    totals: dict[str, float] = {}
+    for c in cols:
+        for lab in labels:
+            totals[f"{c}_{lab}"] = float(table[f"{c}_{lab}"].sum())
+    ta, tb = totals[f"energy_pj_{la}"], totals[f"energy_pj_{lb}"]
+    totals["energy_ratio"] = tb / ta if ta > 0 else float("nan")
+    return Comparison(table=table, labels=(la, lb), totals=totals, a=report_a, b=report_b)
