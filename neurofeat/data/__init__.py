@@ -1,0 +1,77 @@
+"""Event-camera data: dataset readers (ECD, EDS, TUM-VIE, DSEC), a simulator, supervision labels.
+
+Events everywhere are :class:`EventChunk` arrays with ``t`` in int64 microseconds, ``x``/``y``
+int32 column/row and ``p`` int8 in ``{0, 1}``. Poses are camera-to-world
+(:class:`PoseTrajectory`, quaternions ``qx qy qz qw``).
+"""
+
+from .ecd import ECDSequence, read_calib_txt, read_groundtruth_txt
+from .eds import EDSSequence, detect_eds_layout
+from .events import DatasetFormatError, EventChunk, concatenate_events, iter_time_windows
+from .hdf5_events import (
+    DSEC_LAYOUT,
+    TUMVIE_LAYOUT,
+    DSECEvents,
+    H5EventFile,
+    H5EventLayout,
+    TUMVIEEvents,
+)
+from .labels import (
+    ClassicalLabeller,
+    KeypointLabels,
+    LabellerConfig,
+    LabelStore,
+    MatchLabels,
+    match_by_geometry,
+    match_by_ransac,
+)
+from .sequence import CameraIntrinsics, PoseTrajectory
+from .simulator import (
+    EventModelConfig,
+    Scene,
+    SimulatedSequence,
+    SimulatorConfig,
+    SmoothTrajectory,
+    TexturedPlane,
+    TrajectoryConfig,
+    make_scene,
+    simulate,
+    write_ecd_sequence,
+)
+
+__all__ = [
+    "DSEC_LAYOUT",
+    "TUMVIE_LAYOUT",
+    "CameraIntrinsics",
+    "ClassicalLabeller",
+    "DSECEvents",
+    "DatasetFormatError",
+    "ECDSequence",
+    "EDSSequence",
+    "EventChunk",
+    "EventModelConfig",
+    "H5EventFile",
+    "H5EventLayout",
+    "KeypointLabels",
+    "LabelStore",
+    "LabellerConfig",
+    "MatchLabels",
+    "PoseTrajectory",
+    "Scene",
+    "SimulatedSequence",
+    "SimulatorConfig",
+    "SmoothTrajectory",
+    "TUMVIEEvents",
+    "TexturedPlane",
+    "TrajectoryConfig",
+    "concatenate_events",
+    "detect_eds_layout",
+    "iter_time_windows",
+    "make_scene",
+    "match_by_geometry",
+    "match_by_ransac",
+    "read_calib_txt",
+    "read_groundtruth_txt",
+    "simulate",
+    "write_ecd_sequence",
+]

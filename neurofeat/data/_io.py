@@ -1,0 +1,51 @@
+"""Atomic file writes: write to a temporary file in the same folder, then ``os.replace``."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO
+
+import cv2
+import numpy as np
+
+__all__ = ["atomic_write", "atomic_imwrite", "atomic_save_npy", "atomic_savez"]
+
+
+def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
+    """Call ``write(handle)`` on a temporary binary file next to ``path``, then rename it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_imwrite(path: str | Path, image: np.ndarray) -> Path:
+    """Encode ``image`` with OpenCV (format from ``path``'s suffix) and write it atomically."""
+    path = Path(path)
+    ok, buffer = cv2.imencode(path.suffix, image)
+    if not ok:
+        raise ValueError(f"{path}: OpenCV could not encode an image of shape {image.shape}")
+    return atomic_write(path, lambda handle: handle.write(buffer.tobytes()))
+
+
+def atomic_save_npy(path: str | Path, array: np.ndarray) -> Path:
+    """``np.save`` atomically (no pickling)."""
+    return atomic_write(path, lambda handle: np.save(handle, array, allow_pickle=False))
+
+
+def atomic_savez(path: str | Path, **arrays: np.ndarray) -> Path:
+    """``np.savez_compressed`` atomically (no pickling)."""
+    return atomic_write(path, lambda handle: np.savez_compressed(handle, **arrays))

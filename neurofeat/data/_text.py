@@ -1,0 +1,185 @@
+"""Line-oriented parsing helpers for the whitespace-separated text formats (ECD, EDS ground truth).
+
+Errors are :class:`~neurofeat.data.events.DatasetFormatError` naming the file and the 1-based line.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .events import DatasetFormatError, EventChunk
+
+__all__ = ["read_numeric_table", "read_stamped_strings", "iter_events_txt"]
+
+
+def _data_lines(path: Path) -> Iterator[tuple[int, str]]:
+    """``(line_number, stripped_text)`` of non-blank, non-comment lines."""
+    try:
+        handle = open(path, encoding="utf-8", errors="replace")
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: file not found") from None
+    with handle:
+        for number, line in enumerate(handle, start=1):
+            text = line.strip()
+            if text and not text.startswith("#"):
+                yield number, text
+
+
+def read_numeric_table(
+    path: Path, columns: tuple[str, ...], min_columns: int | None = None
+) -> np.ndarray:
+    """Read a small whitespace-separated numeric table into ``[N, len(columns)]`` float64.
+
+    ``min_columns`` allows trailing optional columns (missing ones are NaN). Comment lines
+    (``#``) and blank lines are skipped.
+    """
+    path = Path(path)
+    need = len(columns) if min_columns is None else min_columns
+    rows = []
+    for number, text in _data_lines(path):
+        fields = text.replace(",", " ").split()
+        if not need <= len(fields) <= len(columns):
+            expected = f"{need}" if need == len(columns) else f"{need} to {len(columns)}"
+            raise DatasetFormatError(
+                f"{path}, line {number}: expected {expected} columns "
+                f"({' '.join(columns)}), got {len(fields)}: {text[:80]!r}"
+            )
+        row = [np.nan] * len(columns)
+        for k, value in enumerate(fields):
+            try:
+                row[k] = float(value)
+            except ValueError:
+                raise DatasetFormatError(
+                    f"{path}, line {number}: column {k + 1} ({columns[k]}) is not a number: "
+                    f"{value!r}"
+                ) from None
+            if not np.isfinite(row[k]):
+                raise DatasetFormatError(
+                    f"{path}, line {number}: column {k + 1} ({columns[k]}) is not finite: {value!r}"
+                )
+        rows.append(row)
+    return np.asarray(rows, dtype=np.float64).reshape(len(rows), len(columns))
+
+
+def read_stamped_strings(path: Path) -> tuple[np.ndarray, list[str], list[int]]:
+    """Read ``t value`` lines (``images.txt``).
+
+    Returns ``(t_seconds [N] float64, values, line_numbers)``.
+    """
+    path = Path(path)
+    stamps, values, numbers = [], [], []
+    for number, text in _data_lines(path):
+        fields = text.split(maxsplit=1)
+        if len(fields) != 2:
+            raise DatasetFormatError(
+                f"{path}, line {number}: expected 2 columns (t path), "
+                f"got {len(fields)}: {text[:80]!r}"
+            )
+        try:
+            stamp = float(fields[0])
+        except ValueError:
+            raise DatasetFormatError(
+                f"{path}, line {number}: column 1 (t) is not a number: {fields[0]!r}"
+            ) from None
+        stamps.append(stamp)
+        values.append(fields[1].strip())
+        numbers.append(number)
+    return np.asarray(stamps, dtype=np.float64), values, numbers
+
+
+def seconds_to_us(t_seconds: np.ndarray) -> np.ndarray:
+    """Round float seconds to int64 microseconds."""
+    return np.rint(np.asarray(t_seconds, dtype=np.float64) * 1e6).astype(np.int64)
+
+
+def _line_of_event(path: Path, event_index: int) -> tuple[int, str]:
+    """Physical line number and text of the ``event_index``-th (0-based) data line."""
+    for k, (number, text) in enumerate(_data_lines(path)):
+        if k == event_index:
+            return number, text
+    return -1, ""
+
+
+def _first_malformed_line(path: Path, columns: tuple[str, ...]) -> str:
+    """Describe the first line that does not hold exactly ``len(columns)`` numbers."""
+    for number, text in _data_lines(path):
+        fields = text.split()
+        if len(fields) != len(columns):
+            return (
+                f"{path}, line {number}: expected {len(columns)} columns ({' '.join(columns)}), "
+                f"got {len(fields)}: {text[:80]!r}"
+            )
+        for k, value in enumerate(fields):
+            try:
+                float(value)
+            except ValueError:
+                return (
+                    f"{path}, line {number}: column {k + 1} ({columns[k]}) is not a number: "
+                    f"{value!r}"
+                )
+    return f"{path}: malformed content (could not locate the line)"
+
+
+EVENT_COLUMNS = ("t", "x", "y", "p")
+
+
+def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> Iterator[EventChunk]:
+    """Stream ``t x y p`` lines (t in seconds) as canonical :class:`EventChunk` of at most
+    ``chunk_events`` events, validating every value (see ``ECDSequence.iter_events``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: events file not found")
+    reader = pd.read_csv(
+        path,
+        sep=r"\s+",
+        header=None,
+        names=list(EVENT_COLUMNS),
+        dtype=np.float64,
+        chunksize=chunk_events,
+        comment="#",
+        engine="c",
+    )
+    seen = 0
+    t_prev = None
+    with reader:
+        while True:
+            try:
+                frame = next(reader)
+            except StopIteration:
+                return
+            except (ValueError, pd.errors.ParserError):
+                raise DatasetFormatError(_first_malformed_line(path, EVENT_COLUMNS)) from None
+            values = frame.to_numpy(dtype=np.float64, copy=False)
+            bad = ~np.isfinite(values).all(axis=1)
+            if bad.any():
+                raise DatasetFormatError(_first_malformed_line(path, EVENT_COLUMNS))
+            t = seconds_to_us(values[:, 0])
+            x, y, p = values[:, 1], values[:, 2], values[:, 3]
+            checks = (
+                (
+                    (x != np.floor(x)) | (x < 0) | (x >= width),
+                    f"x must be an integer in [0, {width})",
+                ),
+                (
+                    (y != np.floor(y)) | (y < 0) | (y >= height),
+                    f"y must be an integer in [0, {height})",
+                ),
+                (~np.isin(p, (-1.0, 0.0, 1.0)), "p must be 0 or 1 (or -1 for OFF)"),
+            )
+            for mask, expectation in checks:
+                if mask.any():
+                    number, text = _line_of_event(path, seen + int(np.argmax(mask)))
+                    raise DatasetFormatError(f"{path}, line {number}: {expectation}: {text[:80]!r}")
+            decreasing = np.diff(t, prepend=t[0] if t_prev is None else t_prev) < 0
+            if decreasing.any():
+                number, text = _line_of_event(path, seen + int(np.argmax(decreasing)))
+                raise DatasetFormatError(
+                    f"{path}, line {number}: timestamps must be non-decreasing: {text[:80]!r}"
+                )
+            t_prev = int(t[-1])
+            seen += len(t)
+            yield EventChunk.from_arrays(t, x, y, p)

@@ -1,0 +1,252 @@
+"""Reader for the Event Camera Dataset (ECD, Mueggler et al. 2017) sequence layout.
+
+A sequence folder holds::
+
+    events.txt        t x y p            (t in seconds, one event per line, time-sorted)
+    images.txt        t images/frame_00000000.png
+    images/           grayscale PNG frames
+    groundtruth.txt   t px py pz qx qy qz qw   (camera-to-world, seconds, metres)
+    calib.txt         fx fy cx cy k1 k2 p1 p2 [k3]
+
+plus, for sequences written by :mod:`neurofeat.data.simulator`, two extra folders (absent from
+real ECD sequences)::
+
+    sky_masks/        frame_XXXXXXXX.png, 255 where the pixel sees the sky (geometrically
+                      unreliable), 0 elsewhere; one per line of images.txt, same name as the frame
+    depth/            frame_XXXXXXXX.npy, float32 [H, W] z-depth in metres (optional)
+
+Events are streamed (``pandas.read_csv`` in chunks), never loaded whole; the small files are read
+on first access. Timestamps come out as int64 microseconds (see :mod:`neurofeat.data.events`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from functools import cached_property
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ._text import iter_events_txt, read_numeric_table, read_stamped_strings, seconds_to_us
+from .events import DatasetFormatError, EventChunk, concatenate_events, iter_time_windows
+from .sequence import CameraIntrinsics, PoseTrajectory
+
+__all__ = ["ECDSequence", "read_calib_txt", "read_groundtruth_txt"]
+
+ECD_WIDTH = 240
+ECD_HEIGHT = 180
+POSE_COLUMNS = ("t", "px", "py", "pz", "qx", "qy", "qz", "qw")
+
+
+def read_calib_txt(path: str | Path, width: int, height: int) -> CameraIntrinsics:
+    """Read ``calib.txt`` (one line ``fx fy cx cy k1 k2 p1 p2 [k3]``)."""
+    path = Path(path)
+    table = read_numeric_table(path, ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"), 8)
+    if len(table) != 1:
+        raise DatasetFormatError(f"{path}: expected exactly one calibration line, got {len(table)}")
+    fx, fy, cx, cy, k1, k2, p1, p2, k3 = table[0]
+    if not (fx > 0 and fy > 0):
+        raise DatasetFormatError(f"{path}: focal lengths must be positive, got fx={fx}, fy={fy}")
+    k3 = 0.0 if np.isnan(k3) else float(k3)
+    return CameraIntrinsics(
+        float(fx), float(fy), float(cx), float(cy), int(width), int(height),
+        (float(k1), float(k2), float(p1), float(p2), k3),
+    )  # fmt: skip
+
+
+def read_groundtruth_txt(path: str | Path) -> PoseTrajectory:
+    """Read ``t px py pz qx qy qz qw`` lines (t in seconds) into a :class:`PoseTrajectory`.
+
+    Used for ECD's ``groundtruth.txt`` and EDS's ``stamped_groundtruth.txt`` (same columns,
+    ``#`` header). Quaternions are normalised; a zero quaternion is an error.
+    """
+    path = Path(path)
+    table = read_numeric_table(path, POSE_COLUMNS)
+    if len(table) == 0:
+        raise DatasetFormatError(f"{path}: no poses found")
+    t_us = seconds_to_us(table[:, 0])
+    if len(t_us) > 1 and np.any(np.diff(t_us) <= 0):
+        i = int(np.argmax(np.diff(t_us) <= 0)) + 1
+        raise DatasetFormatError(
+            f"{path}: pose {i + 1} has timestamp {table[i, 0]!r} not after the previous one "
+            "(timestamps must be strictly increasing)"
+        )
+    quat = table[:, 4:8]
+    norms = np.linalg.norm(quat, axis=1)
+    if np.any(norms < 1e-9):
+        i = int(np.argmax(norms < 1e-9))
+        raise DatasetFormatError(f"{path}: pose {i + 1} has a zero quaternion")
+    return PoseTrajectory(t_us, table[:, 1:4].copy(), quat / norms[:, None])
+
+
+class ECDSequence:
+    """One ECD-layout sequence folder (see the module docstring for the files).
+
+    Args:
+        root: the sequence folder.
+        width, height: sensor size in pixels (ECD's DAVIS240C: 240 × 180; calib.txt does not
+            store it). Events outside it are a format error.
+        chunk_events: events per chunk in :meth:`iter_events`.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        *,
+        width: int = ECD_WIDTH,
+        height: int = ECD_HEIGHT,
+        chunk_events: int = 1_000_000,
+    ) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"{self.root}: ECD sequence folder not found")
+        for name, value in (("width", width), ("height", height), ("chunk_events", chunk_events)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+                raise ValueError(f"ECDSequence: {name} must be a positive integer, got {value!r}")
+        self.width = int(width)
+        self.height = int(height)
+        self.chunk_events = int(chunk_events)
+
+    def __repr__(self) -> str:
+        return f"ECDSequence({str(self.root)!r}, width={self.width}, height={self.height})"
+
+    # ----- small files -------------------------------------------------------------------------
+    @property
+    def events_path(self) -> Path:
+        return self.root / "events.txt"
+
+    @cached_property
+    def calibration(self) -> CameraIntrinsics:
+        """Intrinsics from ``calib.txt``."""
+        return read_calib_txt(self.root / "calib.txt", self.width, self.height)
+
+    @cached_property
+    def groundtruth(self) -> PoseTrajectory:
+        """Camera-to-world poses from ``groundtruth.txt``."""
+        return read_groundtruth_txt(self.root / "groundtruth.txt")
+
+    @cached_property
+    def _images(self) -> tuple[np.ndarray, list[Path], list[int]]:
+        path = self.root / "images.txt"
+        t_s, names, numbers = read_stamped_strings(path)
+        t_us = seconds_to_us(t_s)
+        if len(t_us) > 1 and np.any(np.diff(t_us) < 0):
+            i = int(np.argmax(np.diff(t_us) < 0)) + 1
+            raise DatasetFormatError(
+                f"{path}, line {numbers[i]}: image timestamps must be non-decreasing"
+            )
+        return t_us, [self.root / name for name in names], numbers
+
+    @property
+    def frame_t_us(self) -> np.ndarray:
+        """``[F]`` int64 frame timestamps in microseconds (from ``images.txt``)."""
+        return self._images[0]
+
+    @property
+    def frame_paths(self) -> list[Path]:
+        """Frame files, in ``images.txt`` order."""
+        return self._images[1]
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.frame_t_us)
+
+    def _check_index(self, index: int) -> int:
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise TypeError(f"frame index must be an integer, got {index!r}")
+        if not 0 <= index < self.num_frames:
+            raise IndexError(f"frame index {index} out of range [0, {self.num_frames})")
+        return int(index)
+
+    def frame(self, index: int) -> np.ndarray:
+        """Frame ``index`` as ``[H, W]`` uint8 grayscale."""
+        index = self._check_index(index)
+        path = self.frame_paths[index]
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise DatasetFormatError(
+                f"{self.root / 'images.txt'}, line {self._images[2][index]}: image {path} is "
+                "missing or not a readable image"
+            )
+        if image.shape != (self.height, self.width):
+            raise DatasetFormatError(
+                f"{path}: image is {image.shape[1]}x{image.shape[0]}, expected "
+                f"{self.width}x{self.height} (width x height)"
+            )
+        return image
+
+    def iter_frames(self) -> Iterator[tuple[int, np.ndarray]]:
+        """``(t_us, frame)`` for every frame, loaded one at a time."""
+        for i in range(self.num_frames):
+            yield int(self.frame_t_us[i]), self.frame(i)
+
+    @property
+    def has_sky_masks(self) -> bool:
+        return (self.root / "sky_masks").is_dir()
+
+    def sky_mask(self, index: int) -> np.ndarray:
+        """``[H, W]`` bool sky mask of frame ``index`` (True = sky); simulator sequences only."""
+        index = self._check_index(index)
+        path = self.root / "sky_masks" / self.frame_paths[index].name
+        mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if mask is None:
+            raise FileNotFoundError(f"{path}: sky mask missing (only simulated sequences have one)")
+        if mask.shape != (self.height, self.width):
+            raise DatasetFormatError(
+                f"{path}: mask is {mask.shape}, expected ({self.height}, {self.width})"
+            )
+        return mask > 127
+
+    @property
+    def has_depth(self) -> bool:
+        return (self.root / "depth").is_dir()
+
+    def depth(self, index: int) -> np.ndarray:
+        """``[H, W]`` float32 z-depth in metres of frame ``index``; simulator sequences only."""
+        index = self._check_index(index)
+        path = (self.root / "depth" / self.frame_paths[index].name).with_suffix(".npy")
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{path}: depth map missing (only simulated sequences have one)"
+            )
+        try:
+            depth = np.load(path, allow_pickle=False)
+        except ValueError as err:
+            raise DatasetFormatError(f"{path}: not a valid .npy array ({err})") from None
+        if depth.shape != (self.height, self.width) or depth.dtype.kind != "f":
+            raise DatasetFormatError(
+                f"{path}: depth must be float [{self.height}, {self.width}], "
+                f"got {depth.dtype} {depth.shape}"
+            )
+        return depth.astype(np.float32, copy=False)
+
+    # ----- events ------------------------------------------------------------------------------
+    def iter_events(self, chunk_events: int | None = None) -> Iterator[EventChunk]:
+        """Stream ``events.txt`` in chunks of at most ``chunk_events`` events.
+
+        Every value is checked: 4 numeric columns, integer ``x``/``y`` inside the sensor, ``p`` in
+        ``{0, 1}`` (``-1`` is read as OFF), non-decreasing ``t``. A violation raises
+        :class:`DatasetFormatError` naming the file and line.
+        """
+        n = self.chunk_events if chunk_events is None else chunk_events
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
+            raise ValueError(f"chunk_events must be a positive integer, got {n!r}")
+        return iter_events_txt(self.events_path, int(n), self.width, self.height)
+
+    def iter_windows(
+        self, window_us: int, t_start_us: int | None = None, t_end_us: int | None = None
+    ) -> Iterator[tuple[int, EventChunk]]:
+        """Stream events as consecutive time windows; see :func:`iter_time_windows`."""
+        return iter_time_windows(self.iter_events(), window_us, t_start_us, t_end_us)
+
+    def read_events(self, t_start_us: int | None = None, t_end_us: int | None = None) -> EventChunk:
+        """Events with ``t_start_us <= t < t_end_us``, reading the file only up to ``t_end_us``."""
+        lo = np.iinfo(np.int64).min if t_start_us is None else int(t_start_us)
+        hi = np.iinfo(np.int64).max if t_end_us is None else int(t_end_us)
+        parts = []
+        for chunk in self.iter_events():
+            parts.append(chunk.between(lo, hi))
+            if len(chunk) and chunk.t[-1] >= hi:
+                break
+        return concatenate_events(parts)
