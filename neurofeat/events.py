@@ -101,7 +101,11 @@ def _check_timestamps(t: np.ndarray, time_unit: TimeUnit) -> np.ndarray:
         if t.dtype == np.uint64 and t.size and t.max() > np.iinfo(np.int64).max:
             i = int(np.argmax(t))
             raise ValueError(f"t[{i}] = {t[i]} us does not fit in int64 microseconds")
-        return t.astype(np.int64, copy=False)
+        t = t.astype(np.int64, copy=False)
+        if t.size and t.min() == np.iinfo(np.int64).min:
+            i = int(np.argmin(t))
+            raise ValueError(f"t[{i}] = {t[i]} us is the int64 minimum, reserved for 'never hit'")
+        return t
     if t.dtype.kind != "f":
         raise TypeError(
             f"t has dtype {t.dtype} but time_unit='s' expects float64 seconds; if these are "
@@ -132,17 +136,19 @@ def _check_coordinate(name: str, values: np.ndarray, size: int, size_name: str) 
         if fractional.any():
             i = _first_index(fractional)
             raise ValueError(f"{name}[{i}] = {values[i]} is not an integer pixel coordinate")
-    if values.size == 0:
-        return values.astype(np.int64) if values.dtype.kind == "f" else values
-    low, high = values.min(), values.max()
-    if low < 0 or high >= size:
-        bad = (values < 0) | (values >= size)
-        i = _first_index(bad)
-        raise ValueError(
-            f"{name}[{i}] = {values[i]} is outside the sensor: expected 0 <= {name} < {size} "
-            f"({size_name}={size}); {int(bad.sum())} of {values.size} events are outside"
-        )
-    return values.astype(np.int64) if values.dtype.kind == "f" else values
+    if values.size:
+        low, high = values.min(), values.max()
+        if low < 0 or high >= size:
+            bad = (values < 0) | (values >= size)
+            i = _first_index(bad)
+            raise ValueError(
+                f"{name}[{i}] = {values[i]} is outside the sensor: expected 0 <= {name} < {size} "
+                f"({size_name}={size}); {int(bad.sum())} of {values.size} events are outside"
+            )
+    if values.dtype.kind == "f" or values.dtype == np.uint64:
+        # Pixel indices stay integer (and uint64 + int64 would promote to float64 in NumPy).
+        values = values.astype(np.int64)
+    return values
 
 
 def detect_polarity_convention(p: Any) -> PolarityConvention | None:

@@ -96,6 +96,17 @@ def test_mcts_keeps_microsecond_resolution_at_unix_epoch_timestamps():
     assert surface[1, 0, 1] == 1.0
 
 
+def test_mcts_accepts_any_integer_dtype_and_integral_float_coordinates():
+    reference = mcts(T_US, X, Y, P01, height=H, width=W, time_unit="us", t_ref=T_REF_US)
+    for dtype in (np.uint8, np.int16, np.uint32, np.uint64, np.float64):
+        surface = mcts(
+            T_US.astype(np.uint64) if dtype == np.uint64 else T_US,
+            X.astype(dtype), Y.astype(dtype), P01.astype(np.uint8),
+            height=H, width=W, time_unit="us", t_ref=T_REF_US,
+        )  # fmt: skip
+        np.testing.assert_array_equal(surface, reference)
+
+
 def test_mcts_custom_windows_set_the_channel_layout():
     surface = mcts(T_US, X, Y, P01, height=H, width=W, time_unit="us", windows_ms=(2.0, 4.0))
     assert surface.shape == (4, H, W) == (mcts_num_channels((2.0, 4.0)), H, W)
@@ -255,6 +266,11 @@ _BAD = [
         "t[2] = inf is not a finite timestamp",
     ),
     (dict(time_unit="ms"), ValueError, "time_unit='ms' is not supported"),
+    (
+        dict(t=np.array([np.iinfo(np.int64).min, 1000, 2000, 2500])),
+        ValueError,
+        "is the int64 minimum, reserved for 'never hit'",
+    ),
     (dict(t=T_US.reshape(2, 2)), ValueError, "t must be a 1-D array, got shape (2, 2)"),
     (dict(x=np.array(["a", "b", "c", "d"])), TypeError, "x must be numeric"),
     (dict(x=X.astype(bool)), TypeError, "x must hold integer pixel coordinates, got dtype bool"),
