@@ -1,9 +1,10 @@
-"""Event streams: validation of ``(t, x, y, p)`` arrays and a small validated container.
+"""Event streams: validation of ``(t, x, y, p)`` arrays.
 
 An event camera reports *events* ``(t, x, y, p)``: a timestamp, a pixel column ``x``, a pixel row
 ``y`` and a polarity ``p`` (brightness went up or down). This module checks such arrays once, with
 errors that name the offending field, index and value, so that everything downstream (``mcts``,
-the readers, the command line) can trust them.
+the command line) can trust them. The container for events read from files is
+:class:`neurofeat.data.EventChunk` (int64 µs); this module validates whatever arrays it is given.
 
 Conventions
 -----------
@@ -37,7 +38,6 @@ __all__ = [
     "TimeUnit",
     "PolarityConvention",
     "TIME_UNITS",
-    "EventArray",
     "ValidatedEvents",
     "validate_events",
     "detect_polarity_convention",
@@ -294,117 +294,3 @@ def validate_events(
         time_unit=time_unit,
         is_sorted=is_sorted,
     )
-
-
-@dataclass(frozen=True, eq=False)
-class EventArray:
-    """A validated, time-sorted event stream of one sensor.
-
-    Construction validates everything (see :func:`validate_events`); an unsorted stream is refused
-    unless built with :meth:`from_unsorted`, which sorts it by time (stable, so events with equal
-    timestamps keep their order).
-
-    Attributes:
-        t: timestamps ``[N]``, ``int64`` µs (``time_unit="us"``) or ``float64`` s (``"s"``).
-        x: columns ``[N]``; y: rows ``[N]``.
-        p: polarities ``[N]`` as given (``{0, 1}`` or ``{-1, 1}``).
-        height, width: sensor size in pixels.
-        time_unit: ``"us"`` or ``"s"``.
-    """
-
-    t: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    p: np.ndarray
-    height: int
-    width: int
-    time_unit: TimeUnit
-
-    def __post_init__(self) -> None:
-        checked = validate_events(
-            self.t,
-            self.x,
-            self.y,
-            self.p,
-            height=self.height,
-            width=self.width,
-            time_unit=self.time_unit,
-            allow_empty=True,
-        )
-        object.__setattr__(self, "t", checked.t)
-        object.__setattr__(self, "x", checked.x)
-        object.__setattr__(self, "y", checked.y)
-        object.__setattr__(self, "p", np.asarray(self.p))
-        object.__setattr__(self, "height", int(self.height))
-        object.__setattr__(self, "width", int(self.width))
-        object.__setattr__(self, "_convention", checked.polarity_convention)
-
-    @classmethod
-    def from_unsorted(
-        cls,
-        t: Any,
-        x: Any,
-        y: Any,
-        p: Any,
-        *,
-        height: int,
-        width: int,
-        time_unit: TimeUnit,
-    ) -> EventArray:
-        """Build from a stream in any time order, sorting it by time (stable)."""
-        checked = validate_events(
-            t, x, y, p, height=height, width=width, time_unit=time_unit, sort=True, allow_empty=True
-        )
-        if checked.is_sorted:
-            return cls(checked.t, checked.x, checked.y, np.asarray(p), height, width, time_unit)
-        order = np.argsort(checked.t, kind="stable")
-        return cls(
-            checked.t[order],
-            checked.x[order],
-            checked.y[order],
-            np.asarray(p)[order],
-            height,
-            width,
-            time_unit,
-        )
-
-    def __len__(self) -> int:
-        return int(self.t.shape[0])
-
-    @property
-    def polarity_convention(self) -> PolarityConvention | None:
-        """``"01"``, ``"pm1"`` or None (empty, or only positive events)."""
-        return self._convention  # type: ignore[attr-defined]
-
-    @property
-    def positive(self) -> np.ndarray:
-        """``[N]`` bool: True where the polarity is positive (``p == 1``)."""
-        return self.p > 0
-
-    def time_slice(self, t_start: float | int, t_end: float | int) -> EventArray:
-        """Events with ``t_start <= t < t_end`` (same unit as ``t``), as a new EventArray view."""
-        if t_end < t_start:
-            raise ValueError(f"time_slice: t_end={t_end} is earlier than t_start={t_start}")
-        lo, hi = np.searchsorted(self.t, [t_start, t_end], side="left")
-        return self._view(slice(int(lo), int(hi)))
-
-    def _view(self, index: slice) -> EventArray:
-        # A slice of a validated, sorted stream is valid and sorted: skip re-validation.
-        out = object.__new__(EventArray)
-        for name in ("t", "x", "y", "p"):
-            object.__setattr__(out, name, getattr(self, name)[index])
-        for name in ("height", "width", "time_unit", "_convention"):
-            object.__setattr__(out, name, getattr(self, name))
-        return out
-
-    def __getitem__(self, index: slice) -> EventArray:
-        if not isinstance(index, slice) or index.step not in (None, 1):
-            raise TypeError("EventArray supports only contiguous slices, e.g. events[100:200]")
-        return self._view(index)
-
-    def __repr__(self) -> str:
-        span = "empty" if len(self) == 0 else f"t=[{self.t[0]}, {self.t[-1]}] {self.time_unit}"
-        return (
-            f"EventArray(n={len(self)}, sensor={self.height}x{self.width}, {span}, "
-            f"polarity={self.polarity_convention})"
-        )

@@ -36,7 +36,6 @@ from typing import Any
 import numpy as np
 
 from neurofeat.events import (
-    EventArray,
     PolarityConvention,
     TimeUnit,
     check_sensor_size,
@@ -49,7 +48,6 @@ __all__ = [
     "MCTSAccumulator",
     "mcts",
     "mcts_batch",
-    "mcts_from_events",
     "mcts_num_channels",
 ]
 
@@ -204,64 +202,69 @@ def _resolve_t_ref(t_ref: Any, t_latest: Any, time_unit: TimeUnit) -> int | floa
     return t_ref
 
 
-def mcts_from_events(
-    events: EventArray,
-    *,
-    t_ref: int | float | None = None,
-    windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
-) -> np.ndarray:
-    """MCTS ``[2K, H, W]`` of a validated :class:`~neurofeat.events.EventArray`."""
-    if not isinstance(events, EventArray):
-        raise TypeError(f"events must be an EventArray, got {type(events).__name__}")
-    return mcts(
-        events.t,
-        events.x,
-        events.y,
-        events.p,
-        height=events.height,
-        width=events.width,
-        time_unit=events.time_unit,
-        t_ref=t_ref,
-        windows_ms=windows_ms,
-    )
+def _stream_arrays(stream: Any, label: str) -> tuple[Any, Any, Any, Any]:
+    if isinstance(stream, (tuple, list)):
+        if len(stream) != 4:
+            raise ValueError(f"{label} must be (t, x, y, p), got {len(stream)} items")
+        return stream[0], stream[1], stream[2], stream[3]
+    try:
+        return stream.t, stream.x, stream.y, stream.p
+    except AttributeError:
+        raise TypeError(
+            f"{label} must be a (t, x, y, p) tuple or have attributes t, x, y, p "
+            f"(like neurofeat.data.EventChunk), got {type(stream).__name__}"
+        ) from None
 
 
 def mcts_batch(
-    streams: Sequence[EventArray],
+    streams: Sequence[Any],
     *,
+    height: int,
+    width: int,
+    time_unit: TimeUnit,
     t_refs: Sequence[int | float | None] | None = None,
     windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
+    sort: bool = False,
 ) -> np.ndarray:
-    """MCTS of several streams of the same sensor, stacked: ``[B, 2K, H, W]`` float32.
+    """MCTS of several event streams of one sensor, stacked: ``[B, 2K, H, W]`` float32.
 
     Args:
-        streams: B EventArrays with equal ``height``, ``width`` and ``time_unit``.
+        streams: B streams, each a ``(t, x, y, p)`` tuple of arrays or an object with attributes
+            ``t, x, y, p`` (e.g. :class:`neurofeat.data.EventChunk`, whose ``t`` is in µs).
+        height, width, time_unit: shared by all streams (see :func:`mcts`).
         t_refs: B reference times (None entries: that stream's latest event), or None for all.
         windows_ms: decay windows in ms.
+        sort: as in :func:`mcts`.
+
+    The result can go to the network with ``torch.from_numpy`` (no copy).
     """
-    if isinstance(streams, EventArray) or not isinstance(streams, Sequence) or not streams:
-        raise TypeError("streams must be a non-empty sequence of EventArray")
-    for i, s in enumerate(streams):
-        if not isinstance(s, EventArray):
-            raise TypeError(f"streams[{i}] must be an EventArray, got {type(s).__name__}")
-    first = streams[0]
-    for i, s in enumerate(streams):
-        if (s.height, s.width, s.time_unit) != (first.height, first.width, first.time_unit):
-            raise ValueError(
-                f"streams[{i}] is {s.height}x{s.width} in {s.time_unit!r} but streams[0] is "
-                f"{first.height}x{first.width} in {first.time_unit!r}; a batch needs one sensor "
-                "size and one time unit"
-            )
+    if not isinstance(streams, Sequence) or isinstance(streams, (str, bytes)) or not streams:
+        raise TypeError("streams must be a non-empty sequence of event streams")
     if t_refs is None:
         t_refs = [None] * len(streams)
     if len(t_refs) != len(streams):
         raise ValueError(f"t_refs has {len(t_refs)} entries but there are {len(streams)} streams")
-    return np.stack(
-        [
-            mcts_from_events(s, t_ref=r, windows_ms=windows_ms)
-            for s, r in zip(streams, t_refs, strict=True)
-        ]
-    )
+    surfaces = []
+    for i, (stream, t_ref) in enumerate(zip(streams, t_refs, strict=True)):
+        t, x, y, p = _stream_arrays(stream, f"streams[{i}]")
+        try:
+            surfaces.append(
+                mcts(
+                    t,
+                    x,
+                    y,
+                    p,
+                    height=height,
+                    width=width,
+                    time_unit=time_unit,
+                    t_ref=t_ref,
+                    windows_ms=windows_ms,
+                    sort=sort,
+                )  # fmt: skip
+            )
+        except (ValueError, TypeError) as error:
+            raise type(error)(f"streams[{i}]: {error}") from error
+    return np.stack(surfaces)
 
 
 class MCTSAccumulator:
@@ -354,6 +357,10 @@ class MCTSAccumulator:
             self.polarity_convention = convention
         latest = int(chunk_latest) if self.time_unit == "us" else float(chunk_latest)
         self.t_latest = latest if self.t_latest is None else max(self.t_latest, latest)
+
+    def update_events(self, events: Any) -> None:
+        """Add a chunk given as an object with attributes ``t, x, y, p`` (e.g. an EventChunk)."""
+        self.update(*_stream_arrays(events, "events"))
 
     def surface(self, t_ref: int | float | None = None) -> np.ndarray:
         """MCTS ``[2K, H, W]`` float32 at ``t_ref`` (default: the latest event seen).

@@ -9,13 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from neurofeat.events import EventArray, detect_polarity_convention, validate_events
+from neurofeat.data import EventChunk
+from neurofeat.events import detect_polarity_convention, validate_events
 from neurofeat.mcts import (
     DEFAULT_WINDOWS_MS,
     MCTSAccumulator,
     mcts,
     mcts_batch,
-    mcts_from_events,
     mcts_num_channels,
 )
 
@@ -26,6 +26,11 @@ X = np.array([0, 2, 0, 1])
 Y = np.array([0, 1, 0, 0])
 P01 = np.array([1, 0, 1, 0])
 T_REF_US = 3000
+
+
+def _call(t=T_US, x=X, y=Y, p=P01, **kw):
+    kw.setdefault("time_unit", "us")
+    return mcts(t, x, y, p, height=H, width=W, **kw)
 
 
 def _expected_at_3ms() -> np.ndarray:
@@ -124,13 +129,21 @@ def test_mcts_sort_true_accepts_unsorted_events_and_equals_sorted_stream():
     np.testing.assert_allclose(shuffled, _expected_at_3ms(), rtol=0, atol=1e-7)
 
 
-def test_mcts_batch_stacks_surfaces_of_event_arrays():
-    a = EventArray(T_US, X, Y, P01, H, W, "us")
-    b = EventArray(T_US[:2], X[:2], Y[:2], P01[:2], H, W, "us")
-    batch = mcts_batch([a, b], t_refs=[T_REF_US, None])
-    assert batch.shape == (2, 10, H, W)
-    np.testing.assert_array_equal(batch[0], mcts_from_events(a, t_ref=T_REF_US))
-    np.testing.assert_array_equal(batch[1], mcts_from_events(b))
+def test_mcts_batch_stacks_surfaces_of_tuples_and_event_chunks():
+    chunk = EventChunk.from_arrays(T_US[:2], X[:2], Y[:2], P01[:2])
+    batch = mcts_batch(
+        [(T_US, X, Y, P01), chunk], height=H, width=W, time_unit="us", t_refs=[T_REF_US, None]
+    )
+    assert batch.shape == (2, 10, H, W) and batch.dtype == np.float32
+    np.testing.assert_array_equal(batch[0], _call(t_ref=T_REF_US))
+    np.testing.assert_array_equal(batch[1], _call(T_US[:2], X[:2], Y[:2], P01[:2]))
+
+
+def test_accumulator_takes_event_chunks():
+    acc = MCTSAccumulator(height=H, width=W, time_unit="us")
+    acc.update_events(EventChunk.from_arrays(T_US[:3], X[:3], Y[:3], P01[:3]))
+    acc.update_events(EventChunk.from_arrays(T_US[3:], X[3:], Y[3:], P01[3:]))
+    np.testing.assert_array_equal(acc.surface(T_REF_US), _call(t_ref=T_REF_US))
 
 
 # --- streaming == batch -------------------------------------------------------------------------
@@ -216,11 +229,6 @@ def test_accumulator_surface_without_events_needs_t_ref():
 
 
 # --- refusals -----------------------------------------------------------------------------------
-
-
-def _call(t=T_US, x=X, y=Y, p=P01, **kw):
-    kw.setdefault("time_unit", "us")
-    return mcts(t, x, y, p, height=H, width=W, **kw)
 
 
 _OUTSIDE_X = "x[2] = 3 is outside the sensor: expected 0 <= x < 3 (width=3)"
@@ -315,15 +323,15 @@ def test_accumulator_refuses_a_change_of_polarity_convention():
         acc.update(T_US[3:], X[3:], Y[3:], np.array([-1]))
 
 
-def test_mcts_batch_refuses_mixed_sensors():
-    a = EventArray(T_US, X, Y, P01, H, W, "us")
-    b = EventArray(T_US, X, Y, P01, H + 1, W, "us")
-    with pytest.raises(
-        ValueError, match=re.escape("streams[1] is 3x3 in 'us' but streams[0] is 2x3")
-    ):
-        mcts_batch([a, b])
+def test_mcts_batch_names_the_stream_that_is_wrong():
+    good = (T_US, X, Y, P01)
+    bad = (T_US, X + 1, Y, P01)
+    with pytest.raises(ValueError, match=re.escape("streams[1]: x[1] = 3 is outside the sensor")):
+        mcts_batch([good, bad], height=H, width=W, time_unit="us")
     with pytest.raises(ValueError, match="t_refs has 1 entries but there are 2 streams"):
-        mcts_batch([a, a], t_refs=[None])
+        mcts_batch([good, good], height=H, width=W, time_unit="us", t_refs=[None])
+    with pytest.raises(TypeError, match=re.escape("streams[0] must be a (t, x, y, p) tuple")):
+        mcts_batch([object()], height=H, width=W, time_unit="us")
 
 
 # --- events module ------------------------------------------------------------------------------
@@ -337,25 +345,6 @@ def test_detect_polarity_convention_reports_the_set_or_none_when_undecidable():
     assert detect_polarity_convention(np.array([1, 1])) is None
     assert detect_polarity_convention(np.array([], dtype=np.int8)) is None
     assert detect_polarity_convention(np.array([True, False])) == "01"
-
-
-def test_event_array_from_unsorted_sorts_stably_and_slices_by_time():
-    order = np.array([2, 0, 3, 1])
-    events = EventArray.from_unsorted(
-        T_US[order], X[order], Y[order], P01[order], height=H, width=W, time_unit="us"
-    )
-    np.testing.assert_array_equal(events.t, T_US)
-    np.testing.assert_array_equal(events.x, X)
-    part = events.time_slice(1000, 2500)
-    assert len(part) == 2 and part.t.tolist() == [1000, 2000]
-    assert events.polarity_convention == "01"
-    assert len(events[1:3]) == 2
-    assert "n=4" in repr(events)
-
-
-def test_event_array_refuses_unsorted_input_by_default():
-    with pytest.raises(ValueError, match="timestamps go backwards"):
-        EventArray(T_US[::-1].copy(), X, Y, P01, H, W, "us")
 
 
 def test_validate_events_flags_unsorted_streams_when_sort_is_allowed():
