@@ -11,7 +11,8 @@ latest event, :math:`t_{last}(p, y, x)`; the surface taken at time :math:`t_{ref
         \max\Bigl(0,\ 1 - \frac{t_{ref} - t_{last}(p, y, x)}{\Delta t_k}\Bigr),
     \qquad k = 0 \dots K-1,
 
-and 0 for a pixel/polarity that has never seen an event. Channel ``c = p * K + k`` with
+and 0 for a pixel/polarity that has never seen an event (the paper cites SuperEvent for this
+representation and gives it no equation number; REFERENCE §3). Channel ``c = p * K + k`` with
 ``p = 0`` negative and ``p = 1`` positive (``K = 5`` by default: channels 0-4 negative, 5-9
 positive, windows in increasing order). Values lie in ``[0, 1]``; the output is float32
 ``[2K, H, W]``.
@@ -84,7 +85,15 @@ def _empty_last_timestamps(height: int, width: int, time_unit: TimeUnit) -> np.n
     return np.full(2 * height * width, -np.inf, dtype=np.float64)
 
 
-def _reduce_latest(t_last: np.ndarray, t: np.ndarray, x, y, positive, height, width) -> None:
+def _reduce_latest(
+    t_last: np.ndarray,
+    t: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    positive: np.ndarray,
+    height: int,
+    width: int,
+) -> None:
     """In place: ``t_last[(p * H + y) * W + x] = max(t_last[...], t)`` over all events."""
     # Linear index (p * H + y) * W + x, polarity-major like the channel layout c = p * K + k.
     index = (positive * height + y) * width + x
