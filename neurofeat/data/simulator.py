@@ -46,6 +46,7 @@ from .sequence import CameraIntrinsics, PoseTrajectory
 
 __all__ = [
     "BOARD_TEXTURES",
+    "EventGenerator",
     "EventModelConfig",
     "Scene",
     "SimulatedSequence",
@@ -576,8 +577,17 @@ class _Renderer:
         return sky
 
 
-class _EventGenerator:
-    """Per-pixel DVS state: reference level, thresholds and last event time."""
+class EventGenerator:
+    """DVS pixel array: per-pixel reference level, contrast thresholds and last event time.
+
+    Call :meth:`step` with consecutive log-intensity samples; :meth:`collect` returns the events
+    ``(t_us float [N], pixel index [N], polarity [N])`` in emission order (not time-sorted).
+
+    Args:
+        config: the pixel model.
+        log_init: ``[P]`` (or any shape, flattened) initial log intensity = initial reference.
+        rng: source of the threshold mismatch and the per-event threshold noise.
+    """
 
     def __init__(
         self, config: EventModelConfig, log_init: np.ndarray, rng: np.random.Generator
@@ -607,7 +617,12 @@ class _EventGenerator:
         self.c_now[polarity, idx] = c
 
     def step(self, log0: np.ndarray, log1: np.ndarray, t0_us: float, t1_us: float) -> None:
-        """Emit the crossings of the linear log-intensity ramp ``log0 → log1`` over [t0, t1]."""
+        """Emit the crossings of the linear log-intensity ramp ``log0 → log1`` over [t0, t1].
+
+        A pixel whose ramp passes ``L_ref + k·C`` for ``k = 1..n`` emits ``n`` events at the
+        interpolated times ``t0 + (L_ref + k·C - log0) / (log1 - log0) · (t1 - t0)`` (``C`` is
+        redrawn after every event when ``threshold_sigma_event > 0``).
+        """
         dlog = log1 - log0
         refractory = self.config.refractory_us
         for polarity, sign in ((1, 1.0), (0, -1.0)):
@@ -692,7 +707,7 @@ def simulate(
     rot, pos = trajectory.poses(render_t_us * 1e-6)
     intensity, _, _ = renderer.render(rot[0], pos[0])
     log_prev = np.log(intensity.ravel().astype(np.float64) + ev.log_eps)
-    generator = _EventGenerator(ev, log_prev, rng_thresh)
+    generator = EventGenerator(ev, log_prev, rng_thresh)
     for k in range(1, n_steps + 1):
         intensity, _, _ = renderer.render(rot[k], pos[k])
         log_next = np.log(intensity.ravel().astype(np.float64) + ev.log_eps)
