@@ -82,11 +82,10 @@ def _multi_level_nodes(model: nn.Module) -> list[tuple[str, nn.Module]]:
 def _neuron_bounds(model: nn.Module) -> dict[str, dict[str, Any]]:
     bounds: dict[str, dict[str, Any]] = {}
     for name, module in _multi_level_nodes(model):
-        for attr in _BOUND_ATTRS:
-            value = getattr(module, attr, None)
-            if value is not None:
-                bounds[name] = {"attr": attr, "value": float(value)}
-                break
+        attr = getattr(module, "bound_name", None)
+        value = getattr(module, "bound", None)
+        if attr in _BOUND_ATTRS and value is not None:
+            bounds[name] = {"attr": attr, "value": float(value)}
     return bounds
 
 
@@ -295,9 +294,19 @@ def load_checkpoint(
             f"checkpoint {path} has neuron bounds for modules the model lacks: {_listed(absent)}"
         )
     for name, entry in bounds.items():
-        if not isinstance(entry, dict) or entry.get("attr") not in _BOUND_ATTRS:
+        if (
+            not isinstance(entry, dict)
+            or entry.get("attr") not in _BOUND_ATTRS
+            or not isinstance(entry.get("value"), float)
+        ):
             raise CheckpointError(f"checkpoint {path}: malformed neuron bound for {name!r}")
-        setattr(modules[name], entry["attr"], float(entry["value"]))
-        restored[name] = float(entry["value"])
+        module = modules[name]
+        if getattr(module, "bound_name", None) != entry["attr"]:
+            raise CheckpointMismatchError(
+                f"checkpoint {path}: {name!r} has a {entry['attr']} bound, but the model's "
+                f"module there is a {type(module).__name__}"
+            )
+        module.set_bound(entry["value"])
+        restored[name] = entry["value"]
     model.eval()
     return LoadedCheckpoint(model, model_name, payload.get("extra"), restored)
