@@ -257,6 +257,7 @@ class OpCounter(TorchDispatchMode):
         self._fanouts: dict[tuple[Any, ...], torch.Tensor] = {}
         self._handles: list[Any] = []
         self._neuron_input: Any = None
+        self._weight_storages: set[int] | None = None
         self._preserving = spike_preserving_ops()
 
     # ------------------------------------------------------------------ module tracking
@@ -296,6 +297,15 @@ class OpCounter(TorchDispatchMode):
                 self._neuron_depth -= 1
 
         return hook
+
+    def _is_weight(self, t: torch.Tensor) -> bool:
+        """Whether ``t`` is (a view of) one of the model's parameters or buffers."""
+        if self._weight_storages is None:
+            self._weight_storages = {
+                p.untyped_storage().data_ptr()
+                for p in (*self.model.parameters(), *self.model.buffers())
+            }
+        return t.untyped_storage().data_ptr() in self._weight_storages
 
     @property
     def _current(self) -> str:
@@ -634,7 +644,7 @@ class OpCounter(TorchDispatchMode):
             v["bias_adds"] += outputs
         if self.memory:
             for t, info in ((a, info_a), (b, info_b)):
-                if isinstance(t, nn.Parameter):
+                if isinstance(t, torch.Tensor) and self._is_weight(t):
                     v["weight_values"] += t.numel()
                 elif isinstance(t, torch.Tensor):
                     self._act_memory(row, t, info)
