@@ -25,8 +25,12 @@ Conventions
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import os
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -35,6 +39,7 @@ from scipy.spatial.transform import Rotation
 
 __all__ = [
     "POSE_COLUMNS",
+    "TimedPoses",
     "FAILURE_ERROR_DEG",
     "RelativePose",
     "PairMatches",
@@ -46,7 +51,17 @@ __all__ = [
     "recall_curve",
     "pose_auc",
     "evaluate_pairs",
+    "plot_recall_curves",
 ]
+
+
+class TimedPoses(Protocol):
+    """Anything with ``t_us`` ``[N]``, ``position`` ``[N, 3]``, ``quaternion`` ``[N, 4]`` (xyzw)."""
+
+    t_us: np.ndarray
+    position: np.ndarray
+    quaternion: np.ndarray
+
 
 POSE_COLUMNS: tuple[str, ...] = ("t", "px", "py", "pz", "qx", "qy", "qz", "qw")
 FAILURE_ERROR_DEG = 180.0
@@ -56,12 +71,24 @@ DEFAULT_AUC_THRESHOLDS_DEG: tuple[float, ...] = (5.0, 10.0, 20.0)
 # --------------------------------------------------------------------------- poses
 
 
-def validate_poses(poses: np.ndarray, name: str = "poses") -> np.ndarray:
+def validate_poses(poses: np.ndarray | TimedPoses, name: str = "poses") -> np.ndarray:
     """Check a ``[N, 8]`` pose array (``t, px, py, pz, qx, qy, qz, qw``) and return it as float64.
 
-    Raises ValueError for a wrong shape, non-finite values, zero quaternions or decreasing times.
-    Quaternions are returned normalised.
+    Also accepts an object with ``t_us`` (microseconds), ``position`` ``[N, 3]`` and
+    ``quaternion`` ``[N, 4]`` attributes (``neurofeat.data``'s ``PoseTrajectory``), converted to
+    seconds. Raises ValueError for a wrong shape, non-finite values, zero quaternions or decreasing
+    times. Quaternions are returned normalised.
     """
+    if not isinstance(poses, np.ndarray) and all(
+        hasattr(poses, k) for k in ("t_us", "position", "quaternion")
+    ):
+        t_s = np.asarray(poses.t_us, dtype=np.float64).reshape(-1, 1) * 1e-6
+        position = np.asarray(poses.position, dtype=np.float64)
+        quaternion = np.asarray(poses.quaternion, dtype=np.float64)
+        try:
+            poses = np.hstack([t_s, position, quaternion])
+        except ValueError as exc:
+            raise ValueError(f"{name}: t_us, position and quaternion lengths differ") from exc
     arr = np.asarray(poses, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != len(POSE_COLUMNS):
         raise ValueError(
@@ -112,7 +139,7 @@ def relative_pose(pose_a: np.ndarray, pose_b: np.ndarray) -> tuple[np.ndarray, n
 
 
 def select_pairs(
-    poses: np.ndarray,
+    poses: np.ndarray | TimedPoses,
     thresholds_deg: Sequence[float] | None = None,
     max_dt_s: float = 2.0,
     require_all_thresholds: bool = True,
@@ -428,7 +455,7 @@ class PairMatches:
 
 def evaluate_pairs(
     pairs: Iterable[PairMatches],
-    poses: np.ndarray,
+    poses: np.ndarray | TimedPoses,
     camera_matrix: np.ndarray,
     dist_coeffs: np.ndarray | None = None,
     ransac_threshold_px: float = 1.0,
@@ -512,3 +539,57 @@ def evaluate_pairs(
     summary["failure_ratio"] = float((~table["success"]).mean())
     summary["num_pairs"] = float(len(table))
     return table, summary
+
+
+def plot_recall_curves(
+    errors_by_method: Mapping[str, Sequence[float] | np.ndarray],
+    path: str | os.PathLike[str],
+    max_error_deg: float = 20.0,
+    auc_thresholds_deg: Sequence[float] = DEFAULT_AUC_THRESHOLDS_DEG,
+) -> Path:
+    """Plot the recall curves of several methods (one line each) and write the figure atomically.
+
+    Args:
+        errors_by_method: ``{"ann": errors, "snn": ..., "orb": ...}``, rotation errors in degrees.
+        path: output file; the format follows the suffix (``.png``, ``.pdf``, ``.svg``).
+        max_error_deg: right end of the x axis.
+        auc_thresholds_deg: AUCs shown in the legend.
+
+    Returns:
+        The written path. The figure is drawn on a ``matplotlib.figure.Figure`` (no pyplot state)
+        into a temporary file in the same folder, then moved into place with ``os.replace``.
+    """
+    from matplotlib.figure import Figure
+
+    if not errors_by_method:
+        raise ValueError("errors_by_method is empty: give at least one method's errors")
+    out = Path(path)
+    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise ValueError(f"path must end in .png, .pdf or .svg, got {str(out)!r}")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"folder of path does not exist: {str(out.parent)!r}")
+    fig = Figure(figsize=(5.0, 3.5), dpi=120)
+    ax = fig.add_subplot()
+    for name, errs in errors_by_method.items():
+        x, y = recall_curve(errs)
+        auc = pose_auc(errs, auc_thresholds_deg)
+        label = f"{name} (" + ", ".join(f"@{t:g}: {100 * v:.1f}" for t, v in auc.items()) + ")"
+        ax.step(np.append(x, max_error_deg), np.append(y, y[-1]), where="post", label=label)
+    for t in auc_thresholds_deg:
+        ax.axvline(float(t), color="0.8", linewidth=0.8, zorder=0)
+    ax.set_xlim(0.0, max_error_deg)
+    ax.set_ylim(0.0, 1.0)
+    ax.set_xlabel("rotation error threshold [deg]")
+    ax.set_ylabel("recall (fraction of pairs)")
+    ax.legend(fontsize="small", title="AUC [%]")
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=out.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return out

@@ -12,6 +12,7 @@ from neurofeat.classical import (
     event_frame_to_uint8,
     match_features,
 )
+from neurofeat.data.simulator import SimulatorConfig, simulate
 from neurofeat.pose import PairMatches, evaluate_pairs
 
 
@@ -131,3 +132,20 @@ def test_bad_frames_and_config_are_rejected():
     sift = detect_and_describe(skimage.data.camera()[::4, ::4], ClassicalConfig(method="sift"))
     with pytest.raises(ValueError, match="cannot match orb"):
         match_features(orb, sift)
+
+
+def test_sift_on_simulated_frames_recovers_the_simulator_poses():
+    """Cross-module check of the pose convention: simulator frames + its camera-to-world poses."""
+    seq = simulate(
+        SimulatorConfig(duration_s=0.5, render_rate_hz=100.0, frame_rate_hz=20.0, with_depth=False)
+    )
+    cam = seq.intrinsics
+    k = np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]])
+    cfg = ClassicalConfig(method="sift")
+    pairs = [classical_pair(seq.frames[0], seq.frames[j], 0, j, cfg) for j in range(1, 11)]
+    table, summary = evaluate_pairs(pairs, seq.frame_poses, k, max_depth_ratio=1e3)
+    assert table["success"].all()
+    # a wrong convention (inverse or transposed relative rotation) gives errors near 2x the angle
+    assert summary["improved_ratio"] == 1.0
+    assert (table["rotation_error_deg"] < 0.6 * table["gt_angle_deg"]).all()
+    assert table["rotation_error_deg"].median() < 1.5

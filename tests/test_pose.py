@@ -10,6 +10,7 @@ from neurofeat.pose import (
     PairMatches,
     estimate_relative_pose,
     evaluate_pairs,
+    plot_recall_curves,
     pose_auc,
     recall_curve,
     relative_pose,
@@ -290,3 +291,13 @@ def test_evaluate_pairs_rejects_bad_match_indices():
         evaluate_pairs([bad], poses, K)
     with pytest.raises(ValueError, match="query index 99"):
         evaluate_pairs([PairMatches(0, 99, np.zeros((0, 2)), np.zeros((0, 2)), [])], poses, K)
+
+
+def test_recall_plot_is_written_atomically(tmp_path):
+    out = plot_recall_curves({"ann": [0.5, 2.0, 180.0], "orb": [3.0, 30.0]}, tmp_path / "r.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["r.png"]  # no temporary file left behind
+    with pytest.raises(ValueError, match="path must end in"):
+        plot_recall_curves({"ann": [1.0]}, tmp_path / "r.txt")
+    with pytest.raises(FileNotFoundError, match="folder"):
+        plot_recall_curves({"ann": [1.0]}, tmp_path / "missing" / "r.png")
