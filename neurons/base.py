@@ -1,0 +1,162 @@
+"""Common base class of the multi-level spiking neurons and the not-calibrated error."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from spikingjelly.activation_based import neuron
+
+__all__ = ["MultiLevelNode", "NotCalibratedError", "CalibrationRecord"]
+
+
+class NotCalibratedError(ValueError):
+    """A neuron whose bound (``x_max`` / ``y_max``) is not set was run outside calibration mode."""
+
+
+@dataclass
+class CalibrationRecord:
+    """Per-batch statistics a neuron records in calibration mode (filled by ``neurons.calibrate``).
+
+    ``maxima[i]`` is the largest ANN output of batch ``i``; ``percentiles[i]`` its
+    ``percentile``-th percentile (all elements, zeros included) when ``percentile`` is set.
+    """
+
+    site: str
+    percentile: float | None = None
+    maxima: list[float] = field(default_factory=list)
+    percentiles: list[float] = field(default_factory=list)
+
+    def record(self, y: torch.Tensor) -> None:
+        y = y.detach()
+        if not bool(torch.isfinite(y).all()):
+            raise ValueError(
+                f"calibration data at site {self.site!r} contains non-finite activations "
+                f"(NaN or inf); check the calibration batches and the layers before this site"
+            )
+        flat = y.reshape(-1).float()
+        if flat.numel() == 0:
+            return
+        self.maxima.append(float(flat.max()))
+        if self.percentile is not None:
+            k = max(1, min(flat.numel(), math.ceil(self.percentile / 100.0 * flat.numel())))
+            self.percentiles.append(float(flat.kthvalue(k).values))
+
+
+class MultiLevelNode(neuron.BaseNode):
+    r"""Base of MSF / spiking GELU / spiking SiLU: a SpikingJelly ``BaseNode`` whose output is
+    ``step * counts`` with integer spike counts in ``[count_min, count_max]``.
+
+    Guarantees (the ``neurons`` contract):
+
+    * ``last_counts``: the integer counts of the last forward call (output's shape and dtype), or
+      ``None`` before the first call and after ``reset()`` (so ``functional.reset_net`` clears it).
+      It is derived on first access from the kept output (``round(output / step)``, exact for the
+      count ranges used), so the forward pass pays nothing for it; if the output was modified in
+      place after the forward, reading it raises ``RuntimeError`` instead of returning wrong counts.
+    * ``step``, ``count_min``, ``count_max``, ``signed``.
+    * In calibration mode (``calibrating = True``) the node computes its ANN activation
+      (``ann_activation``) and records the output statistics; otherwise a missing bound raises
+      :class:`NotCalibratedError`.
+
+    Subclasses implement ``ann_activation``, ``bound`` / ``_set_bound`` and the spiking forward.
+    """
+
+    bound_name: str = "bound"
+
+    def __init__(self, step_mode: str = "s", v_reset: float | None = 0.0) -> None:
+        super().__init__(v_threshold=1.0, v_reset=v_reset, step_mode=step_mode)
+        self.calibrating: bool = False
+        self.calibration_record: CalibrationRecord | None = None
+        self._last_output: torch.Tensor | None = None
+        self._last_output_version: int = -1
+        self._last_counts: torch.Tensor | None = None
+
+    # --- contract -------------------------------------------------------------------------
+    @property
+    def step(self) -> float:
+        """Quantisation step of the output (``output = step * counts``)."""
+        raise NotImplementedError
+
+    @property
+    def count_min(self) -> int:
+        raise NotImplementedError
+
+    @property
+    def count_max(self) -> int:
+        raise NotImplementedError
+
+    @property
+    def signed(self) -> bool:
+        """Whether counts can be negative (``count_min < 0``)."""
+        return self.count_min < 0
+
+    @property
+    def bound(self) -> float | None:
+        """The calibrated bound (``x_max`` or ``y_max``), ``None`` when not set."""
+        raise NotImplementedError
+
+    def set_bound(self, value: float) -> None:
+        """Set the calibrated bound (``x_max`` for MSF / SiLU, ``y_max`` for GELU)."""
+        setattr(self, self.bound_name, value)
+
+    @property
+    def is_calibrated(self) -> bool:
+        return self.bound is not None
+
+    def ann_activation(self, x: torch.Tensor) -> torch.Tensor:
+        """The ANN activation this neuron replaces (used in calibration mode)."""
+        raise NotImplementedError
+
+    @property
+    def last_counts(self) -> torch.Tensor | None:
+        if self._last_counts is None and self._last_output is not None:
+            out = self._last_output
+            if out._version != self._last_output_version:
+                raise RuntimeError(
+                    f"{self._get_name()}: its last output was modified in place after the forward "
+                    "pass, so its spike counts can no longer be recovered; avoid in-place ops "
+                    "on neuron outputs (or read last_counts before them)"
+                )
+            self._last_counts = torch.round(out.detach() / self.step)
+            self._last_output = None
+        return self._last_counts
+
+    # --- plumbing -------------------------------------------------------------------------
+    def _keep_output(self, out: torch.Tensor) -> None:
+        self._last_output = out
+        self._last_output_version = out._version
+        self._last_counts = None
+
+    def reset(self) -> None:
+        super().reset()
+        self._last_output = None
+        self._last_counts = None
+
+    def materialize_states(self, inputs, states, step_mode):  # noqa: D102
+        # Keep a fresh float state as a float: the single-step (T = 1) path then costs nothing.
+        return states
+
+    def _check_input(self, x: object) -> torch.Tensor:
+        if not isinstance(x, torch.Tensor):
+            raise TypeError(f"{self._get_name()} expects a torch.Tensor, got {type(x).__name__}")
+        if not x.is_floating_point():
+            raise TypeError(
+                f"{self._get_name()} expects a floating-point tensor, got dtype {x.dtype}"
+            )
+        return x
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self._check_input(x)
+        if self.calibrating:
+            y = self.ann_activation(x)
+            if self.calibration_record is not None:
+                self.calibration_record.record(y)
+            return y
+        if self.bound is None:
+            raise NotCalibratedError(
+                f"{self._get_name()} has no {self.bound_name}: run neurons.calibrate(model, "
+                f"batches) first or pass {self.bound_name}=... explicitly"
+            )
+        return super().forward(x)
