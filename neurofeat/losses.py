@@ -29,9 +29,9 @@ Pixel coordinates in public APIs are ``(x, y)`` = (column, row).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -55,6 +55,9 @@ __all__ = [
 ]
 
 TieBreak = Literal["score", "random"]
+# A dict of tensors or neurofeat.models.FeatureOutputs (not a Mapping subclass, but it has
+# keys() and [key]); checked at run time by _output.
+ModelOutputs = Any
 DescNormalization = Literal["rows", "pairs"]
 
 
@@ -569,7 +572,7 @@ def semantic_loss(
     evaluated from logits (``binary_cross_entropy_with_logits``), over the valid pixels ``Ω``.
 
     Args:
-        semantic_logits: ``[B, 1, H, W]`` logits.
+        semantic_logits: ``[B, H, W]`` (the models' output) or ``[B, 1, H, W]`` logits.
         target: ``[B, H, W]`` or ``[B, 1, H, W]``, values in ``[0, 1]`` (1 = unreliable, e.g. sky).
         valid_mask: optional bool ``[B, H, W]`` or ``[B, 1, H, W]``.
 
@@ -578,8 +581,12 @@ def semantic_loss(
     """
     logits = _check_tensor(semantic_logits, "semantic_logits")
     target = _check_tensor(target, "target")
+    if logits.dim() == 3:
+        logits = logits[:, None]
     if logits.dim() != 4 or logits.shape[1] != 1:
-        raise ValueError(f"semantic_logits must have shape [B, 1, H, W], got {tuple(logits.shape)}")
+        raise ValueError(
+            f"semantic_logits must have shape [B, H, W] or [B, 1, H, W], got {tuple(logits.shape)}"
+        )
     if target.dim() == 3:
         target = target[:, None]
     if target.shape != logits.shape:
@@ -636,21 +643,26 @@ def total_loss(
     return LossComponents(total=total, det=det, desc=desc_t, sem=sem_t)
 
 
-def _output(outputs: Mapping[str, Tensor], key: str, view: str) -> Tensor:
-    if not isinstance(outputs, Mapping):
-        raise TypeError(f"outputs_{view} must be a mapping of model outputs, got {type(outputs)}")
-    if key not in outputs:
+def _output(outputs: ModelOutputs, key: str, view: str) -> Tensor:
+    """``outputs[key]`` of a dict or of the models' ``FeatureOutputs`` (which has ``keys()``)."""
+    if not (hasattr(outputs, "keys") and hasattr(outputs, "__getitem__")):
+        raise TypeError(
+            f"outputs_{view} must be a mapping of model outputs (dict or FeatureOutputs), "
+            f"got {type(outputs).__name__}"
+        )
+    present = list(outputs.keys())
+    if key not in present:
         raise KeyError(
-            f"outputs_{view} has no {key!r} entry (keys: {sorted(outputs)}); "
+            f"outputs_{view} has no {key!r} entry (keys: {sorted(present)}); "
             "the model must return it"
         )
     return outputs[key]
 
 
 def pair_loss(
-    outputs_a: Mapping[str, Tensor],
+    outputs_a: ModelOutputs,
     targets: PairTargets,
-    outputs_b: Mapping[str, Tensor] | None = None,
+    outputs_b: ModelOutputs | None = None,
     config: LossConfig | None = None,
     generator: torch.Generator | None = None,
 ) -> LossComponents:
@@ -658,9 +670,9 @@ def pair_loss(
 
     Uses ``outputs["logits"]`` ``[B, 65, H/8, W/8]``, ``outputs["desc_raw"]`` ``[B, 256, H/8, W/8]``
     and, where the model has a semantic head and a target is given, ``outputs["semantic_logits"]``
-    ``[B, 1, H, W]``. The detector and semantic terms are summed over the views present (SuperEvent
-    sums ``det_loss0 + det_loss1``); the descriptor term needs both views and
-    ``targets.correspondence``.
+    ``[B, H, W]``. ``outputs`` is a dict or the models' ``FeatureOutputs``. The detector and
+    semantic terms are summed over the views present (SuperEvent sums ``det_loss0 + det_loss1``);
+    the descriptor term needs both views and ``targets.correspondence``.
     """
     cfg = config or LossConfig()
     if not isinstance(targets, PairTargets):
@@ -715,9 +727,9 @@ class ES2FeatLoss(nn.Module):
 
     def forward(
         self,
-        outputs_a: Mapping[str, Tensor],
+        outputs_a: ModelOutputs,
         targets: PairTargets,
-        outputs_b: Mapping[str, Tensor] | None = None,
+        outputs_b: ModelOutputs | None = None,
         generator: torch.Generator | None = None,
     ) -> LossComponents:
         return pair_loss(outputs_a, targets, outputs_b, self.config, generator)

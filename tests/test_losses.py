@@ -260,3 +260,23 @@ def test_training_with_pair_loss_reduces_every_term():
     assert last["total"] == pytest.approx(last["det"] + 10 * last["desc"] + last["sem"], rel=1e-5)
     for key in ("det", "desc", "sem"):
         assert last[key] < 0.9 * first[key], (key, first, last)
+
+
+def test_pair_loss_trains_the_real_es2feat_heads():
+    from neurofeat.models import build_model
+
+    model = build_model("ann").train()
+    x_a = torch.rand(1, 10, 40, 40)
+    x_b = torch.roll(x_a, 8, dims=3)
+    kp = torch.zeros(1, 40, 40)
+    kp[0, 12, 9] = kp[0, 30, 20] = 1.0
+    shift = torch.tensor([[1.0, 0, 8.0], [0, 1, 0], [0, 0, 1]])
+    corr, valid = correspondence_from_homography(shift, (40, 40))
+    targets = PairTargets(
+        kp, torch.roll(kp, 8, dims=2), corr, valid, semantic_a=torch.zeros(1, 40, 40)
+    )
+    parts = pair_loss(model(x_a), targets, model(x_b))  # FeatureOutputs, semantic [B, H, W]
+    assert all(np.isfinite(v) and v > 0 for v in parts.as_floats().values())
+    parts.total.backward()
+    grads = {n: p.grad for n, p in model.named_parameters() if p.requires_grad}
+    assert sum(g is not None and bool(g.abs().sum() > 0) for g in grads.values()) > 0.9 * len(grads)
