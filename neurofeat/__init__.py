@@ -25,7 +25,9 @@ from neurofeat.keypoints import (
     sample_descriptors_bilinear,
 )
 from neurofeat.matching import mutual_nearest_neighbours
-from neurofeat.mcts import DEFAULT_WINDOWS_MS, MCTSAccumulator, mcts, mcts_batch
+
+# ``mcts`` itself stays in its module: re-exporting it would hide the module ``neurofeat.mcts``.
+from neurofeat.mcts import DEFAULT_WINDOWS_MS, MCTSAccumulator, mcts_batch
 
 __version__ = "0.1.0"
 __all__ = [
@@ -40,7 +42,6 @@ __all__ = [
     "detect_keypoints_batch",
     "keypoints_to_crop",
     "keypoints_to_full",
-    "mcts",
     "mcts_batch",
     "mutual_nearest_neighbours",
     "sample_descriptors",
