@@ -232,8 +232,15 @@ class RelativePose:
         return self.rotation is not None and self.num_inliers > 0
 
 
+def _to_numpy(value: object) -> np.ndarray:
+    """numpy view of an array-like; torch tensors (any device) are detached and copied to CPU."""
+    if hasattr(value, "detach") and hasattr(value, "cpu"):
+        value = value.detach().cpu().numpy()  # type: ignore[union-attr]
+    return np.asarray(value)
+
+
 def _as_points(value: object, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
+    arr = _to_numpy(value).astype(np.float64)
     if arr.size == 0:
         return np.zeros((0, 2))
     if arr.ndim != 2 or arr.shape[1] != 2:
@@ -423,8 +430,10 @@ class PairMatches:
 
     Attributes:
         ref, query: row indices of the two views in the pose array.
-        keypoints_a, keypoints_b: ``[Na, 2]``, ``[Nb, 2]`` pixel ``(x, y)``.
-        matches: ``[M, 2]`` int, ``(index into keypoints_a, index into keypoints_b)``.
+        keypoints_a, keypoints_b: ``[Na, 2]``, ``[Nb, 2]`` pixel ``(x, y)`` (numpy, or torch
+            tensors such as ``neurofeat.keypoints.Keypoints.xy``).
+        matches: ``[M, 2]`` int, ``(index into keypoints_a, index into keypoints_b)`` (numpy or
+            torch, e.g. ``neurofeat.matching.mutual_nearest_neighbours``).
     """
 
     ref: int
@@ -437,7 +446,7 @@ class PairMatches:
         """``([M, 2], [M, 2])`` matched pixel coordinates in views a and b."""
         ka = _as_points(self.keypoints_a, "keypoints_a")
         kb = _as_points(self.keypoints_b, "keypoints_b")
-        mt = np.asarray(self.matches)
+        mt = _to_numpy(self.matches)
         if mt.size == 0:
             return np.zeros((0, 2)), np.zeros((0, 2))
         if mt.ndim != 2 or mt.shape[1] != 2 or not np.issubdtype(mt.dtype, np.integer):

@@ -284,6 +284,30 @@ def test_evaluate_pairs_on_simulated_sequence_with_ground_truth_keypoints():
     )
 
 
+def test_torch_keypoints_and_matches_evaluate_like_numpy():
+    import torch
+
+    rng = np.random.default_rng(6)
+    poses = np.stack([_pose(0, [0, 0, 0], [0, 0, 0]), _pose(1, [0.5, 0, 0.1], [1, 8, 0])])
+    pts = _scene(rng)
+    ua, va = _project(pts, poses[0])
+    ub, vb = _project(pts, poses[1])
+    keep = np.flatnonzero(va & vb)[:100]
+    idx = np.stack([np.arange(len(keep))] * 2, 1)
+    as_np = PairMatches(0, 1, ua[keep], ub[keep], idx)
+    as_torch = PairMatches(
+        0,
+        1,
+        torch.from_numpy(ua[keep]).float(),
+        torch.from_numpy(ub[keep]).float(),
+        torch.from_numpy(idx),
+    )
+    t_np, _ = evaluate_pairs([as_np], poses, K)
+    t_torch, _ = evaluate_pairs([as_torch], poses, K)
+    assert t_torch.loc[0, "num_matches"] == t_np.loc[0, "num_matches"] == len(keep)
+    assert t_torch.loc[0, "rotation_error_deg"] < 0.05
+
+
 def test_evaluate_pairs_rejects_bad_match_indices():
     poses = _trajectory(10.0, duration_s=0.05)
     bad = PairMatches(0, 1, np.zeros((5, 2)), np.zeros((5, 2)), np.array([[0, 7]]))
