@@ -232,7 +232,7 @@ def make_scene(
     floor_tex = _fit_texture(load_texture("grass"), TEXELS_PER_PIXEL * focal_px / 6.0, 3.0)
     planes.append(
         TexturedPlane(
-            "floor", (0.0, 1.4, 5.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), 10.0, 5.5, floor_tex, 3.0
+            "floor", (0.0, 1.4, 5.3), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), 10.0, 5.0, floor_tex, 3.0
         )
     )
     planes.append(
@@ -463,7 +463,8 @@ class _Renderer:
     """Ray casting against the scene's planes; precomputes the per-pixel rays once.
 
     A plane entirely in front of the camera is only tested inside the bounding box of its
-    projected corners, which keeps small boards cheap.
+    projected corners, which keeps small boards cheap. Sky planes are assumed to lie behind every
+    other plane and are tested last, on the rays that hit nothing else.
     """
 
     def __init__(self, scene: Scene, intrinsics: CameraIntrinsics) -> None:
@@ -499,6 +500,24 @@ class _Renderer:
         r0, r1 = int(np.floor(rows.min())) - 1, int(np.ceil(rows.max())) + 2
         return max(r0, 0), min(r1, h), max(c0, 0), min(c1, w)
 
+    def _intersect(self, k, plane, r_wc, t_wc, idx, depth, plane_id, coord_a, coord_b) -> None:
+        """Ray-plane test for the flat pixel indices ``idx`` (used for sky planes)."""
+        center, n_w, u_w, v_w, _ = self.geometry[k]
+        X, Y = self.ray_x.ravel()[idx], self.ray_y.ravel()[idx]
+        n_c, u_c, v_c = r_wc.T @ n_w, r_wc.T @ u_w, r_wc.T @ v_w
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            s = np.float32(n_w @ (center - t_wc)) / (n_c[0] * X + n_c[1] * Y + n_c[2])
+        offset = t_wc - center
+        a = float(u_w @ offset) + s * (u_c[0] * X + u_c[1] * Y + u_c[2])
+        b = float(v_w @ offset) + s * (v_c[0] * X + v_c[1] * Y + v_c[2])
+        with np.errstate(invalid="ignore"):
+            hit = (s > 1e-3) & (np.abs(a) <= plane.half_width) & (np.abs(b) <= plane.half_height)
+        sel = idx[hit]
+        depth.ravel()[sel] = s[hit]
+        plane_id.ravel()[sel] = k
+        coord_a.ravel()[sel] = a[hit]
+        coord_b.ravel()[sel] = b[hit]
+
     def render(
         self, r_wc: np.ndarray, t_wc: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -507,8 +526,17 @@ class _Renderer:
         plane_id = np.full(self.shape, -1, dtype=np.int64)
         coord_a = np.zeros(self.shape, dtype=np.float32)
         coord_b = np.zeros(self.shape, dtype=np.float32)
-        for k, plane in enumerate(self.scene.planes):
+        order = sorted(range(len(self.scene.planes)), key=lambda i: self.scene.planes[i].is_sky)
+        for k in order:
+            plane = self.scene.planes[k]
             center, n_w, u_w, v_w, corners = self.geometry[k]
+            if plane.is_sky:
+                # Sky planes lie behind everything: only test the rays nothing else has hit.
+                miss = np.flatnonzero(plane_id.ravel() < 0)
+                if miss.size == 0:
+                    continue
+                self._intersect(k, plane, r_wc, t_wc, miss, depth, plane_id, coord_a, coord_b)
+                continue
             r0, r1, c0, c1 = self._bbox(corners, r_wc, t_wc)
             if r1 <= r0 or c1 <= c0:
                 continue
