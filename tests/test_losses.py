@@ -228,7 +228,17 @@ class _TinyNet(torch.nn.Module):
         return {"logits": self.det(f), "desc_raw": self.desc(f), "semantic_logits": self.sem(x)}
 
 
-def test_training_with_pair_loss_reduces_every_term():
+@pytest.fixture
+def one_thread():
+    """Tiny tensors gain nothing from threads; on a loaded 2-core machine the thread hand-offs
+    of thousands of small ops cost far more than the ops themselves."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_training_with_pair_loss_reduces_every_term(one_thread):
     torch.manual_seed(0)
     img_a = torch.rand(2, 1, 16, 32)
     shift = torch.tensor([[1.0, 0, 8.0], [0, 1, 0], [0, 0, 1]])
@@ -248,9 +258,9 @@ def test_training_with_pair_loss_reduces_every_term():
     net = _TinyNet()
     loss_fn = ES2FeatLoss()
     assert "lambda_desc=10.0" in repr(loss_fn)
-    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    opt = torch.optim.Adam(net.parameters(), lr=2e-2)
     first = None
-    for _ in range(60):
+    for _ in range(40):
         parts = loss_fn(net(img_a), targets, net(img_b))
         first = first or parts.as_floats()
         opt.zero_grad()
@@ -262,7 +272,7 @@ def test_training_with_pair_loss_reduces_every_term():
         assert last[key] < 0.9 * first[key], (key, first, last)
 
 
-def test_pair_loss_trains_the_real_es2feat_heads():
+def test_pair_loss_trains_the_real_es2feat_heads(one_thread):
     from neurofeat.models import build_model
 
     model = build_model("ann").train()
