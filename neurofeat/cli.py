@@ -1,0 +1,427 @@
+"""The ``neurofeat`` command line: a thin layer over :mod:`neurofeat.workflows`.
+
+Commands: ``energy``, ``firing-rates``, ``info``, ``detect``. Bad arguments or files end with exit
+code 2 and a one-line message on stderr; ``--help`` works everywhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["main"]
+
+FORMATS = ("table", "json", "csv", "markdown")
+
+
+class UsageError(Exception):
+    """A bad argument or input file: printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage dump): ``neurofeat energy: error: ...``."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    from neurofeat.recording import parse_resolution
+
+    try:
+        return parse_resolution(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _add_model_options(p: argparse.ArgumentParser, *, default_model: str = "snn") -> None:
+    p.add_argument(
+        "--model",
+        choices=("snn", "ann", "superevent"),
+        default=default_model,
+        help=f"network (default: {default_model})",
+    )
+    p.add_argument("--weights", metavar="CKPT", help="checkpoint to load (default: seeded random)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random weights (default 0)")
+    p.add_argument(
+        "--events",
+        metavar="PATH",
+        help="event recording: .npz, ECD folder/events.txt, EDS folder/events.h5, DSEC or "
+        "TUM-VIE .h5 (default: the sample recording shipped with neurofeat)",
+    )
+    p.add_argument(
+        "--calibration-samples",
+        type=int,
+        default=4,
+        metavar="N",
+        help="MCTS surfaces to calibrate an SNN on (default 4)",
+    )
+
+
+def _add_output_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--format", choices=FORMATS, default="table", help="output format")
+    p.add_argument("--out", metavar="FILE", help="write the report here (atomically)")
+    p.add_argument("--plot", metavar="FILE.png", help="also write a plot")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="neurofeat",
+        description="Spiking event-camera features: energy accounting, firing rates, detection.",
+    )
+    sub = parser.add_subparsers(
+        dest="command", metavar="COMMAND", required=True, parser_class=_Parser
+    )
+
+    e = sub.add_parser(
+        "energy",
+        help="per-layer MACs, synaptic ops, firing statistics and energy",
+        description="Profile one forward pass and bill it with a CMOS cost preset.",
+    )
+    _add_model_options(e)
+    e.add_argument(
+        "--resolution",
+        type=_resolution,
+        default="480x640",
+        metavar="HxW",
+        help="input size, multiples of 40 (default 480x640)",
+    )
+    e.add_argument("--preset", default="fp32-45nm", help="cost preset (default fp32-45nm)")
+    e.add_argument(
+        "--convention",
+        choices=("bitplane", "count"),
+        default="bitplane",
+        help="how a k-level spike is billed (default bitplane)",
+    )
+    e.add_argument("--memory", action="store_true", help="also count and bill memory traffic")
+    e.add_argument("--compare", metavar="MODEL", choices=("snn", "ann", "superevent"))
+    _add_output_options(e)
+
+    f = sub.add_parser(
+        "firing-rates",
+        help="layer-wise firing-rate report of the SNN",
+        description="Mean count, mean count per level and fraction fired for every neuron layer.",
+    )
+    _add_model_options(f)
+    f.add_argument("--resolution", type=_resolution, default="480x640", metavar="HxW")
+    _add_output_options(f)
+
+    i = sub.add_parser(
+        "info",
+        help="parameters per part and the spiking sites",
+        description="Parameters per part and each spiking site with its levels, step and bound.",
+    )
+    _add_model_options(i)
+    i.add_argument("--resolution", type=_resolution, default="480x640", metavar="HxW")
+    i.add_argument("--format", choices=("table", "json"), default="table")
+    i.add_argument("--out", metavar="FILE")
+
+    d = sub.add_parser(
+        "detect",
+        help="keypoints and matches between two times of a recording",
+        description="Detect keypoints at two times of a recording, match them, draw both.",
+    )
+    d.add_argument("events", metavar="EVENTS", help="event recording (see energy --events)")
+    d.add_argument("--out", required=True, metavar="FILE.png", help="image to write")
+    _add_model_options(d, default_model="ann")
+    d.add_argument("--t0", type=float, metavar="S", help="first time, s from the start")
+    d.add_argument("--t1", type=float, metavar="S", help="second time, s (default: last event)")
+    d.add_argument("--resolution", type=_resolution, metavar="HxW", help="crop (default: sensor)")
+    d.add_argument("--top-k", type=int, metavar="K", help="keypoints per image")
+    return parser
+
+
+# ------------------------------------------------------------------------------------ helpers
+def _write_atomic(path: str, data: str | bytes) -> None:
+    target = Path(path)
+    if not target.parent.is_dir():
+        raise UsageError(f"cannot write {path}: directory {target.parent} does not exist")
+    mode = "wb" if isinstance(data, bytes) else "w"
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, mode) as fh:
+            fh.write(data)
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def _emit(text: str, out: str | None) -> None:
+    if out:
+        _write_atomic(out, text)
+        print(f"wrote {out}", file=sys.stderr)
+    else:
+        print(text, end="" if text.endswith("\n") else "\n")
+
+
+def _recording(args: argparse.Namespace, path: str | None = None) -> Any:
+    from neurofeat.recording import load_recording
+    from neurofeat.sample import load_sample
+
+    path = path if path is not None else args.events
+    return load_sample() if path is None else load_recording(path)
+
+
+def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: Any) -> Any:
+    from neurofeat.workflows import prepare_model
+
+    if args.calibration_samples < 1:
+        raise UsageError(f"--calibration-samples must be >= 1, got {args.calibration_samples}")
+    return prepare_model(
+        name,
+        recording=recording,
+        resolution=resolution,
+        weights=args.weights if name == args.model else None,
+        seed=args.seed,
+        calibration_samples=args.calibration_samples,
+    )
+
+
+def _profile(args: argparse.Namespace, prepared: Any, x: Any, preset: str) -> Any:
+    import energy
+
+    return energy.profile(
+        prepared.model, x, convention=args.convention, costs=preset, memory=args.memory
+    )
+
+
+def _provenance(prepared: Any, source: str) -> str:
+    lines = [f"# model {prepared.name}: {prepared.params:,} parameters, {prepared.weights}"]
+    if prepared.calibration:
+        lines.append(f"# neuron bounds: {prepared.calibration}")
+    lines.append(f"# input: {source}")
+    return "\n".join(lines)
+
+
+def _table(df: Any, columns: Sequence[str]) -> str:
+    cols = [c for c in columns if c in df.columns]
+    return df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}")
+
+
+LAYER_COLUMNS = ("name", "macs", "synops", "acs", "neuron_updates", "energy_pj", "share")
+
+
+# ------------------------------------------------------------------------------------ commands
+def _cmd_energy(args: argparse.Namespace) -> None:
+    import energy
+    from neurofeat.workflows import energy_document
+
+    rec = _recording(args)
+    res = args.resolution
+    t_ref = rec.reference_times(1)[0]
+    x = rec.surface(t_ref, res)
+    import torch
+
+    x = torch.from_numpy(x)[None]
+    source = f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
+    try:
+        energy.get_costs(args.preset)
+    except (KeyError, ValueError) as err:
+        raise UsageError(str(err).strip("'\"")) from None
+    prepared = _prepare(args, args.model, rec, res)
+    report = _profile(args, prepared, x, args.preset)
+    doc = energy_document(prepared, report, res, args.preset, source)
+    other = None
+    if args.compare:
+        other_prepared = _prepare(args, args.compare, rec, res)
+        other = (other_prepared, _profile(args, other_prepared, x, args.preset))
+        doc["compare"] = {
+            "model": args.compare,
+            "params": other_prepared.params,
+            "totals": other[1].totals,
+            "energy_ratio": (report.energy_pj / other[1].energy_pj) if other[1].energy_pj else None,
+        }
+    if args.plot:
+        _plot_energy(report, other[1] if other else None, args, prepared, other)
+    if args.format == "json":
+        _emit(json.dumps(doc, indent=2) + "\n", args.out)
+        return
+    layers = report.by_layer()
+    if args.format == "csv":
+        _emit(layers.to_csv(index=False), args.out)
+        return
+    if args.format == "markdown":
+        text = report.to_markdown()
+        if other:
+            text += "\n\n" + energy.compare(other[1], report).to_markdown()
+        _emit(text, args.out)
+        return
+    t = report.totals
+    parts = [
+        _provenance(prepared, source),
+        _table(layers, LAYER_COLUMNS),
+        "",
+        report.summary(),
+        f"TOTAL {args.model} @ {res[0]}x{res[1]}: {t['energy_mj']:.4f} mJ  "
+        f"(MACs {t['macs']:,}, synops {t['synops']:,}; {args.preset}, {args.convention})",
+    ]
+    if other:
+        ot = other[1].totals
+        parts.append(
+            f"COMPARE {args.compare}: {ot['energy_mj']:.4f} mJ (MACs {ot['macs']:,}, synops "
+            f"{ot['synops']:,}); {args.model}/{args.compare} energy ratio "
+            f"{doc['compare']['energy_ratio']:.4f}"
+        )
+    _emit("\n".join(parts) + "\n", args.out)
+
+
+def _plot_energy(report: Any, other: Any, args: argparse.Namespace, prepared: Any, o: Any) -> None:
+    import energy
+
+    if other is not None:
+        fig = energy.plot_energy(other, report, labels=(args.compare, args.model))
+    else:
+        fig = energy.plot_energy(report, labels=(args.model,))
+    _save_figure(fig, args.plot)
+
+
+def _save_figure(fig: Any, path: str) -> None:
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    _write_atomic(path, buf.getvalue())
+    print(f"wrote {path}", file=sys.stderr)
+
+
+def _cmd_firing_rates(args: argparse.Namespace) -> None:
+    import torch
+
+    import energy
+    from neurofeat.workflows import firing_rate_table
+
+    if args.model != "snn":
+        raise UsageError(f"--model {args.model} has no spiking neurons; use --model snn")
+    rec = _recording(args)
+    res = args.resolution
+    t_ref = rec.reference_times(1)[0]
+    x = torch.from_numpy(rec.surface(t_ref, res))[None]
+    prepared = _prepare(args, "snn", rec, res)
+    report = energy.profile(prepared.model, x)
+    table = firing_rate_table(report)
+    if args.plot:
+        _save_figure(energy.plot_firing_rates(report), args.plot)
+    if args.format == "json":
+        records = table.astype(object).where(table.notna(), None).to_dict("records")
+        _emit(json.dumps({"model": "snn", "layers": records}, indent=2) + "\n", args.out)
+    elif args.format == "csv":
+        _emit(table.to_csv(index=False), args.out)
+    elif args.format == "markdown":
+        _emit(table.to_markdown(index=False) if _has_tabulate() else table.to_string(), args.out)
+    else:
+        source = f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
+        _emit(_provenance(prepared, source) + "\n" + _table(table, table.columns), args.out)
+
+
+def _has_tabulate() -> bool:
+    try:
+        import tabulate  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _cmd_info(args: argparse.Namespace) -> None:
+    from neurofeat.workflows import model_info
+
+    rec = _recording(args) if args.model == "snn" and not args.weights else None
+    prepared = _prepare(args, args.model, rec, args.resolution)
+    info = model_info(prepared)
+    if args.format == "json":
+        _emit(json.dumps(info, indent=2) + "\n", args.out)
+        return
+    lines = [f"# model {prepared.name}, {prepared.weights}"]
+    if prepared.calibration:
+        lines.append(f"# neuron bounds: {prepared.calibration}")
+    lines.append("parameters:")
+    lines += [f"  {k:<20} {v:>12,}" for k, v in info["params"].items()]
+    sites = info["spiking_sites"]
+    lines.append(f"spiking sites: {len(sites)} {info['spiking_sites_by_type']}")
+    for s in sites:
+        bound = "uncalibrated" if s["bound_value"] is None else f"{s['bound_value']:.4g}"
+        step = "-" if s["step"] is None else f"{s['step']:.4g}"
+        lines.append(
+            f"  {s['name']:<48} {s['type']:<12} counts [{s['count_min']}, {s['count_max']}] "
+            f"step {step} {s['bound']} {bound}"
+        )
+    _emit("\n".join(lines) + "\n", args.out)
+
+
+def _cmd_detect(args: argparse.Namespace) -> None:
+    import cv2
+
+    from neurofeat.crop import valid_crop_size
+    from neurofeat.workflows import detect_and_match, draw_matches
+
+    rec = _recording(args, args.events)
+    res = args.resolution or valid_crop_size(rec.height, rec.width)
+    t_start, t_end = rec.t_range_us
+
+    def at(seconds: float | None, default: int) -> int:
+        if seconds is None:
+            return default
+        t = t_start + int(round(seconds * 1e6))
+        if not t_start <= t <= t_end:
+            raise UsageError(
+                f"time {seconds} s is outside the recording (0 to {(t_end - t_start) / 1e6:.3f} s)"
+            )
+        return t
+
+    t0 = at(args.t0, rec.reference_times(2)[0])
+    t1 = at(args.t1, t_end)
+    import torch
+
+    s0 = torch.from_numpy(rec.surface(t0, res))
+    s1 = torch.from_numpy(rec.surface(t1, res))
+    prepared = _prepare(args, args.model, rec, res)
+    matches = detect_and_match(prepared.model, s0, s1, top_k=args.top_k, t_ref_us=(t0, t1))
+    image = draw_matches(s0, s1, matches)
+    ok, png = cv2.imencode(".png", image)
+    if not ok:
+        raise UsageError(f"OpenCV could not encode {args.out} as PNG")
+    _write_atomic(args.out, png.tobytes())
+    print(
+        f"{prepared.name} ({prepared.weights}): {len(matches.xy0)} and {len(matches.xy1)} "
+        f"keypoints at t={t0} and {t1} us, {len(matches.pairs)} mutual-NN matches; wrote {args.out}"
+    )
+
+
+COMMANDS = {
+    "energy": _cmd_energy,
+    "firing-rates": _cmd_firing_rates,
+    "info": _cmd_info,
+    "detect": _cmd_detect,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (0, or 2 on bad arguments or files)."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    from neurofeat.data import DatasetFormatError
+
+    try:
+        COMMANDS[args.command](args)
+    except UsageError as err:
+        print(f"neurofeat {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, DatasetFormatError, ValueError) as err:
+        message = " ".join(str(err).split())
+        print(f"neurofeat {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,282 @@
+"""One entry point for event recordings on disk, and the MCTS surfaces the networks take.
+
+:func:`load_recording` reads, by what the path is:
+
+* ``*.npz``: neurofeat's own recording file (arrays ``t`` [µs], ``x``, ``y``, ``p`` and scalars
+  ``height``, ``width``), the format of the shipped sample (:mod:`neurofeat.sample`);
+* an ECD sequence folder, or its ``events.txt`` (``t x y p``, seconds; 180x240);
+* an EDS sequence folder, or its ``events.h5`` (480x640);
+* a DSEC or TUM-VIE event file (``*.h5``; their layouts are detected).
+
+Only the events in ``[t_start_us, t_end_us)`` are read, streaming, so a multi-GB file is never
+loaded whole. Timestamps stay int64 microseconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from neurofeat.crop import center_crop, check_size
+from neurofeat.data import (
+    DSEC_LAYOUT,
+    TUMVIE_LAYOUT,
+    DatasetFormatError,
+    ECDSequence,
+    EventChunk,
+    H5EventFile,
+)
+from neurofeat.data.eds import detect_eds_layout
+from neurofeat.mcts import DEFAULT_WINDOWS_MS, mcts
+
+__all__ = ["Recording", "load_recording", "parse_resolution"]
+
+NPZ_FIELDS = ("t", "x", "y", "p", "height", "width")
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Events of one sensor, in canonical form (int64 µs, int32 x/y, int8 p in {0, 1}).
+
+    Attributes:
+        events: the time-sorted events.
+        height, width: sensor size in pixels.
+        source: where they came from (a path, or a description).
+    """
+
+    events: EventChunk
+    height: int
+    width: int
+    source: str
+
+    def __post_init__(self) -> None:
+        if len(self.events) == 0:
+            raise ValueError(f"{self.source}: the recording holds no events")
+
+    @property
+    def t_range_us(self) -> tuple[int, int]:
+        """First and last event time, µs."""
+        return int(self.events.t[0]), int(self.events.t[-1])
+
+    def surface(
+        self,
+        t_ref_us: int,
+        resolution: tuple[int, int] | None = None,
+        windows_ms: tuple[float, ...] = DEFAULT_WINDOWS_MS,
+    ) -> np.ndarray:
+        """MCTS ``[10, h, w]`` float32 at ``t_ref_us``, centre-cropped to ``resolution``.
+
+        Only events up to ``t_ref_us`` contribute; events older than the longest window have
+        decayed to 0 and are skipped without changing the result.
+        """
+        t0, t1 = self.t_range_us
+        if not t0 <= t_ref_us <= t1:
+            raise ValueError(
+                f"{self.source}: t_ref={t_ref_us} us is outside the recording [{t0}, {t1}] us"
+            )
+        ev = self.events
+        lo = int(np.searchsorted(ev.t, t_ref_us - int(max(windows_ms) * 1000), side="left"))
+        hi = int(np.searchsorted(ev.t, t_ref_us, side="right"))
+        if hi <= lo:
+            surf = np.zeros((2 * len(windows_ms), self.height, self.width), dtype=np.float32)
+        else:
+            surf = mcts(
+                ev.t[lo:hi],
+                ev.x[lo:hi],
+                ev.y[lo:hi],
+                ev.p[lo:hi],
+                height=self.height,
+                width=self.width,
+                time_unit="us",
+                t_ref=int(t_ref_us),
+                windows_ms=windows_ms,
+            )
+        if resolution is None or tuple(resolution) == (self.height, self.width):
+            return surf
+        self._check_fits(resolution)
+        return center_crop(surf, tuple(resolution))
+
+    def _check_fits(self, resolution: tuple[int, int]) -> None:
+        h, w = resolution
+        if h > self.height or w > self.width:
+            raise ValueError(
+                f"resolution {h}x{w} is larger than the recording's sensor "
+                f"{self.height}x{self.width} ({self.source}); choose a resolution of at most "
+                f"{self.height}x{self.width} (multiples of 40)"
+            )
+
+    def reference_times(self, count: int) -> list[int]:
+        """``count`` reference times spread evenly from 100 ms after the first event to the last
+        (from the first event if the recording is shorter than that)."""
+        if count < 1:
+            raise ValueError(f"count must be >= 1, got {count}")
+        t0, t1 = self.t_range_us
+        start = min(t0 + int(max(DEFAULT_WINDOWS_MS) * 1000), t1)
+        if count == 1:
+            return [t1]
+        return [int(round(v)) for v in np.linspace(start, t1, count)]
+
+    def surfaces(self, count: int, resolution: tuple[int, int] | None = None) -> torch.Tensor:
+        """``[count, 10, h, w]`` float32 tensor of surfaces at :meth:`reference_times`."""
+        if resolution is not None:
+            check_size(*resolution, what="resolution")
+            self._check_fits(resolution)
+        return torch.from_numpy(
+            np.stack([self.surface(t, resolution) for t in self.reference_times(count)])
+        )
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    """``"480x640"`` -> ``(480, 640)`` (height x width), both multiples of 40."""
+    parts = str(text).lower().split("x")
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        raise ValueError(f"resolution {text!r} is not HEIGHTxWIDTH, e.g. 480x640")
+    h, w = (int(p) for p in parts)
+    check_size(h, w, what="resolution")
+    return h, w
+
+
+def _read_npz(path: Path) -> Recording:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in NPZ_FIELDS if k not in data.files]
+            if missing:
+                raise DatasetFormatError(
+                    f"{path}: missing field(s) {', '.join(missing)}; a neurofeat recording "
+                    f"holds {', '.join(NPZ_FIELDS)}"
+                )
+            arrays = {k: data[k] for k in NPZ_FIELDS}
+    except (OSError, ValueError, EOFError) as err:
+        if isinstance(err, DatasetFormatError):
+            raise
+        raise DatasetFormatError(f"{path}: not a readable .npz recording ({err})") from err
+    height, width = int(arrays["height"]), int(arrays["width"])
+    for name in ("t", "x", "y", "p"):
+        if arrays[name].ndim != 1 or not np.issubdtype(arrays[name].dtype, np.integer):
+            raise DatasetFormatError(
+                f"{path}: field {name!r} must be a 1-D integer array, got "
+                f"{arrays[name].dtype} with shape {arrays[name].shape}"
+            )
+    t = arrays["t"].astype(np.int64)
+    if t.size > 1 and np.any(np.diff(t) < 0):
+        i = int(np.argmax(np.diff(t) < 0)) + 1
+        raise DatasetFormatError(f"{path}: field 't' goes backwards at index {i}")
+    for name, size in (("x", width), ("y", height)):
+        v = arrays[name]
+        bad = (v < 0) | (v >= size)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise DatasetFormatError(
+                f"{path}: field {name!r}[{i}] = {int(v[i])} is outside the {height}x{width} sensor"
+            )
+    if not np.isin(arrays["p"], (0, 1)).all():
+        raise DatasetFormatError(f"{path}: field 'p' must hold only 0 and 1")
+    chunk = EventChunk.from_arrays(t, arrays["x"], arrays["y"], arrays["p"])
+    return Recording(chunk, height, width, str(path))
+
+
+def write_npz_recording(path: str | Path, events: EventChunk, height: int, width: int) -> Path:
+    """Write ``events`` as a neurofeat ``.npz`` recording, atomically (compressed)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.npz")
+    np.savez_compressed(
+        tmp,
+        t=events.t,
+        x=events.x.astype(np.uint16),
+        y=events.y.astype(np.uint16),
+        p=events.p.astype(np.uint8),
+        height=np.int64(height),
+        width=np.int64(width),
+    )
+    tmp.replace(path)
+    return path
+
+
+def _read_h5(
+    path: Path,
+    t_start_us: int | None,
+    t_end_us: int | None,
+    sensor_size: tuple[int, int] | None,
+    eds: bool = False,
+) -> Recording:
+    """An HDF5 event file: DSEC (has ``t_offset``), EDS (``t x y p`` at the root, or any layout
+    inside an EDS folder) or TUM-VIE (``events/...`` without ``t_offset``)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            is_dsec = "t_offset" in f
+            at_root = all(k in f for k in ("t", "x", "y", "p"))
+    except OSError as err:
+        raise DatasetFormatError(f"{path}: not a readable HDF5 file ({err})") from None
+    if is_dsec:
+        layout, default_size = DSEC_LAYOUT, (480, 640)
+    elif eds or at_root:
+        layout, default_size = detect_eds_layout(path), (480, 640)
+    else:
+        layout, default_size = TUMVIE_LAYOUT, (720, 1280)
+    height, width = default_size if sensor_size is None else sensor_size
+    with H5EventFile(path, layout, width=width, height=height) as f:
+        lo, hi = f.t_range_us
+        start = lo if t_start_us is None else t_start_us
+        end = hi + 1 if t_end_us is None else t_end_us
+        chunk = f.read_events(start, end)
+    return Recording(chunk, height, width, str(path))
+
+
+def _size_kwargs(sensor_size: tuple[int, int] | None) -> dict[str, int]:
+    return {} if sensor_size is None else {"height": sensor_size[0], "width": sensor_size[1]}
+
+
+def load_recording(
+    path: str | Path,
+    *,
+    t_start_us: int | None = None,
+    t_end_us: int | None = None,
+    sensor_size: tuple[int, int] | None = None,
+) -> Recording:
+    """Read the events in ``[t_start_us, t_end_us)`` of a recording (see the module docstring).
+
+    ``sensor_size`` (height, width) overrides a dataset's sensor size (ECD 180x240, EDS and DSEC
+    480x640, TUM-VIE 720x1280); ``.npz`` recordings store their own.
+
+    Raises:
+        FileNotFoundError: the path does not exist.
+        DatasetFormatError: the file is not in any supported format (the message says which).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file or folder")
+    if path.is_dir():
+        if (path / "events.txt").exists():
+            seq = ECDSequence(path, **_size_kwargs(sensor_size))
+            chunk = seq.read_events(t_start_us, t_end_us)
+            return Recording(chunk, seq.height, seq.width, str(path))
+        if (path / "events.h5").exists():
+            return _read_h5(path / "events.h5", t_start_us, t_end_us, sensor_size, eds=True)
+        raise DatasetFormatError(
+            f"{path}: a recording folder must hold events.txt (ECD) or events.h5 (EDS)"
+        )
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        rec = _read_npz(path)
+        if t_start_us is None and t_end_us is None:
+            return rec
+        lo = np.iinfo(np.int64).min if t_start_us is None else t_start_us
+        hi = np.iinfo(np.int64).max if t_end_us is None else t_end_us
+        return Recording(rec.events.between(lo, hi), rec.height, rec.width, rec.source)
+    if suffix == ".txt":
+        if path.name != "events.txt":
+            raise DatasetFormatError(f"{path}: a text recording must be an ECD events.txt")
+        seq = ECDSequence(path.parent, **_size_kwargs(sensor_size))
+        chunk = seq.read_events(t_start_us, t_end_us)
+        return Recording(chunk, seq.height, seq.width, str(path))
+    if suffix in (".h5", ".hdf5"):
+        return _read_h5(path, t_start_us, t_end_us, sensor_size)
+    raise DatasetFormatError(
+        f"{path}: unknown recording format {suffix!r}; expected .npz, an ECD events.txt or "
+        "folder, an EDS events.h5 or folder, or a DSEC / TUM-VIE .h5 file"
+    )

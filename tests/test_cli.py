@@ -1,0 +1,170 @@
+"""The command line end to end, on a small simulated recording written in the real formats."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from neurofeat.cli import main
+from neurofeat.data import SimulatorConfig, simulate, write_ecd_sequence
+from neurofeat.recording import load_recording, write_npz_recording
+
+H, W = 80, 120
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """A 0.15 s simulated recording at 80x120 as a neurofeat .npz file."""
+    seq = simulate(SimulatorConfig(width=W, height=H, duration_s=0.15, seed=5, with_depth=False))
+    path = tmp_path_factory.mktemp("rec") / "events.npz"
+    write_npz_recording(path, seq.events, H, W)
+    return path
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_energy_json_carries_the_documented_fields(recording, tmp_path, capsys):
+    out = tmp_path / "report.json"
+    code, _, err = run(
+        capsys, "energy", "--model", "snn", "--events", recording, "--resolution", "80x120",
+        "--format", "json", "--out", out,
+    )  # fmt: skip
+    assert code == 0, err
+    doc = json.loads(out.read_text())
+    assert doc["model"] == "snn"
+    assert doc["resolution"] == [80, 120]
+    assert doc["params"] > 2_000_000
+    assert doc["cost_preset"] == "fp32-45nm"
+    assert doc["convention"] == "bitplane"
+    totals = doc["totals"]
+    assert totals["synops"] > 0 and totals["macs"] > 0
+    layer_pj = sum(layer["energy_pj"] for layer in doc["layers"])
+    assert totals["energy_mj"] == pytest.approx(layer_pj * 1e-9, rel=1e-9)
+    assert {"name", "macs", "synops", "energy_pj"} <= set(doc["layers"][0])
+    # The seeded-random provenance is said plainly.
+    assert "random" in doc["weights"]
+    assert "calibr" not in doc["weights"] and "MCTS" in doc["calibration"]
+
+
+def test_energy_compare_reports_the_ratio_of_the_two_totals(recording, capsys):
+    code, out, err = run(
+        capsys, "energy", "--model", "ann", "--compare", "superevent", "--events", recording,
+        "--resolution", "80x120", "--format", "json",
+    )  # fmt: skip
+    assert code == 0, err
+    doc = json.loads(out)
+    ratio = doc["totals"]["energy_mj"] / doc["compare"]["totals"]["energy_mj"]
+    assert doc["compare"]["energy_ratio"] == pytest.approx(ratio)
+    assert doc["compare"]["params"] == 1_535_683
+
+
+def test_energy_table_and_plot(recording, tmp_path, capsys):
+    plot = tmp_path / "energy.png"
+    code, out, err = run(
+        capsys, "energy", "--model", "superevent", "--events", recording, "--resolution",
+        "80x120", "--plot", plot,
+    )  # fmt: skip
+    assert code == 0, err
+    assert "TOTAL superevent @ 80x120" in out
+    assert "seeded random weights" in out
+    image = cv2.imread(str(plot))
+    assert image is not None and image.shape[0] > 100
+
+
+def test_energy_csv_has_one_row_per_layer(recording, tmp_path, capsys):
+    out = tmp_path / "layers.csv"
+    code, _, err = run(
+        capsys, "energy", "--model", "superevent", "--events", recording, "--resolution",
+        "80x120", "--format", "csv", "--out", out,
+    )  # fmt: skip
+    assert code == 0, err
+    import pandas as pd
+
+    df = pd.read_csv(out)
+    assert df["name"].is_unique
+    assert {"macs", "synops", "energy_pj"} <= set(df.columns)
+
+
+def test_firing_rates_lists_every_neuron_layer(recording, capsys):
+    code, out, err = run(
+        capsys, "firing-rates", "--events", recording, "--resolution", "80x120",
+        "--format", "json",
+    )  # fmt: skip
+    assert code == 0, err
+    layers = json.loads(out)["layers"]
+    # 6 GELU + 32 SiLU + the head and semantic-branch ReLUs.
+    assert len(layers) >= 40
+    for layer in layers:
+        assert 0.0 <= layer["fired_fraction"] <= 1.0
+
+
+def test_info_lists_the_spiking_sites(recording, capsys):
+    code, out, err = run(capsys, "info", "--model", "snn", "--events", recording, "--resolution",
+                         "80x120", "--format", "json")  # fmt: skip
+    assert code == 0, err
+    info = json.loads(out)
+    by_type = info["spiking_sites_by_type"]
+    assert by_type["SpikingGELU"] == 6
+    assert by_type["SpikingSiLU"] == 32
+    assert by_type["MSFNode"] >= 2
+    assert info["params"]["total"] > 2_000_000
+
+
+def test_detect_draws_keypoints_and_matches(recording, tmp_path, capsys):
+    out = tmp_path / "matches.png"
+    code, text, err = run(capsys, "detect", recording, "--out", out, "--model", "ann")
+    assert code == 0, err
+    assert "mutual-NN matches" in text
+    image = cv2.imread(str(out))
+    assert image.shape == (H, 2 * W, 3)
+
+
+def test_detect_reads_an_ecd_folder(tmp_path, capsys):
+    seq = simulate(SimulatorConfig(width=W, height=H, duration_s=0.12, seed=2, with_depth=False))
+    write_ecd_sequence(tmp_path / "seq", seq)
+    rec = load_recording(tmp_path / "seq", sensor_size=(H, W))
+    assert len(rec.events) == len(seq.events)
+    np.testing.assert_array_equal(rec.events.t, seq.events.t)
+
+
+def exit_code(argv):
+    """main()'s return code, or argparse's exit code for arguments it rejects itself."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["energy", "--resolution", "479x640"], "multiple"),
+        (["energy", "--events", "/nonexistent/rec.npz"], "/nonexistent/rec.npz"),
+        (["energy", "--preset", "fp64-3nm", "--resolution", "80x120"], "fp64-3nm"),
+        (["firing-rates", "--model", "ann"], "no spiking neurons"),
+        (["detect", "/nonexistent/seq", "--out", "x.png"], "/nonexistent/seq"),
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(argv, message, recording, capsys):
+    if argv[0] == "energy" and "--events" not in argv:
+        argv = [*argv, "--events", str(recording)]
+    assert exit_code(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err
+    assert len(err.splitlines()) == 1 and err.startswith("neurofeat")
+
+
+def test_bad_recording_file_names_the_file(tmp_path, capsys):
+    bad = tmp_path / "broken.npz"
+    np.savez(bad, t=np.arange(3), x=np.zeros(3, int))
+    code, _, err = run(capsys, "energy", "--events", bad, "--model", "superevent")
+    assert code == 2
+    assert "broken.npz" in err and "missing field" in err
+    assert len(err.strip().splitlines()) == 1
