@@ -253,7 +253,8 @@ class OpCounter(TorchDispatchMode):
         self._marks: WeakIdKeyDictionary = WeakIdKeyDictionary()
         self._rows: dict[tuple[str, str, str, str], _Row] = {}
         self._firing: dict[str, _Firing] = {}
-        self._rules: dict[Any, Callable[..., None] | None] = {}
+        self._rules: dict[int, Callable[..., None] | None] = {}
+        self._has_marks = False  # WeakIdKeyDictionary.__len__ is slow: test this flag instead
         self._fanouts: dict[tuple[Any, ...], torch.Tensor] = {}
         self._handles: list[Any] = []
         self._neuron_input: Any = None
@@ -321,7 +322,7 @@ class OpCounter(TorchDispatchMode):
         return row
 
     def _lookup(self, t: Any) -> SpikeInfo | None:
-        if not self._marks or not isinstance(t, torch.Tensor):
+        if not self._has_marks or not isinstance(t, torch.Tensor):
             return None
         return self._marks.get(t)
 
@@ -364,6 +365,7 @@ class OpCounter(TorchDispatchMode):
             row.values["spike_bits"] += output.numel() * max(1, (hi - lo).bit_length())
         info = SpikeInfo(None if counts is output else counts, lo, hi, name)
         self._marks[output] = info
+        self._has_marks = True
         idx = (counts.detach().reshape(-1) - lo).long()
         hist = torch.bincount(idx, minlength=hi - lo + 1)
         if hist.numel() > hi - lo + 1:
@@ -383,10 +385,12 @@ class OpCounter(TorchDispatchMode):
         out = func(*args, **kwargs)
         if self._neuron_depth:
             return out
+        # Keyed by id: OpOverload.__hash__ is slow, and overloads are process-lifetime singletons.
+        key = id(func)
         try:
-            rule = self._rules[func]
+            rule = self._rules[key]
         except KeyError:
-            rule = self._rules[func] = self._classify(func)
+            rule = self._rules[key] = self._classify(func)
         if rule is not None:
             rule(func, args, kwargs, out)
         return out
@@ -436,12 +440,13 @@ class OpCounter(TorchDispatchMode):
     # ------------------------------------------------------------------ rules
     def _unmark_mutated(self, func: Any, args: tuple, kwargs: dict, out: Any) -> None:
         # An in-place op changes values: the tensor is no longer the spike tensor it was.
-        if self._marks and args and isinstance(args[0], torch.Tensor) and args[0] in self._marks:
-            del self._marks[args[0]]
+        target = args[0] if args else None
+        if self._has_marks and isinstance(target, torch.Tensor) and target in self._marks:
+            del self._marks[target]
 
     def _preserve_rule(self, condition: Callable[..., bool] | None) -> Callable[..., None]:
         def rule(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
-            if not self._marks:
+            if not self._has_marks:
                 return
             if condition is not None and not condition(args, kwargs):
                 return
