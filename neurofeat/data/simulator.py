@@ -459,6 +459,33 @@ class SimulatedSequence:
     config: SimulatorConfig
 
 
+_REMAP_COLUMNS = 4096  # cv2.remap refuses maps with a side of SHRT_MAX (32767) or more
+
+
+def _sample_texture(
+    texture: np.ndarray, map_x: np.ndarray, map_y: np.ndarray, border: int
+) -> np.ndarray:
+    """Bilinear texture samples at ``N`` points, ``[N]`` float32.
+
+    The points are laid out as a ``[rows, 4096]`` map (padded), since ``cv2.remap`` limits both
+    map sides to below 32767: a single-row map fails at 480x640 (307,200 pixels).
+    """
+    n = map_x.size
+    rows = -(-n // _REMAP_COLUMNS)
+    padded = rows * _REMAP_COLUMNS
+    mx = np.zeros(padded, dtype=np.float32)
+    my = np.zeros(padded, dtype=np.float32)
+    mx[:n], my[:n] = map_x, map_y
+    sampled = cv2.remap(
+        texture,
+        mx.reshape(rows, _REMAP_COLUMNS),
+        my.reshape(rows, _REMAP_COLUMNS),
+        interpolation=cv2.INTER_LINEAR,
+        borderMode=border,
+    )
+    return sampled.ravel()[:n]
+
+
 class _Renderer:
     """Ray casting against the scene's planes; precomputes the per-pixel rays once.
 
@@ -583,14 +610,7 @@ class _Renderer:
                 map_x = (flat_a[idx] + plane.half_width) * texels_per_m
                 map_y = (flat_b[idx] + plane.half_height) * texels_per_m
                 border = cv2.BORDER_WRAP
-            sampled = cv2.remap(
-                tex,
-                map_x.astype(np.float32)[None],
-                map_y.astype(np.float32)[None],
-                interpolation=cv2.INTER_LINEAR,
-                borderMode=border,
-            )
-            flat_i[idx] = sampled.ravel()
+            flat_i[idx] = _sample_texture(tex, map_x, map_y, border)
         missed = flat_id < 0
         if missed.any():  # rays that miss everything look at the (uniform) far sky
             sky = [p for p in self.scene.planes if p.is_sky]

@@ -198,3 +198,13 @@ def test_invalid_configuration_is_rejected():
         simulate({"seed": 1})
     with pytest.raises(ValueError, match="not an image of skimage.data"):
         load_texture("no_such_photo")
+
+
+def test_simulator_renders_an_eds_sized_sensor():
+    # cv2.remap limits map sides to < 32767; 480x640 has 307,200 pixels per texture lookup.
+    from neurofeat.data import SimulatorConfig as Config
+    from neurofeat.data import simulate as run
+
+    seq = run(Config(width=640, height=480, duration_s=0.004, seed=1, with_depth=False))
+    assert seq.frames.shape[1:] == (480, 640)
+    assert 0 < seq.frames.mean() < 255
