@@ -9,7 +9,7 @@ threshold crossings into events (DVS noise model included). Reproduce it with::
 
     python -m neurofeat.sample neurofeat/assets/sample_events.npz
 
-which prints the event count and the file size; the same seed gives the same file content.
+which prints the event count and the file size; the same seed gives the same events.
 """
 
 from __future__ import annotations

@@ -1,10 +1,9 @@
-import os
-
 import pytest
 import torch
 
-# Two cores on CI: keep torch from oversubscribing them when pytest runs.
-torch.set_num_threads(min(2, os.cpu_count() or 1))
+# One thread: the tests use small tensors, where thread start-up costs more than it saves, and
+# CI has only 2 cores (oversubscribing them made small-op tests up to 20x slower here).
+torch.set_num_threads(1)
 
 
 @pytest.fixture(autouse=True)
