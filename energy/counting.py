@@ -21,12 +21,14 @@ Spike input (a tensor marked by :mod:`energy.spikes`): synaptic operations, exac
 and ``c`` is the convention's per-element cost:
 
 - ``count``: ``c(n) = |n|`` (a spike of value k costs |k| accumulations, SpikeYOLO).
-- ``bitplane``: ``c(n) = popcount(|n|)``, plus ``P - 1`` shift-adds per output element, where
-  ``P = bit_length(max(|count_min|, count_max))`` is the number of bit planes of the spike
-  source (6 for MSF with D = 32). The count ``n = sgn(n)·Σ_b 2^b·bit_b(|n|)`` drives the layer once
-  per plane with signed accumulations only, and the plane partial sums are combined by Horner's
-  rule ``y = (((y_{P-1})·2 + y_{P-2})·2 + …) + y_0``: one shift and one add per plane after the
-  first. Binary spikes (P = 1) cost the same under both conventions.
+- ``bitplane``: ``c(n) = popcount(|n|)``, plus ``P_+ + P_- - 1`` plane-combining additions per
+  output element (``shift_adds``), exactly the evaluation of ``neurons.bitplane.bitplane_linear``:
+  ``W(Δn) = Δ·Σ_b 2^b·(W·β_b(n^+) − W·β_b(n^-))`` with ``n^± = max(±n, 0)`` split into
+  ``P_± = bit_length(max n^±)`` binary planes (over the tensor entering the layer; a part with
+  no spike has no plane). Each plane ``W·β`` is additions only (``popcount`` accumulations per
+  input element times its fan-out); the factors ``±2^b`` are shifts, and summing the
+  ``P_+ + P_-`` plane results costs one addition each after the first. Binary spikes (one plane)
+  cost the same under both conventions.
 
 The fan-out of a conv input element is ``(C_out/G)·Π_d f_d(i_d)`` with the 1-D fan-out
 ``f_d(i) = #{(o, k): o·s + k·dil − p = i, 0 ≤ o < H_out, 0 ≤ k < K}`` (transposed:
@@ -72,9 +74,9 @@ from torch.utils.weak import WeakIdKeyDictionary
 
 from .spikes import (
     SpikeInfo,
+    bit_length_table,
     bitplane_count,
     count_range_of,
-    num_planes,
     propagate,
     spike_preserving_ops,
 )
@@ -219,6 +221,7 @@ def conv_fanout_1d(
 class _Row:
     values: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNT_COLUMNS, 0))
     synops_parts: list[torch.Tensor] = field(default_factory=list)
+    shift_parts: list[torch.Tensor | int] = field(default_factory=list)
 
 
 @dataclass
@@ -340,10 +343,23 @@ class OpCounter(TorchDispatchMode):
             return per.sum(dtype=torch.float64)
         return per.sum(dim=dim, dtype=torch.float64)
 
-    def _shift_adds(self, info: SpikeInfo, outputs: int) -> int:
+    def _shift_adds(self, t: torch.Tensor, info: SpikeInfo, outputs: int) -> torch.Tensor | int:
+        """Plane-combining additions: ``(P_+ + P_- - 1)·outputs`` (0 under ``count``).
+
+        ``P_± = bit_length(max n^±)`` over the whole tensor, as ``neurons.bitplane`` splits the
+        positive and negative parts into the planes the data needs. A 0-dim float64 tensor, so
+        that no device sync happens per operator.
+        """
         if self.convention != "bitplane":
             return 0
-        return (num_planes(info.level_max) - 1) * outputs
+        counts = (t if info.counts is None else info.counts).detach()
+        if counts.numel() == 0:
+            return 0
+        lo, hi = torch.aminmax(counts)
+        table = bit_length_table(info.level_max, counts.device)
+        top = info.level_max
+        planes = table[hi.clamp(0, top).long()] + table[(-lo).clamp(0, top).long()]
+        return (planes - 1).clamp_min(0) * float(outputs)
 
     def _act_memory(self, row: _Row, t: torch.Tensor, info: SpikeInfo | None) -> None:
         if info is None:
@@ -576,7 +592,7 @@ class OpCounter(TorchDispatchMode):
             )
             spatial = self._cost_sum(x, info, dim=(0, 1))
             row.synops_parts.append((spatial * fan).sum() * c_out_per_group)
-            v["shift_adds"] += self._shift_adds(info, out.numel())
+            row.shift_parts.append(self._shift_adds(x, info, out.numel()))
         if bias is not None:
             v["bias_adds"] += out.numel()
         if self.memory:
@@ -632,19 +648,16 @@ class OpCounter(TorchDispatchMode):
             v["macs"] += macs
         else:
             options = []
-            if info_a is not None:
-                options.append((self._cost_sum(a, info_a) * fan_a, info_a))
-            if info_b is not None:
-                options.append((self._cost_sum(b, info_b) * fan_b, info_b))
+            for t, info, fan in ((a, info_a, fan_a), (b, info_b, fan_b)):
+                if info is not None:
+                    synops = self._cost_sum(t, info) * fan
+                    options.append((synops, self._shift_adds(t, info, outputs)))
             if len(options) == 2:
                 # Both operands are spikes: the cheaper one is streamed as events (one sync).
-                extra_a = self._shift_adds(info_a, outputs)
-                extra_b = self._shift_adds(info_b, outputs)
-                a_cheaper = bool(options[0][0] + extra_a <= options[1][0] + extra_b)
-                options = [options[0] if a_cheaper else options[1]]
-            synops, info = options[0]
-            row.synops_parts.append(synops)
-            v["shift_adds"] += self._shift_adds(info, outputs)
+                (sa, ha), (sb, hb) = options
+                options = [options[0] if bool(sa + ha <= sb + hb) else options[1]]
+            row.synops_parts.append(options[0][0])
+            row.shift_parts.append(options[0][1])
         if bias_values is not None:
             v["bias_adds"] += outputs
         if self.memory:
@@ -729,24 +742,27 @@ class OpCounter(TorchDispatchMode):
 
     # ------------------------------------------------------------------ results
     def rows(self) -> list[dict[str, Any]]:
-        """One dict per (module, op, category, input kind), synops resolved with one sync."""
+        """One dict per (module, op, category, input kind); tensor counts resolved in one sync."""
         keys = list(self._rows)
         parts: list[torch.Tensor] = []
-        spans: list[tuple[int, int]] = []
+        spans: list[tuple[int, int, int]] = []
         for key in keys:
             row = self._rows[key]
             start = len(parts)
-            parts.extend(p.reshape(()).to(torch.float64) for p in row.synops_parts)
-            spans.append((start, len(parts)))
-        values = []
+            parts.extend(torch.as_tensor(p).reshape(()).double() for p in row.synops_parts)
+            middle = len(parts)
+            parts.extend(torch.as_tensor(p).reshape(()).double() for p in row.shift_parts)
+            spans.append((start, middle, len(parts)))
+        values: list[float] = []
         if parts:
             device = parts[0].device
             values = torch.stack([p.to(device) for p in parts]).tolist()
         result = []
-        for key, (start, stop) in zip(keys, spans, strict=True):
+        for key, (start, middle, stop) in zip(keys, spans, strict=True):
             name, op, category, kind = key
             counts = dict(self._rows[key].values)
-            counts["synops"] += int(round(math.fsum(values[start:stop])))
+            counts["synops"] += int(round(math.fsum(values[start:middle])))
+            counts["shift_adds"] += int(round(math.fsum(values[middle:stop])))
             result.append(
                 {"name": name, "op": op, "category": category, "input_kind": kind, **counts}
             )

@@ -37,10 +37,11 @@ def profile(
         model: the network (ANN, SNN or mixed).
         *inputs: positional inputs of ``model``, e.g. an MCTS batch ``[B, 10, H, W]``.
         convention: how a multi-level spike of count k is billed: ``"bitplane"`` (default:
-            popcount(|k|) accumulations plus P − 1 shift-adds per output, the bit-plane
-            evaluation the paper describes for its single-step SNN; at most P = 6 ACs per
-            element for D = 32) or ``"count"`` (|k| accumulations, SpikeYOLO). Binary spikes
-            cost the same under both.
+            popcount(|k|) accumulations per fan-out plus ``P_+ + P_- - 1`` plane-combining
+            additions per output, the bit-plane evaluation the paper names for its single-step
+            SNN and ``neurons.bitplane`` implements; at most 6 ACs per element for D = 32 where
+            ``count`` bills up to 32) or ``"count"`` (|k| accumulations, SpikeYOLO). Binary
+            spikes cost the same under both.
         costs: a :class:`energy.Costs` or a preset name (``"fp32-45nm"`` ...).
         include: categories billed in the energy, any of ``linear, neuron, norm, softmax,
             elementwise, memory``; ``None`` = all compute categories (+ memory if counted).

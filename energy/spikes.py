@@ -23,6 +23,7 @@ from torch.utils._pytree import tree_flatten, tree_map
 
 __all__ = [
     "SpikeInfo",
+    "bit_length_table",
     "bitplane_count",
     "count_range_of",
     "num_planes",
@@ -79,6 +80,13 @@ def popcount_table(level_max: int, device: torch.device) -> torch.Tensor:
     """``table[k] = popcount(k)`` for ``k = 0..level_max``, float64 on ``device``."""
     return torch.tensor(
         [bin(k).count("1") for k in range(level_max + 1)], dtype=torch.float64, device=device
+    )
+
+
+def bit_length_table(level_max: int, device: torch.device) -> torch.Tensor:
+    """``table[k] = bit_length(k)`` for ``k = 0..level_max``, float64 on ``device``."""
+    return torch.tensor(
+        [k.bit_length() for k in range(level_max + 1)], dtype=torch.float64, device=device
     )
 
 

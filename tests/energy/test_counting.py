@@ -216,7 +216,8 @@ def test_signed_counts_cost_by_magnitude():
     assert row["synops"] == (2 + 1 + 0 + 5 + 3 + 2 + 1 + 0) * 3
     bit = linear_rows(energy.profile(model, x, convention="bitplane")).iloc[0]
     assert bit["synops"] == (1 + 1 + 0 + 2 + 2 + 1 + 1 + 0) * 3  # popcount(|k|)
-    assert bit["shift_adds"] == (3 - 1) * 2 * 3  # 5 needs 3 planes
+    # positive part up to 5: 3 planes, negative part up to 2: 2 planes -> 4 additions per output
+    assert bit["shift_adds"] == (3 + 2 - 1) * 2 * 3
 
 
 def test_conv1d_spike_fanout_hand_computed_with_padding_and_stride():
