@@ -126,9 +126,9 @@ def test_detect_draws_keypoints_and_matches(recording, tmp_path, capsys):
     assert image.shape == (H, 2 * W, 3)
 
 
-def test_detect_reads_an_ecd_folder(tmp_path, capsys):
+def test_load_recording_reads_an_ecd_folder(tmp_path, capsys):
     seq = simulate(SimulatorConfig(width=W, height=H, duration_s=0.12, seed=2, with_depth=False))
-    write_ecd_sequence(tmp_path / "seq", seq)
+    write_ecd_sequence(seq, tmp_path / "seq")
     rec = load_recording(tmp_path / "seq", sensor_size=(H, W))
     assert len(rec.events) == len(seq.events)
     np.testing.assert_array_equal(rec.events.t, seq.events.t)
