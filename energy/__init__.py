@@ -18,7 +18,7 @@ from .costs import (
     with_sram,
 )
 from .counting import CATEGORIES, COMPUTE_CATEGORIES, CONVENTIONS, OpCounter
-from .plots import plot_energy, plot_firing_rates
+from .plots import plot_energy, plot_firing_rates, save_figure
 from .profiling import profile
 from .report import Comparison, EnergyReport, compare
 from .spikes import SpikeInfo
@@ -43,5 +43,6 @@ __all__ = [
     "plot_energy",
     "plot_firing_rates",
     "profile",
+    "save_figure",
     "with_sram",
 ]

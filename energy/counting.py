@@ -296,7 +296,9 @@ class OpCounter(TorchDispatchMode):
                 self._stack.pop()
             if is_neuron:
                 # Record while still "inside" the neuron, so the bookkeeping ops are not billed.
-                if self._neuron_depth == 1 and isinstance(output, torch.Tensor):
+                # A neurons node in calibration mode is its ANN activation: its output is dense.
+                calibrating = bool(getattr(module, "calibrating", False))
+                if self._neuron_depth == 1 and isinstance(output, torch.Tensor) and not calibrating:
                     self._record_neuron(name, module, output)
                 self._neuron_depth -= 1
 

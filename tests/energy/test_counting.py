@@ -119,7 +119,10 @@ def test_sdpa_counts_qk_and_av_matmuls_and_softmax(dv):
     r = energy.profile(
         Attn(), torch.randn(b, h, sq, d), torch.randn(b, h, sk, d), torch.randn(b, h, sk, dv)
     )
-    assert linear_rows(r)["macs"].sum() == b * h * sq * sk * (d + dv)
+    rows = linear_rows(r)
+    expected_ops = ["sdpa.qk", "sdpa.av"] if dv == d else ["bmm"]
+    assert sorted(rows["op"]) == sorted(expected_ops)  # both aten forms are exercised
+    assert rows["macs"].sum() == b * h * sq * sk * (d + dv)
     soft = r.layers[r.layers["category"] == "softmax"]
     assert soft["specials"].sum() == b * h * sq * sk  # one exp per score
 
