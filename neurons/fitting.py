@@ -7,29 +7,31 @@ GELU (Eq. 4), constraints of the paper: ``w0 = c = 0.5`` (exact asymptotic slope
 Extra constraints, and why:
 
 * ``|b0| <= 0.005``: ``Z_wide(x) - GELU(x) -> b0`` as ``x -> -inf``, so ``b0`` *is* the error on
-  the tail beyond the fitting range; a looser bound (0.05, tried first) lets the fit park b0 at
-  -0.05 = -gamma/2, which makes every large negative input fire a -1 spike.
-* ``sigma_j <= 4``: a wider hat is not negligible at |x| = 16 and, with H < 0 for |u| > 1, adds
-  errors of several 1e-2 just outside the fitting range.
+  the tail beyond the fitting range; with the looser bound 0.05 (tried first) the fit parks b0 at
+  -0.05 = -gamma/2, which makes large negative inputs fire -1 spikes.
+* The fit runs on [0, 48] (not only [0, 16]) and ``sigma_j <= 30``: the sqrt term leaves a
+  ``delta / (4|x|)`` tail that only a wide hat can cancel, and a hat fitted on [0, 16] alone turns
+  negative just outside it (H < 0 for |u| > 1), giving errors of several 1e-2 and spurious spikes
+  near |x| = 37. Fitting on [0, 48] keeps the error bounded on the whole line.
 * ``delta > 0`` and ``sigma_j > 0`` by log-parameterisation.
 
-Choice of B (max |Z_wide - GELU| on [-16, 16], measured with this module, |b0| <= 0.005,
-sigma <= 4; errors of the best of the multi-starts):
+Choice of B (max |Z_wide - GELU| on [-16, 16], measured with this module under the constraints
+above, best of 8 deterministic starts):
 
-=====  ==================
+=====  ===========================================
 B      max error
-=====  ==================
-3      8.0e-3  (misses the 5e-3 target)
-4      4.3e-3  (meets it with 15 % margin)
-5      4.3e-4
-=====  ==================
+=====  ===========================================
+3      1.3e-2  (misses the 5e-3 target)
+4      5.5e-3  (misses it narrowly)
+5      2.5e-3  (shipped; also 2.5e-3 on [-48, 48], 5.0e-3 on [-1000, 1000])
+=====  ===========================================
 
-We ship **B = 5**: the first B with a clear (10x) margin below 5e-3, i.e. well below the
+We ship **B = 5**, the smallest B that meets 5e-3 (with a 2x margin), i.e. far below the
 quantisation error gamma/2 = 0.05. B costs nothing at inference: the neuron evaluates its
-piecewise-constant output with a breakpoint table (see ``neurons.gelu``), so only the backward
+piecewise-constant output with a breakpoint table (see ``neurons.signed``), so only the backward
 pass evaluates the B bases. The fit minimises a least-squares error then refines toward minimax
-with L^p objectives (p = 4 ... 32) on a grid of [0, 16] (the error is even in x because
-``0.5*x*erf(x/sqrt 2)`` and the hats are even).
+with L^p objectives (p = 4 ... 32) (the error is even in x because ``0.5*x*erf(x/sqrt 2)`` and the
+hats are even, so [0, 48] covers [-48, 48]).
 
 SiLU TCW residual (Eq. 11): B = 3, ``r_hat(0) = 0`` exactly by eliminating ``kappa_3``
 (``kappa_3 = -(kappa_1 H(-mu_1/sigma_1) + kappa_2 H(-mu_2/sigma_2)) / H(-mu_3/sigma_3)``),
@@ -196,7 +198,7 @@ def main(argv: list[str] | None = None) -> None:
     """Refit, print errors (per B for GELU), and rewrite the shipped parameters."""
     parser = argparse.ArgumentParser(prog="python -m neurons.fitting", description=__doc__)
     parser.add_argument("--gelu-bases", type=int, default=5)
-    parser.add_argument("--scan", action="store_true", help="also report GELU errors for B=3..5")
+    parser.add_argument("--scan", action="store_true", help="also report GELU errors, B=3..5")
     parser.add_argument("--out", type=Path, default=Path(__file__).with_name("wavelet_params.json"))
     parser.add_argument("--dry-run", action="store_true", help="print errors, write nothing")
     args = parser.parse_args(argv)
