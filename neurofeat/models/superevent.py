@@ -6,6 +6,10 @@ Parameters: 1,535,683 = backbone 617,856 + FPN 243,328 + detector 312,515 + desc
 Activation sites: 6 GELU (backbone MLPs), 32 SiLU (FPN), 2 ReLU (heads).
 
 H and W must be multiples of 40 = 8 (total stride) × 5 (attention partition at 1/8).
+
+After ``neurons.convert`` the same class runs as an SNN; every forward then starts by resetting the
+neurons' membrane state (:meth:`SuperEvent.reset_spiking_state`), because each input is one
+independent time step.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, fields
 
 import torch
+from spikingjelly.activation_based.base import MemoryModule
 from torch import nn
 
 from .fpn import PAFPN
@@ -142,9 +147,21 @@ class SuperEvent(nn.Module):
         cfg = self.backbone.config
         return cfg.stride * cfg.partition_size
 
+    def reset_spiking_state(self) -> None:
+        """Reset every stateful (SpikingJelly memory) module, e.g. after ``neurons.convert``.
+
+        Called at the start of each forward: one forward is one independent single-time-step
+        (T = 1) inference (paper Sec. III-B), so no membrane potential may carry over from the
+        previous input. The neurons' ``last_counts`` of the current forward stay readable.
+        """
+        for module in self.modules():
+            if isinstance(module, MemoryModule):
+                module.reset()
+
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Validated input ``[B, 10, H, W]`` -> fused FPN feature ``[B, 128, H/8, W/8]``."""
         check_input(x, self.backbone.config.in_channels, self.size_multiple)
+        self.reset_spiking_state()
         return self.fpn(self.backbone(x))
 
     def forward(self, x: torch.Tensor) -> FeatureOutputs:
