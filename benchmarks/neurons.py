@@ -10,13 +10,20 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
 
-import torch
-from spikingjelly.activation_based import functional as sjf
-from spikingjelly.activation_based import neuron, surrogate
+# This script is itself called neurons.py: keep its folder off sys.path so that
+# ``import neurons`` finds the package, not this file.
+_HERE = Path(__file__).resolve().parent
+sys.path = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-from neurons import MSFNode, SpikingGELU, SpikingSiLU
+import torch  # noqa: E402
+from spikingjelly.activation_based import functional as sjf  # noqa: E402
+from spikingjelly.activation_based import neuron, surrogate  # noqa: E402
+
+from neurons import MSFNode, SpikingGELU, SpikingSiLU  # noqa: E402
 
 SHAPES = ((1, 128, 60, 80), (1, 32, 240, 320))
 
