@@ -8,22 +8,28 @@ Usage::
 Every model runs in eval mode under ``torch.no_grad`` on the same sparse MCTS-like input (10 % of
 the values non-zero, uniform in [0, 1]). Timings are interleaved (one forward of each model per
 round, in rotating order) so that machine noise hits all models alike; the median over rounds is
-reported. The SNN is E-S2Feat converted with the module-specific strategy and calibrated on four
-such inputs at the first resolution. The last lines print the ratios SNN/ANN (target <= 1.10) and
-ANN/SuperEvent per resolution.
+reported, with the minimum (the least disturbed run). The SNN is E-S2Feat converted with the
+module-specific strategy and calibrated on four such inputs at the first resolution. The last
+lines print the ratios SNN/ANN (target <= 1.10) and ANN/SuperEvent per resolution.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import sys
 import time
 
-import torch
+# Running ``python benchmarks/fps.py`` puts benchmarks/ first on sys.path, where a sibling script
+# named like a package (benchmarks/neurons.py) would shadow that package: drop the directory.
+_here = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
 
-from neurofeat.models import build_model
+import torch  # noqa: E402
+
+from neurofeat.models import build_model  # noqa: E402
 
 
 def mcts_like(h: int, w: int, seed: int) -> torch.Tensor:
@@ -62,14 +68,15 @@ def main(argv: list[str] | None = None) -> int:
         calib = [mcts_like(h0, w0, seed=100 + i) for i in range(4)]
         models["snn"] = build_model("snn", calibration_batches=calib)
     except (ImportError, AttributeError) as exc:
-        print(f"snn: not measured, the neurons package cannot convert yet ({exc})")
+        print(f"snn: not measured, neurons.convert / calibrate unavailable ({exc})")
 
     print(
         f"torch {torch.__version__}, {args.threads} threads, {platform.processor() or 'cpu'}, "
         f"{args.repeats} rounds (median), batch 1"
     )
-    print(f"{'model':<11} {'resolution':>10} {'median ms':>10} {'FPS':>8}")
+    print(f"{'model':<11} {'resolution':>10} {'median ms':>10} {'min ms':>8} {'FPS':>8}")
     medians: dict[tuple[str, tuple[int, int]], float] = {}
+    minima: dict[tuple[str, tuple[int, int]], float] = {}
     names = list(models)
     with torch.no_grad():
         for h, w in args.resolutions:
@@ -84,16 +91,18 @@ def main(argv: list[str] | None = None) -> int:
                     if r >= args.warmup:
                         times[name].append(dt)
             for name in names:
-                med = statistics.median(times[name])
-                medians[(name, (h, w))] = med
-                print(f"{name:<11} {f'{h}x{w}':>10} {1e3 * med:>10.1f} {1 / med:>8.2f}")
+                med, low = statistics.median(times[name]), min(times[name])
+                medians[(name, (h, w))], minima[(name, (h, w))] = med, low
+                res = f"{h}x{w}"
+                print(f"{name:<11} {res:>10} {1e3 * med:>10.1f} {1e3 * low:>8.1f} {1 / med:>8.2f}")
     for h, w in args.resolutions:
         res = (h, w)
-        ann = medians[("ann", res)]
-        line = f"{h}x{w}: ann/superevent = {ann / medians[('superevent', res)]:.3f}"
-        if ("snn", res) in medians:
-            line += f", snn/ann = {medians[('snn', res)] / ann:.3f} (target <= 1.10)"
-        print(line)
+        for label, table in (("median", medians), ("min", minima)):
+            ann = table[("ann", res)]
+            line = f"{h}x{w} ({label}): ann/superevent = {ann / table[('superevent', res)]:.3f}"
+            if ("snn", res) in table:
+                line += f", snn/ann = {table[('snn', res)] / ann:.3f} (target <= 1.10)"
+            print(line)
     return 0
 
 
