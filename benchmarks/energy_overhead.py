@@ -19,14 +19,21 @@ Target (issue 3): energy.profile <= 1.25x the plain forward.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import sys
 import time
 from collections.abc import Callable
 
-import torch
-from spikingjelly.activation_based.op_counter import estimate_simple_energy
+# Run as a script, this folder is sys.path[0]; benchmarks/neurons.py would then shadow the
+# neurons package that neurofeat.models imports.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
 
-import energy
+import torch  # noqa: E402
+from spikingjelly.activation_based.op_counter import estimate_simple_energy  # noqa: E402
+
+import energy  # noqa: E402
 
 
 def _build(name: str, x: torch.Tensor) -> torch.nn.Module:
