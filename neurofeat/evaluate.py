@@ -1,0 +1,610 @@
+"""End-to-end relative-pose evaluation: sequences -> pairs -> keypoints / matches -> AUC.
+
+The SuperEvent / E-S2Feat protocol (REFERENCE §4, :mod:`neurofeat.pose`), for several methods on
+the same pairs and the same MCTS views:
+
+1. pairs by ground-truth rotation (:func:`neurofeat.pose.select_pairs`: the first pose past
+   1°, 2°, ... within 2 s of a reference);
+2. the MCTS of every view at its pose time, streamed once through the events
+   (:class:`neurofeat.mcts.MCTSAccumulator`), centre-cropped to a multiple of 40
+   (ECD 180x240 -> 160x240);
+3. per method, keypoints and matches:
+
+   * ``superevent`` / ``ann`` / ``snn``: 5x5 NMS + top-k (``max(H, W) / 2``) on the network's
+     probability, descriptors read at the keypoint pixels, mutual nearest neighbours (L2);
+   * ``orb`` / ``sift``: OpenCV on the event frame (the sum of the MCTS channels), cross-check
+     brute-force matching (:mod:`neurofeat.classical`);
+   * ``oracle``: ground-truth correspondences, for sequences with depth (simulated): pixels of
+     the frame nearest the reference view are back-projected with its depth and pose and
+     projected into both views. It measures the protocol itself: its error is the floor that
+     RANSAC + ``recoverPose`` reach with perfect matches;
+
+4. ``cv2.recoverPose`` with RANSAC, rotation error, AUC@5/10/20 and inlier ratio
+   (:func:`neurofeat.pose.evaluate_pairs`), per sequence and pooled over all pairs.
+
+Keypoints found in the crop are shifted back to full-frame pixels before pose estimation, so the
+sequence's camera matrix applies unchanged. Coordinates are ``(x, y)`` = (column, row).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+import torch
+from scipy.spatial.transform import Rotation
+from torch import nn
+
+from neurofeat.classical import ClassicalConfig, detect_and_describe, match_features
+from neurofeat.crop import check_size, crop_offset, valid_crop_size
+from neurofeat.data import ECDSequence, EventChunk
+from neurofeat.keypoints import DEFAULT_THRESHOLD, detect_keypoints_batch, sample_descriptors
+from neurofeat.matching import mutual_nearest_neighbours
+from neurofeat.mcts import MCTSAccumulator
+from neurofeat.pose import (
+    PairMatches,
+    evaluate_pairs,
+    plot_recall_curves,
+    pose_auc,
+    select_pairs,
+    validate_poses,
+)
+
+__all__ = [
+    "CLASSICAL_METHODS",
+    "EvalConfig",
+    "EvalResult",
+    "LEARNED_METHODS",
+    "METHODS",
+    "evaluate_sequences",
+    "calibration_surfaces",
+    "load_eval_models",
+    "surfaces_at_times",
+]
+
+LEARNED_METHODS = ("superevent", "ann", "snn")
+CLASSICAL_METHODS = ("orb", "sift")
+METHODS = LEARNED_METHODS + CLASSICAL_METHODS + ("oracle",)
+_SUMMARY_KEYS = ("auc@5", "auc@10", "auc@20", "mean_inlier_ratio", "failure_ratio", "num_pairs")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Settings of :func:`evaluate_sequences` (defaults: the ECD protocol).
+
+    Attributes:
+        methods: which of :data:`METHODS` to run, in table order.
+        crop: ``(h, w)`` network input (multiples of 40); None = the largest valid crop.
+        ransac_threshold_px: RANSAC threshold (ECD 1.0, EDS 3.0).
+        max_depth_ratio: ``cv2.recoverPose``'s ``distanceThresh`` (see
+            :func:`neurofeat.pose.estimate_relative_pose`).
+        top_k: keypoints per view; None = ``max(h, w) // 2``.
+        nms_size: NMS window (5).
+        detection_threshold: probability threshold before top-k.
+        thresholds_deg: pair-selection rotation thresholds (1..45°).
+        max_dt_s: pair-selection window (2 s).
+        require_all_thresholds: use a reference only if it reaches every threshold (SuperEvent);
+            False keeps the thresholds that are reached (short or slow sequences).
+        max_pairs_per_sequence: evenly subsample the pairs of each sequence; None = all.
+        skip_start_s: drop pairs whose reference lies within this time of the first pose: the
+            MCTS needs 100 ms of history before it is complete.
+        batch_size: views per network forward.
+        oracle_points: ground-truth correspondences per pair for ``oracle``.
+        classical: ORB / SIFT settings (the method name overrides ``classical.method``).
+        seed: RANSAC and oracle sampling seed.
+    """
+
+    methods: tuple[str, ...] = ("superevent", "ann", "snn", "orb")
+    crop: tuple[int, int] | None = None
+    ransac_threshold_px: float = 1.0
+    max_depth_ratio: float = 50.0
+    top_k: int | None = None
+    nms_size: int = 5
+    detection_threshold: float = DEFAULT_THRESHOLD
+    thresholds_deg: tuple[float, ...] = tuple(float(k) for k in range(1, 46))
+    max_dt_s: float = 2.0
+    require_all_thresholds: bool = True
+    max_pairs_per_sequence: int | None = None
+    skip_start_s: float = 0.1
+    batch_size: int = 4
+    oracle_points: int = 300
+    classical: ClassicalConfig = field(default_factory=ClassicalConfig)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        methods = tuple(self.methods)
+        object.__setattr__(self, "methods", methods)
+        object.__setattr__(self, "thresholds_deg", tuple(float(t) for t in self.thresholds_deg))
+        if not methods:
+            raise ValueError("EvalConfig.methods is empty; choose from " + ", ".join(METHODS))
+        bad = [m for m in methods if m not in METHODS]
+        if bad:
+            raise ValueError(
+                f"EvalConfig.methods has unknown method(s) {bad}; expected some of "
+                + ", ".join(METHODS)
+            )
+        if len(set(methods)) != len(methods):
+            raise ValueError(f"EvalConfig.methods lists a method twice: {list(methods)}")
+        if self.crop is not None:
+            if len(self.crop) != 2:
+                raise ValueError(f"EvalConfig.crop must be (height, width), got {self.crop!r}")
+            check_size(int(self.crop[0]), int(self.crop[1]), what="EvalConfig.crop")
+        for name in ("ransac_threshold_px", "max_depth_ratio", "max_dt_s"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"EvalConfig.{name} must be > 0, got {value!r}")
+        if not (np.isfinite(self.skip_start_s) and self.skip_start_s >= 0):
+            raise ValueError(f"EvalConfig.skip_start_s must be >= 0, got {self.skip_start_s!r}")
+        for name in ("batch_size", "oracle_points"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"EvalConfig.{name} must be a positive int, got {value!r}")
+        if self.max_pairs_per_sequence is not None and self.max_pairs_per_sequence < 1:
+            raise ValueError(
+                "EvalConfig.max_pairs_per_sequence must be >= 1 or None, got "
+                f"{self.max_pairs_per_sequence!r}"
+            )
+
+
+# --------------------------------------------------------------------------- models
+
+
+def load_eval_models(
+    methods: Sequence[str],
+    weights: Mapping[str, str | os.PathLike[str]] | None = None,
+    calibration_batches: Iterable[torch.Tensor] | None = None,
+    *,
+    seed: int = 0,
+    D: int = 32,
+    gamma: float = 0.1,
+) -> dict[str, nn.Module]:
+    """The networks of the learned methods among ``methods``, in eval mode.
+
+    ``weights[method]`` is a checkpoint. Without one a network has seeded random weights (only
+    useful to exercise the pipeline). ``snn`` loads an SNN checkpoint as is; otherwise it is
+    converted from the ``ann`` (``weights["ann"]`` if given) and calibrated on
+    ``calibration_batches``.
+    """
+    from neurofeat.checkpoint import load_checkpoint
+    from neurofeat.models import build_model, convert_to_snn
+
+    weights = dict(weights or {})
+    unknown = [k for k in weights if k not in LEARNED_METHODS]
+    if unknown:
+        raise ValueError(
+            f"weights given for {unknown}; only {', '.join(LEARNED_METHODS)} take weights"
+        )
+    for name, path in weights.items():
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"checkpoint for {name!r} not found: {path}")
+    models: dict[str, nn.Module] = {}
+    for name in methods:
+        if name not in LEARNED_METHODS:
+            continue
+        if name in weights:
+            model = load_checkpoint(weights[name]).model
+            stored = getattr(model, "model_name", name)
+            if stored != name:
+                raise ValueError(
+                    f"checkpoint {weights[name]} holds a {stored!r} model, not {name!r}"
+                )
+        elif name == "snn":
+            ann = build_model("ann", seed=seed)
+            if "ann" in weights:
+                load_checkpoint(weights["ann"], ann)
+            if calibration_batches is None:
+                raise ValueError("snn without a checkpoint needs calibration batches")
+            model = convert_to_snn(ann, list(calibration_batches), D=D, gamma=gamma)
+        else:
+            model = build_model(name, seed=seed)
+        model.eval()
+        models[name] = model
+    return models
+
+
+# --------------------------------------------------------------------------- surfaces
+
+
+def surfaces_at_times(
+    chunks: Iterable[EventChunk], times_us: Sequence[int], height: int, width: int
+) -> Iterable[tuple[int, np.ndarray]]:
+    """Stream ``(t, MCTS [10, H, W])`` at increasing ``times_us`` from time-sorted chunks.
+
+    Each surface holds the events with ``t <= t_ref``, exactly ``mcts(..., t_ref=t)`` of the
+    whole stream (one pass, the accumulator keeps only the latest timestamps).
+    """
+    times = sorted({int(t) for t in times_us})
+    acc = MCTSAccumulator(height=height, width=width, time_unit="us")
+    k = 0
+    for chunk in chunks:
+        while k < len(times) and len(chunk) and int(chunk.t[-1]) > times[k]:
+            cut = int(np.searchsorted(chunk.t, times[k], side="right"))
+            acc.update_events(chunk.slice(0, cut))
+            chunk = chunk.slice(cut, len(chunk))
+            yield times[k], acc.surface(times[k])
+            k += 1
+        if k == len(times):
+            return
+        acc.update_events(chunk)
+    for t in times[k:]:
+        latest = acc.t_latest
+        yield t, acc.surface(max(t, latest) if latest is not None else t)
+
+
+def calibration_surfaces(
+    sequence: ECDSequence | str | os.PathLike[str],
+    count: int = 4,
+    crop: tuple[int, int] | None = None,
+    *,
+    sensor_size: tuple[int, int] = (240, 180),
+) -> list[torch.Tensor]:
+    """``count`` centre-cropped MCTS ``[1, 10, h, w]`` at evenly spaced ground-truth pose times
+    (skipping the first 100 ms), to calibrate an SNN converted for evaluation."""
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    seq = _as_sequence(sequence, sensor_size)
+    t_gt = seq.groundtruth.t_us
+    t0 = int(t_gt[0]) + 100_000
+    times = np.linspace(min(t0, int(t_gt[-1])), int(t_gt[-1]), count).round().astype(np.int64)
+    h_full, w_full = seq.height, seq.width
+    crop = valid_crop_size(h_full, w_full) if crop is None else tuple(crop)
+    x0, y0 = crop_offset((h_full, w_full), crop)
+    return [
+        torch.from_numpy(np.ascontiguousarray(s[None, :, y0 : y0 + crop[0], x0 : x0 + crop[1]]))
+        for _, s in surfaces_at_times(seq.iter_events(), times.tolist(), h_full, w_full)
+    ]
+
+
+# --------------------------------------------------------------------------- per-view features
+
+
+@dataclass
+class _Features:
+    xy: np.ndarray  # [N, 2] full-frame pixels
+    desc: Any  # torch [N, C] or ClassicalFeatures
+
+
+def _learned_features(
+    model: nn.Module, views: torch.Tensor, offset: tuple[int, int], cfg: EvalConfig
+) -> list[_Features]:
+    is_snn = getattr(model, "model_name", None) == "snn"
+    if is_snn:
+        from spikingjelly.activation_based import functional as sj_functional
+
+        sj_functional.reset_net(model)
+    device = next(model.parameters()).device
+    with torch.no_grad():
+        out = model(views.to(device))
+    if is_snn:
+        sj_functional.reset_net(model)
+    kps = detect_keypoints_batch(
+        out.prob, threshold=cfg.detection_threshold, nms_size=cfg.nms_size, top_k=cfg.top_k
+    )
+    result = []
+    for b, kp in enumerate(kps):
+        desc = sample_descriptors(out.desc[b], kp.xy).float().cpu()
+        xy = kp.xy.cpu().numpy().astype(np.float64) + np.asarray(offset, dtype=np.float64)
+        result.append(_Features(xy, desc))
+    return result
+
+
+def _classical_features(surface: np.ndarray, method: str, offset, cfg: EvalConfig) -> _Features:
+    ccfg = ClassicalConfig(**{**asdict(cfg.classical), "method": method})
+    if ccfg.max_keypoints is None:
+        ccfg = ClassicalConfig(**{**asdict(ccfg), "max_keypoints": cfg.top_k})
+    feats = detect_and_describe(surface.sum(axis=0), ccfg)
+    return _Features(feats.keypoints.astype(np.float64) + np.asarray(offset, np.float64), feats)
+
+
+def _match(method: str, fa: _Features, fb: _Features) -> np.ndarray:
+    if method in CLASSICAL_METHODS:
+        return match_features(fa.desc, fb.desc)
+    if len(fa.xy) == 0 or len(fb.xy) == 0:
+        return np.zeros((0, 2), np.int64)
+    return mutual_nearest_neighbours(fa.desc, fb.desc).numpy()
+
+
+def _oracle_pair(
+    seq: ECDSequence, poses: np.ndarray, ref: int, query: int, crop_box, cfg: EvalConfig
+) -> PairMatches:
+    """Ground-truth correspondences of a pair from the depth of the frame nearest ``ref``."""
+    t_ref_us = int(round(poses[ref, 0] * 1e6))
+    f = int(np.argmin(np.abs(seq.frame_t_us - t_ref_us)))
+    depth = seq.depth(f)
+    sky = seq.sky_mask(f) if seq.has_sky_masks else np.zeros(depth.shape, bool)
+    x0, y0, w, h = crop_box
+    rows, cols = np.nonzero(
+        ~sky[y0 : y0 + h, x0 : x0 + w] & np.isfinite(depth[y0 : y0 + h, x0 : x0 + w])
+    )
+    rng = np.random.default_rng([cfg.seed, ref, query])
+    pick = rng.choice(len(rows), size=min(cfg.oracle_points, len(rows)), replace=False)
+    u, v = cols[pick] + x0, rows[pick] + y0
+    k = seq.calibration
+    z = depth[v, u].astype(np.float64)
+    p_c = np.stack([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z], axis=1)
+    gt = seq.groundtruth.interpolate(seq.frame_t_us[f : f + 1])
+    p_w = p_c @ gt.rotation_matrices[0].T + gt.position[0]
+    projected = []
+    for row in (ref, query):
+        r_wc = Rotation.from_quat(poses[row, 4:8]).as_matrix()
+        p_cam = (p_w - poses[row, 1:4]) @ r_wc
+        xy, _ = cv2.projectPoints(p_cam, np.zeros(3), np.zeros(3), k.matrix, k.dist_coeffs)
+        projected.append((xy.reshape(-1, 2), p_cam[:, 2]))
+    (xa, za), (xb, zb) = projected
+    inside = (za > 0) & (zb > 0)
+    for xy in (xa, xb):
+        inside &= (
+            (xy[:, 0] >= 0)
+            & (xy[:, 0] <= k.width - 1)
+            & (xy[:, 1] >= 0)
+            & (xy[:, 1] <= k.height - 1)
+        )
+    n = int(inside.sum())
+    return PairMatches(ref, query, xa[inside], xb[inside], np.stack([np.arange(n)] * 2, axis=1))
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass
+class EvalResult:
+    """Per-pair rows and summaries of :func:`evaluate_sequences`.
+
+    Attributes:
+        pairs: one row per (sequence, method, pair): the columns of
+            :func:`neurofeat.pose.evaluate_pairs` plus ``sequence`` and ``method``.
+        per_sequence: one row per (sequence, method) with ``auc@5/10/20``,
+            ``mean_inlier_ratio``, ``failure_ratio``, ``num_pairs``.
+        summary: one row per method, pooled over all pairs of all sequences.
+        config: the settings used.
+    """
+
+    pairs: pd.DataFrame
+    per_sequence: pd.DataFrame
+    summary: pd.DataFrame
+    config: EvalConfig
+
+    def errors(self) -> dict[str, np.ndarray]:
+        """Rotation errors (degrees) of every pair, per method."""
+        return {
+            m: self.pairs.loc[self.pairs["method"] == m, "rotation_error_deg"].to_numpy()
+            for m in self.summary["method"]
+        }
+
+    def format_table(self) -> str:
+        """The pooled summary as a fixed-width text table (AUC in %)."""
+        lines = [
+            f"{'method':<11}{'AUC@5':>8}{'AUC@10':>8}{'AUC@20':>8}{'inliers':>9}{'fail':>7}{'pairs':>7}"
+        ]
+        for _, r in self.summary.iterrows():
+            lines.append(
+                f"{r['method']:<11}{100 * r['auc@5']:>8.2f}{100 * r['auc@10']:>8.2f}"
+                f"{100 * r['auc@20']:>8.2f}{r['mean_inlier_ratio']:>9.3f}"
+                f"{r['failure_ratio']:>7.2f}{int(r['num_pairs']):>7d}"
+            )
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready document: config, pooled summary, per-sequence summary, per-pair rows."""
+        cfg = asdict(self.config)
+        return {
+            "protocol": "SuperEvent/E-S2Feat relative pose (neurofeat.evaluate)",
+            "config": cfg,
+            "summary": self.summary.to_dict(orient="records"),
+            "per_sequence": self.per_sequence.to_dict(orient="records"),
+            "pairs": self.pairs.to_dict(orient="records"),
+        }
+
+    def write_json(self, path: str | os.PathLike[str]) -> Path:
+        """Write :meth:`to_dict` atomically."""
+        out = Path(path)
+        if not out.parent.is_dir():
+            raise FileNotFoundError(f"folder of the JSON output does not exist: {out.parent}")
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                json.dump(self.to_dict(), f, indent=1, default=_json_default)
+                f.write("\n")
+            os.replace(tmp, out)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return out
+
+    def plot(self, path: str | os.PathLike[str]) -> Path:
+        """Recall curves of all methods (:func:`neurofeat.pose.plot_recall_curves`)."""
+        return plot_recall_curves(self.errors(), path)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.floating,)):
+        return float(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    raise TypeError(f"cannot write {type(value).__name__} to JSON")
+
+
+def _summary_row(table: pd.DataFrame) -> dict[str, float]:
+    auc = pose_auc(table["rotation_error_deg"].to_numpy())
+    return {
+        "auc@5": auc[5.0],
+        "auc@10": auc[10.0],
+        "auc@20": auc[20.0],
+        "mean_inlier_ratio": float(table["inlier_ratio"].mean()),
+        "failure_ratio": float((~table["success"].astype(bool)).mean()),
+        "num_pairs": int(len(table)),
+    }
+
+
+# --------------------------------------------------------------------------- pipeline
+
+
+def _as_sequence(
+    item: ECDSequence | str | os.PathLike[str], sensor_size: tuple[int, int]
+) -> ECDSequence:
+    if isinstance(item, ECDSequence):
+        return item
+    path = Path(item)
+    if not path.is_dir():
+        raise FileNotFoundError(f"sequence folder not found: {path}")
+    if not (path / "events.txt").is_file():
+        raise FileNotFoundError(f"{path} is not an ECD-layout sequence: no events.txt")
+    width, height = sensor_size
+    return ECDSequence(path, width=width, height=height)
+
+
+def _select(seq: ECDSequence, poses: np.ndarray, cfg: EvalConfig) -> pd.DataFrame:
+    pairs = select_pairs(
+        poses, cfg.thresholds_deg, cfg.max_dt_s, require_all_thresholds=cfg.require_all_thresholds
+    )
+    start = poses[0, 0] + cfg.skip_start_s
+    pairs = pairs[poses[pairs["ref"].to_numpy(), 0] >= start].reset_index(drop=True)
+    if cfg.max_pairs_per_sequence is not None and len(pairs) > cfg.max_pairs_per_sequence:
+        idx = np.unique(
+            np.linspace(0, len(pairs) - 1, cfg.max_pairs_per_sequence).round().astype(int)
+        )
+        pairs = pairs.iloc[idx].reset_index(drop=True)
+    return pairs
+
+
+def evaluate_sequences(
+    sequences: Sequence[ECDSequence | str | os.PathLike[str]],
+    config: EvalConfig | None = None,
+    models: Mapping[str, nn.Module] | None = None,
+    *,
+    sensor_size: tuple[int, int] = (240, 180),
+) -> EvalResult:
+    """Run the protocol (module docstring) on ECD-layout sequences for ``config.methods``.
+
+    Args:
+        sequences: ECD-layout folders (``events.txt``, ``groundtruth.txt``, ``calib.txt``,
+            ``images.txt``; ``depth/`` for ``oracle``) or :class:`neurofeat.data.ECDSequence`.
+        config: the settings.
+        models: networks for the learned methods (:func:`load_eval_models`); every learned
+            method in ``config.methods`` needs one.
+        sensor_size: ``(width, height)`` of folders given as paths (ECD: 240 x 180).
+
+    Raises:
+        FileNotFoundError: a missing folder or file.
+        ValueError: a learned method without a model, ``oracle`` on a sequence without depth, a
+            sequence with no pairs under the thresholds.
+    """
+    cfg = config or EvalConfig()
+    models = dict(models or {})
+    missing = [m for m in cfg.methods if m in LEARNED_METHODS and m not in models]
+    if missing:
+        raise ValueError(f"no model given for method(s) {missing}; see load_eval_models")
+    if not sequences:
+        raise ValueError("no sequences given")
+    seqs = [_as_sequence(s, sensor_size) for s in sequences]
+    names = _unique_names(seqs)
+    tables = []
+    for name, seq in zip(names, seqs, strict=True):
+        poses = validate_poses(seq.groundtruth, f"{seq.root / 'groundtruth.txt'}")
+        if "oracle" in cfg.methods and not seq.has_depth:
+            raise ValueError(f"method 'oracle' needs ground-truth depth; {seq.root} has no depth/")
+        pairs = _select(seq, poses, cfg)
+        if pairs.empty:
+            raise ValueError(
+                f"{seq.root}: no pose pairs reach the rotation thresholds "
+                f"{cfg.thresholds_deg[0]:g}..{cfg.thresholds_deg[-1]:g} deg within "
+                f"{cfg.max_dt_s:g} s; lower the thresholds or allow partial references"
+            )
+        h_full, w_full = seq.height, seq.width
+        crop = valid_crop_size(h_full, w_full) if cfg.crop is None else tuple(cfg.crop)
+        if crop[0] > h_full or crop[1] > w_full:
+            raise ValueError(
+                f"crop {crop} is larger than the {h_full}x{w_full} sensor of {seq.root}"
+            )
+        x0, y0 = crop_offset((h_full, w_full), crop)
+        rows = sorted(set(pairs["ref"]).union(pairs["query"]))
+        t_rows = {r: int(round(poses[r, 0] * 1e6)) for r in rows}
+        by_time: dict[int, list[int]] = {}
+        for r, t in t_rows.items():
+            by_time.setdefault(t, []).append(r)
+        feats: dict[str, dict[int, _Features]] = {m: {} for m in cfg.methods if m != "oracle"}
+        pending: list[tuple[list[int], torch.Tensor]] = []
+
+        for t, surface in surfaces_at_times(seq.iter_events(), list(by_time), h_full, w_full):
+            cropped = np.ascontiguousarray(surface[:, y0 : y0 + crop[0], x0 : x0 + crop[1]])
+            for m in cfg.methods:
+                if m in CLASSICAL_METHODS:
+                    f = _classical_features(cropped, m, (x0, y0), cfg)
+                    for r in by_time[t]:
+                        feats[m][r] = f
+            pending.append((by_time[t], torch.from_numpy(cropped)))
+            if len(pending) >= cfg.batch_size:
+                _flush(pending, models, feats, (x0, y0), cfg)
+        _flush(pending, models, feats, (x0, y0), cfg)
+
+        k = seq.calibration
+        for m in cfg.methods:
+            if m == "oracle":
+                matches = [
+                    _oracle_pair(seq, poses, int(a), int(b), (x0, y0, crop[1], crop[0]), cfg)
+                    for a, b in zip(pairs["ref"], pairs["query"], strict=True)
+                ]
+            else:
+                matches = [
+                    PairMatches(int(a), int(b), feats[m][a].xy, feats[m][b].xy,
+                                _match(m, feats[m][a], feats[m][b]))
+                    for a, b in zip(pairs["ref"], pairs["query"], strict=True)
+                ]  # fmt: skip
+            table, _ = evaluate_pairs(
+                matches, poses, k.matrix, k.dist_coeffs, cfg.ransac_threshold_px,
+                seed=cfg.seed, max_depth_ratio=cfg.max_depth_ratio,
+            )  # fmt: skip
+            table.insert(0, "method", m)
+            table.insert(0, "sequence", name)
+            tables.append(table)
+    all_pairs = pd.concat(tables, ignore_index=True)
+    per_seq = [
+        {"sequence": s, "method": m, **_summary_row(g)}
+        for (s, m), g in all_pairs.groupby(["sequence", "method"], sort=False)
+    ]
+    pooled = [
+        {"method": m, **_summary_row(all_pairs[all_pairs["method"] == m])} for m in cfg.methods
+    ]
+    return EvalResult(all_pairs, pd.DataFrame(per_seq), pd.DataFrame(pooled), cfg)
+
+
+def _flush(
+    pending: list[tuple[list[int], torch.Tensor]],
+    models: Mapping[str, nn.Module],
+    feats: dict[str, dict[int, _Features]],
+    offset: tuple[int, int],
+    cfg: EvalConfig,
+) -> None:
+    """Run the learned methods on the pending views and store their features by pose row."""
+    if not pending:
+        return
+    batch = torch.stack([v for _, v in pending])
+    for m in cfg.methods:
+        if m in LEARNED_METHODS:
+            found = _learned_features(models[m], batch, offset, cfg)
+            for (rows, _), f in zip(pending, found, strict=True):
+                for r in rows:
+                    feats[m][r] = f
+    pending.clear()
+
+
+def _unique_names(seqs: Sequence[ECDSequence]) -> list[str]:
+    names: list[str] = []
+    for s in seqs:
+        base = s.root.name or str(s.root)
+        name, k = base, 2
+        while name in names:
+            name, k = f"{base}#{k}", k + 1
+        names.append(name)
+    return names
