@@ -1,6 +1,7 @@
 """The ``neurofeat`` command line: a thin layer over :mod:`neurofeat.workflows`.
 
-Commands: ``energy``, ``firing-rates``, ``info``, ``detect``. Bad arguments or files end with exit
+Commands: ``energy``, ``firing-rates``, ``info``, ``detect``, and ``train`` / ``eval``
+(:mod:`neurofeat.cli_train`). Bad arguments or files end with exit
 code 2 and a one-line message on stderr; ``--help`` works everywhere.
 """
 
@@ -134,6 +135,10 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--t1", type=float, metavar="S", help="second time, s (default: last event)")
     d.add_argument("--resolution", type=_resolution, metavar="HxW", help="crop (default: sensor)")
     d.add_argument("--top-k", type=int, metavar="K", help="keypoints per image")
+
+    from neurofeat import cli_train
+
+    cli_train.register(sub)  # train, eval
     return parser
 
 
@@ -411,8 +416,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from neurofeat.data import DatasetFormatError
 
+    handler = COMMANDS.get(args.command) or args.func
     try:
-        COMMANDS[args.command](args)
+        handler(args)
     except UsageError as err:
         print(f"neurofeat {args.command}: error: {err}", file=sys.stderr)
         return 2
