@@ -468,8 +468,10 @@ def _select(seq: ECDSequence, poses: np.ndarray, cfg: EvalConfig) -> pd.DataFram
     pairs = select_pairs(
         poses, cfg.thresholds_deg, cfg.max_dt_s, require_all_thresholds=cfg.require_all_thresholds
     )
+    if pairs.empty:
+        return pairs
     start = poses[0, 0] + cfg.skip_start_s
-    pairs = pairs[poses[pairs["ref"].to_numpy(), 0] >= start].reset_index(drop=True)
+    pairs = pairs[poses[pairs["ref"].to_numpy(dtype=np.int64), 0] >= start].reset_index(drop=True)
     if cfg.max_pairs_per_sequence is not None and len(pairs) > cfg.max_pairs_per_sequence:
         idx = np.unique(
             np.linspace(0, len(pairs) - 1, cfg.max_pairs_per_sequence).round().astype(int)

@@ -1,0 +1,288 @@
+"""The ``neurofeat train`` and ``neurofeat eval`` subcommands (thin layers over the library).
+
+``register(subparsers)`` adds both to an ``argparse`` subparsers object; each parser sets
+``func`` to its handler, called as ``args.func(args)``. Handlers raise ``ValueError`` /
+``FileNotFoundError`` with a one-line message for bad arguments or files (the main entry point
+turns them into exit code 2).
+
+* ``train``: :func:`neurofeat.train.train` on ECD-layout folders and/or freshly simulated
+  sequences, labelled by the weight-free labeller unless labels already exist in the label store.
+* ``eval``: :func:`neurofeat.evaluate.evaluate_sequences`, prints the AUC table and writes the
+  JSON and the recall-curve plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["cmd_eval", "cmd_train", "register"]
+
+
+def _size(text: str) -> tuple[int, int]:
+    """``"HxW"`` -> ``(H, W)``."""
+    parts = text.lower().split("x")
+    try:
+        h, w = (int(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected HEIGHTxWIDTH such as 160x240, got {text!r}"
+        ) from None
+    if h <= 0 or w <= 0:
+        raise argparse.ArgumentTypeError(f"sizes must be positive, got {text!r}")
+    return h, w
+
+
+def _sensor(text: str) -> tuple[int, int]:
+    """``"WxH"`` -> ``(W, H)`` (sensor sizes are given width first, as cameras are)."""
+    parts = text.lower().split("x")
+    try:
+        w, h = (int(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected WIDTHxHEIGHT such as 240x180, got {text!r}"
+        ) from None
+    if h <= 0 or w <= 0:
+        raise argparse.ArgumentTypeError(f"sizes must be positive, got {text!r}")
+    return w, h
+
+
+def _thresholds(text: str) -> tuple[float, ...]:
+    """``"1:45"`` (integers first..last) or ``"1,2,5,10"``."""
+    try:
+        if ":" in text:
+            lo, hi = (int(v) for v in text.split(":"))
+            values = tuple(float(v) for v in range(lo, hi + 1))
+        else:
+            values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected FIRST:LAST or a comma list of degrees, got {text!r}"
+        ) from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"no thresholds in {text!r}")
+    return values
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``train`` and ``eval`` subcommands to ``subparsers`` (from ``add_subparsers``)."""
+    t = subparsers.add_parser(
+        "train",
+        help="train the ANN, fine-tune or convert the SNN",
+        description="Train on ECD-layout sequences and/or simulated ones (Adam, "
+        "L_det + 10 L_desc + L_sem), a checkpoint each epoch, --resume continues exactly.",
+    )
+    t.add_argument("sequences", nargs="*", metavar="SEQUENCE", help="ECD-layout folders")
+    t.add_argument("--out", required=True, metavar="DIR", help="checkpoint, logs and plot go here")
+    t.add_argument(
+        "--simulate", type=_non_negative_int, default=0, metavar="N",
+        help="also train on N simulated sequences (seeds --sim-seed, --sim-seed+1, ...)",
+    )  # fmt: skip
+    t.add_argument("--sim-seed", type=int, default=100, help="first simulator seed (100)")
+    t.add_argument("--sim-duration", type=float, default=1.0, help="simulated seconds (1.0)")
+    t.add_argument(
+        "--labels", metavar="DIR",
+        help="label stores, one subfolder per sequence name (default OUT/labels); missing "
+        "labels are made with the built-in labeller",
+    )  # fmt: skip
+    t.add_argument("--sensor-size", type=_sensor, default=(240, 180), metavar="WxH")
+    t.add_argument("--model", choices=("ann", "superevent", "snn"), default="ann")
+    t.add_argument("--init", metavar="CKPT", help="start from these weights (snn: the ANN)")
+    t.add_argument("--epochs", type=_non_negative_int, default=10, help="0 with --model snn: "
+                   "convert + calibrate only")  # fmt: skip
+    t.add_argument("--batch-size", type=_positive_int, default=4, help="pairs per step (4)")
+    t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (1e-3)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    t.add_argument("--crop", type=_size, metavar="HxW", help="training crop (multiples of 40)")
+    t.add_argument("--random-crop", action="store_true", help="random instead of centred crops")
+    t.add_argument("--no-augment", action="store_true", help="no homography, no event noise")
+    t.add_argument("--max-steps-per-epoch", type=_positive_int, metavar="N")
+    t.add_argument("--time-budget", type=float, metavar="MIN", help="stop after MIN minutes")
+    t.add_argument("--workers", type=_non_negative_int, default=0, help="DataLoader workers")
+    t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
+
+    e = subparsers.add_parser(
+        "eval",
+        help="relative-pose AUC of superevent / ann / snn / ORB on sequences",
+        description="SuperEvent/E-S2Feat pose protocol: pairs by ground-truth rotation, NMS + "
+        "top-k, mutual NN, recoverPose RANSAC, AUC@5/10/20.",
+    )
+    e.add_argument("sequences", nargs="+", metavar="SEQUENCE", help="ECD-layout folders")
+    e.add_argument(
+        "--methods", default="superevent,ann,snn,orb",
+        help="comma list of superevent, ann, snn, orb, sift, oracle "
+        "(default superevent,ann,snn,orb)",
+    )  # fmt: skip
+    for name in ("superevent", "ann", "snn"):
+        e.add_argument(f"--{name}-weights", metavar="CKPT", help=f"checkpoint of {name}")
+    e.add_argument("--sensor-size", type=_sensor, default=(240, 180), metavar="WxH")
+    e.add_argument("--crop", type=_size, metavar="HxW", help="network input (default: largest)")
+    e.add_argument("--ransac-threshold", type=float, default=1.0, help="px (ECD 1.0, EDS 3.0)")
+    e.add_argument("--max-depth-ratio", type=float, default=50.0, help="recoverPose distanceThresh")
+    e.add_argument("--thresholds", type=_thresholds, default=None, help="pair rotations, 1:45")
+    e.add_argument("--partial-thresholds", action="store_true",
+                   help="keep references that reach only some thresholds")  # fmt: skip
+    e.add_argument("--max-pairs", type=_positive_int, metavar="N", help="pairs per sequence")
+    e.add_argument("--top-k", type=_positive_int, metavar="K", help="default max(H, W) / 2")
+    e.add_argument("--calibration-samples", type=_positive_int, default=4)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--format", choices=("table", "json"), default="table")
+    e.add_argument("--json", metavar="FILE", help="write the full results here")
+    e.add_argument("--plot", metavar="FILE.png", help="write the recall curves here")
+    e.set_defaults(func=cmd_eval)
+
+
+# --------------------------------------------------------------------------- handlers
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    """Handler of ``neurofeat train``."""
+    from neurofeat.data import LabelStore, SimulatorConfig, simulate
+    from neurofeat.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
+    from neurofeat.train import TrainConfig, train
+
+    if not args.sequences and args.simulate == 0:
+        raise ValueError("nothing to train on: give SEQUENCE folders and/or --simulate N")
+    if args.time_budget is not None and not args.time_budget > 0:
+        raise ValueError(f"--time-budget must be > 0 minutes, got {args.time_budget}")
+    for seq in args.sequences:
+        if not (Path(seq) / "events.txt").is_file():
+            raise FileNotFoundError(f"{seq} is not an ECD-layout sequence folder (no events.txt)")
+    if args.init and not Path(args.init).is_file():
+        raise FileNotFoundError(f"--init checkpoint not found: {args.init}")
+    config = TrainConfig(
+        out_dir=args.out,
+        model=args.model,
+        init_checkpoint=args.init,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        resume=args.resume,
+        max_steps_per_epoch=args.max_steps_per_epoch,
+        time_budget_s=None if args.time_budget is None else 60.0 * args.time_budget,
+        num_workers=args.workers,
+        progress=not args.no_progress,
+        device=args.device,
+    )
+    label_root = Path(args.labels) if args.labels else Path(args.out) / "labels"
+    width, height = args.sensor_size
+    sources = [SequenceSource.from_ecd(s, width=width, height=height) for s in args.sequences]
+    for k in range(args.simulate):
+        seed = args.sim_seed + k
+        seq = simulate(SimulatorConfig(duration_s=args.sim_duration, seed=seed))
+        sources.append(SequenceSource.from_simulated(seq, name=f"sim_{seed}"))
+    names = [s.name for s in sources]
+    if len(set(names)) != len(names):
+        raise ValueError(f"sequence names must be unique (they name the label folders): {names}")
+    stores = []
+    for src in sources:
+        store = LabelStore(label_root / src.name, image_size=(src.width, src.height))
+        counts = label_source(src, store)
+        if counts:
+            print(f"labelled {src.name}: {counts} -> {store.root}", file=sys.stderr)
+        stores.append(store)
+    dcfg = (
+        DatasetConfig.no_augmentation(crop=args.crop, seed=args.seed)
+        if args.no_augment
+        else DatasetConfig(crop=args.crop, random_crop=args.random_crop, seed=args.seed)
+    )
+    dataset = PairDataset(sources, stores, dcfg)
+    result = train(config, dataset)
+    if result.checkpoint is not None:
+        last = result.history["epochs"][-1] if result.history["epochs"] else None
+        loss = f", last epoch loss {last['total']:.4f}" if last else ""
+        print(
+            f"{config.model}: {result.epochs_done} epochs on {len(dataset)} pairs{loss}; "
+            f"checkpoint {result.checkpoint}"
+            + (" (stopped by the time budget)" if result.stopped_by_budget else "")
+        )
+
+
+def cmd_eval(args: argparse.Namespace) -> None:
+    """Handler of ``neurofeat eval``."""
+    from neurofeat.evaluate import (
+        METHODS,
+        EvalConfig,
+        calibration_surfaces,
+        evaluate_sequences,
+        load_eval_models,
+    )
+
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise ValueError(f"--methods: unknown {bad}; choose from {', '.join(METHODS)}")
+    for path in args.sequences:
+        if not Path(path).is_dir():
+            raise FileNotFoundError(f"sequence folder not found: {path}")
+    for out in (args.json, args.plot):
+        if out and not Path(out).resolve().parent.is_dir():
+            raise FileNotFoundError(f"folder of {out} does not exist")
+    if args.plot and Path(args.plot).suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise ValueError(f"--plot must end in .png, .pdf or .svg, got {args.plot}")
+    options: dict[str, Any] = {}
+    if args.thresholds is not None:
+        options["thresholds_deg"] = args.thresholds
+    config = EvalConfig(
+        methods=methods,
+        crop=args.crop,
+        ransac_threshold_px=args.ransac_threshold,
+        max_depth_ratio=args.max_depth_ratio,
+        top_k=args.top_k,
+        require_all_thresholds=not args.partial_thresholds,
+        max_pairs_per_sequence=args.max_pairs,
+        seed=args.seed,
+        **options,
+    )
+    weights = {
+        name: getattr(args, f"{name}_weights")
+        for name in ("superevent", "ann", "snn")
+        if getattr(args, f"{name}_weights")
+    }
+    calibration = None
+    if "snn" in methods and "snn" not in weights:
+        calibration = calibration_surfaces(
+            args.sequences[0], args.calibration_samples, args.crop, sensor_size=args.sensor_size
+        )
+    models = load_eval_models(methods, weights, calibration, seed=args.seed)
+    result = evaluate_sequences(args.sequences, config, models, sensor_size=args.sensor_size)
+    if args.json:
+        result.write_json(args.json)
+    if args.plot:
+        result.plot(args.plot)
+    if args.format == "json":
+        print(json.dumps(result.to_dict()["summary"], indent=1))
+    else:
+        untrained = [m for m in methods if m in ("superevent", "ann", "snn") and m not in weights]
+        if "snn" in untrained and "ann" in weights:
+            untrained.remove("snn")
+        print(result.format_table())
+        if untrained:
+            print(f"note: {', '.join(untrained)} ran with seeded random weights (no checkpoint)")

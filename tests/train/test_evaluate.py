@@ -1,0 +1,114 @@
+"""End-to-end pose evaluation on a simulated ECD-layout sequence, and the CLI handlers."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from neurofeat.cli_train import register
+from neurofeat.data import ECDSequence
+from neurofeat.evaluate import EvalConfig, evaluate_sequences, load_eval_models, surfaces_at_times
+from neurofeat.mcts import mcts
+
+# Perfect correspondences fit several near-degenerate essential matrices within 1 px, so
+# RANSAC at ECD's 1 px may keep a wrong one; 0.1 px singles out the true one. max_depth_ratio:
+# simulated baselines are a few cm in front of 2-9 m depth (OpenCV's default 50 fails them).
+ORACLE = dict(
+    thresholds_deg=(1.0, 2.0, 3.0), require_all_thresholds=False, max_pairs_per_sequence=3,
+    ransac_threshold_px=0.1, max_depth_ratio=1e4,
+)  # fmt: skip
+
+
+def _cli(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="neurofeat")
+    register(parser.add_subparsers(dest="command", required=True))
+    return parser.parse_args(argv)
+
+
+def test_ground_truth_matches_give_near_zero_pose_error(ecd_sequence_dir, tmp_path):
+    cfg = EvalConfig(methods=("oracle", "orb", "ann"), **ORACLE)
+    result = evaluate_sequences([ecd_sequence_dir], cfg, load_eval_models(cfg.methods))
+    oracle = result.pairs[result.pairs["method"] == "oracle"]
+    assert len(oracle) == 3
+    assert oracle["rotation_error_deg"].max() < 1e-3
+    assert (oracle["inlier_ratio"] > 0.95).all() and oracle["gt_angle_deg"].min() >= 1.0
+    summary = result.summary.set_index("method")
+    assert summary.loc["oracle", "auc@5"] > 0.999
+    assert list(summary.index) == ["oracle", "orb", "ann"]
+    for method in ("orb", "ann"):  # same pairs, scored by the same protocol
+        rows = result.pairs[result.pairs["method"] == method]
+        assert rows[["ref", "query"]].values.tolist() == oracle[["ref", "query"]].values.tolist()
+        assert np.isfinite(rows["rotation_error_deg"]).all()
+    doc = json.loads(result.write_json(tmp_path / "eval.json").read_text())
+    assert {r["method"] for r in doc["summary"]} == {"oracle", "orb", "ann"}
+    assert len(doc["pairs"]) == 9
+    assert result.plot(tmp_path / "recall.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_streamed_surfaces_equal_the_batch_mcts(ecd_sequence_dir):
+    seq = ECDSequence(ecd_sequence_dir)
+    events = seq.read_events()
+    times = [150_000, 150_000 + 1, 333_333, int(events.t[-1]) + 5]
+    for chunk_events in (997, 50_000):
+        got = dict(surfaces_at_times(seq.iter_events(chunk_events), times, 180, 240))
+        for t in times:
+            sel = events.t <= t
+            ref = mcts(events.t[sel], events.x[sel], events.y[sel], events.p[sel],
+                       height=180, width=240, time_unit="us", t_ref=t)  # fmt: skip
+            assert np.array_equal(got[t], ref)
+
+
+def test_eval_command_writes_table_json_and_plot(ecd_sequence_dir, tmp_path, capsys):
+    args = _cli([
+        "eval", str(ecd_sequence_dir), "--methods", "oracle,sift", "--thresholds", "1:2",
+        "--partial-thresholds", "--max-pairs", "2", "--ransac-threshold", "0.1",
+        "--max-depth-ratio", "1e4", "--json", str(tmp_path / "r.json"),
+        "--plot", str(tmp_path / "r.png"),
+    ])  # fmt: skip
+    args.func(args)
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].split()[:4] == ["method", "AUC@5", "AUC@10", "AUC@20"]
+    assert "oracle" in out and "sift" in out
+    assert json.loads((tmp_path / "r.json").read_text())["config"]["methods"] == ["oracle", "sift"]
+    assert (tmp_path / "r.png").is_file()
+
+
+def test_eval_refuses_bad_methods_files_and_missing_models(ecd_sequence_dir, tmp_path):
+    with pytest.raises(ValueError, match="unknown"):
+        args = _cli(["eval", str(ecd_sequence_dir), "--methods", "orb,superpoint"])
+        args.func(args)
+    with pytest.raises(FileNotFoundError, match="not found"):
+        args = _cli(["eval", str(tmp_path / "nope"), "--methods", "orb"])
+        args.func(args)
+    with pytest.raises(ValueError, match="no model given"):
+        evaluate_sequences([ecd_sequence_dir], EvalConfig(methods=("ann",)))
+    with pytest.raises(ValueError, match="no pose pairs"):
+        evaluate_sequences([ecd_sequence_dir], EvalConfig(methods=("orb",)))  # needs 1..45 deg
+
+
+def test_train_command_trains_on_a_simulated_sequence_and_resumes(tmp_path, capsys):
+    base = ["train", "--out", str(tmp_path / "run"), "--simulate", "1", "--sim-duration", "0.12",
+            "--model", "superevent", "--batch-size", "1", "--crop", "40x80",
+            "--max-steps-per-epoch", "1", "--no-progress"]  # fmt: skip
+    args = _cli(base + ["--epochs", "1"])
+    args.func(args)
+    assert "1 epochs" in capsys.readouterr().out
+    assert (tmp_path / "run" / "labels" / "sim_100" / "matches").is_dir()
+    args = _cli(base + ["--epochs", "2", "--resume"])
+    args.func(args)
+    assert "2 epochs" in capsys.readouterr().out
+    assert len((tmp_path / "run" / "log.csv").read_text().strip().splitlines()) == 3
+
+
+def test_train_command_refuses_missing_inputs(tmp_path):
+    with pytest.raises(ValueError, match="nothing to train on"):
+        args = _cli(["train", "--out", str(tmp_path)])
+        args.func(args)
+    with pytest.raises(FileNotFoundError, match="no events.txt"):
+        args = _cli(["train", "--out", str(tmp_path), str(tmp_path)])
+        args.func(args)
+    with pytest.raises(SystemExit):
+        _cli(["train", "--out", str(tmp_path), "--crop", "big"])
