@@ -1,26 +1,184 @@
 """Shared machinery of the signed wavelet neurons (spiking GELU and spiking SiLU).
 
 Both neurons output ``gamma * clip(round(Z(x) / gamma), -m, M)`` for a fixed smooth ``Z``: a
-piecewise-constant function of ``x`` with finitely many breakpoints. The forward pass evaluates
-it exactly as a lookup (``bucketize`` on the breakpoints, found once per bound by bisection in
-float64 from the closed form), which costs the same for any number of wavelet bases B; the
-closed forms stay available in ``neurons.functional`` and the tests check both agree. The
-backward pass is a straight-through estimator through the rounding inside the unclipped range
-times the exact derivative of the continuous ``Z``.
+piecewise-constant function of ``x`` with finitely many breakpoints ``b_1 < ... < b_K``, found
+once per bound by bisection in float64 from the closed form (Eq. 6 / Eq. 12). The forward pass
+evaluates it exactly, at the same cost for any number of wavelet bases B, with a *cell table*:
+
+* **Breakpoints in the working dtype.** ``b'_k`` is the smallest value of the dtype that is
+  ``>= b_k``. For every ``x`` of that dtype, ``x >= b'_k <=> x >= b_k``: if ``x >= b_k`` then
+  ``x`` is a dtype value ``>= b_k``, hence ``>= b'_k`` (the smallest such); conversely
+  ``x >= b'_k >= b_k``. So ``counts[#{k: b'_k <= x}]`` equals the float64 closed form at every
+  ``x`` of the dtype.
+* **Cells.** The cell of ``x`` is the 16-bit pattern ``c`` of ``x`` rounded to a 16-bit float,
+  bfloat16 (7 mantissa bits, few cells, so the hot part of the table stays in L1) or, when two
+  breakpoints would share a bfloat16 cell, float16 (10 mantissa bits). Rounding is monotone, so
+  every cell is an interval of inputs; each holds at most one ``b'_k`` (checked when the table is
+  built). Per cell the table stores the bit pattern ``T_c`` of its breakpoint and the outputs on
+  either side, already multiplied by ``gamma``, in the working dtype.
+* **Comparison in the integer domain.** With ``u`` the bits of ``x`` as a signed integer,
+  ``s = clamp(u - T_c, -1, 0)`` is ``-1`` iff ``u < T_c``. Inside one cell ``u`` and ``T_c`` have
+  the same sign bit, so the subtraction cannot overflow; for positive floats the integer order is
+  the float order (``s = -1 <=> x < b'``), for negative floats it is reversed, which
+  ``T_c = bits(b') + 1`` turns into ``s = -1 <=> x >= b'``. The output is ``values[2 c + s]``
+  (``s`` is -1 or 0 whatever ``u`` is, so the index is always in range).
+
+That is seven plain aten ops per element (``copy_`` to the 16-bit float, ``copy_`` to int32,
+``index_select``, ``sub``, ``clamp_``, ``add_``, ``index_select``), run on chunks that stay in
+cache. NaN inputs fall into the NaN cells, whose values are NaN, so NaN propagates as in MSF;
+``+-inf`` give the limits of the output (the closed form itself is NaN there: ``H(inf) =
+-inf * 0``). If neither key separates the breakpoints (bounds above ~128 with ``gamma = 0.1``)
+the forward falls back to ``torch.bucketize`` on the dtype breakpoints, equally exact and
+slower. Every table is checked against the closed form at each breakpoint and its lower
+neighbour when it is built.
+
+The backward pass is a straight-through estimator through the rounding inside the unclipped
+range times the exact derivative of the continuous ``Z``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 
 from .base import MultiLevelNode
 from .functional import breakpoint_table, check_positive
 
-__all__ = ["SignedWaveletNode"]
+__all__ = ["SignedWaveletNode", "CellTable", "build_cell_table", "cell_table_lookup"]
 
 _LOW_PRECISION = (torch.float16, torch.bfloat16)
+#: Signed integer dtype with the bit width of each floating dtype (for the bit-pattern view).
+_BITS_DTYPE = {
+    torch.float64: torch.int64,
+    torch.float32: torch.int32,
+    torch.float16: torch.int16,
+    torch.bfloat16: torch.int16,
+}
+#: 16-bit float formats whose bit patterns name the cells, in order of preference.
+KEY_DTYPES = (torch.bfloat16, torch.float16)
+_NUM_CELLS = 1 << 16
+#: Elements per chunk of the lookup: the chunk's temporaries (~18 bytes / element) stay in L2.
+_CHUNK = 1 << 16
+
+
+@dataclass(frozen=True)
+class CellTable:
+    """Exact lookup table of a piecewise-constant activation for one (dtype, device).
+
+    Attributes:
+        key_dtype: ``torch.bfloat16`` or ``torch.float16``; a cell is one bit pattern of it.
+        thresholds: ``[65536]`` signed integers (int64 for float64 inputs, else int32): per cell
+            the bit pattern of its breakpoint (``+1`` in negative cells), or 0 / -1 in cells
+            without one.
+        values: ``[131072]`` outputs (already ``gamma * count``) in the input dtype; cell ``c``
+            uses ``values[2c - 1]`` and ``values[2c]``.
+        breakpoints: ``[K]`` the breakpoints rounded up to the input dtype (increasing).
+    """
+
+    key_dtype: torch.dtype
+    thresholds: torch.Tensor
+    values: torch.Tensor
+    breakpoints: torch.Tensor
+
+
+def round_up_to(boundaries: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``[K]`` float64 -> ``[K]`` dtype: the smallest value of ``dtype`` that is ``>= b``."""
+    b = boundaries.to(dtype)
+    below = b.double() < boundaries
+    if bool(below.any()):
+        b = torch.where(below, torch.nextafter(b, torch.full_like(b, float("inf"))), b)
+    return b
+
+
+def _cells(x: torch.Tensor, key_dtype: torch.dtype) -> torch.Tensor:
+    """``[*]`` floating -> ``[*]`` int64: the bit pattern of ``x.to(key_dtype)``, 0..65535."""
+    return x.to(key_dtype).view(torch.uint16).to(torch.int64)
+
+
+def build_cell_table(
+    boundaries: torch.Tensor,
+    counts: torch.Tensor,
+    gamma: float,
+    dtype: torch.dtype,
+    device: torch.device | str = "cpu",
+    key_dtypes: tuple[torch.dtype, ...] = KEY_DTYPES,
+) -> CellTable | None:
+    """Build the cell table of ``x -> counts[#{k: b_k <= x}] * gamma`` (see the module doc).
+
+    Args:
+        boundaries: ``[K]`` float64 increasing breakpoints ``b_k`` (from ``breakpoint_table``).
+        counts: ``[K + 1]`` float64 counts left of ``b_1``, between breakpoints, right of ``b_K``.
+        gamma: output step.
+        dtype: input dtype (float16 / bfloat16 / float32 / float64).
+        device: where the table lives (the conversions run there, as in the forward).
+        key_dtypes: cell formats to try, in order.
+
+    Returns:
+        The table with the first key that puts at most one breakpoint in each cell and none in
+        the +0 cell, or ``None`` if no key does.
+    """
+    if dtype not in _BITS_DTYPE:
+        raise TypeError(f"no cell table for dtype {dtype}; expected one of {list(_BITS_DTYPE)}")
+    boundaries = boundaries.to(device=device, dtype=torch.float64)
+    counts = counts.to(device=device, dtype=torch.float64)
+    b = round_up_to(boundaries, dtype)
+    for key_dtype in key_dtypes:
+        codes = _cells(b, key_dtype)
+        if not (bool((codes[1:] == codes[:-1]).any()) or bool((codes == 0).any())):
+            break
+    else:
+        return None
+    bits_dtype = torch.int64 if dtype == torch.float64 else torch.int32
+    b_bits = b.view(_BITS_DTYPE[dtype]).to(bits_dtype)  # sign-extended bit patterns
+    negative = codes >= 0x8000
+
+    # Output values as ``counts.to(dtype) * gamma``: the same float operation as
+    # ``step * last_counts``, so the output is exactly step times its integer counts.
+    out_values = counts.to(dtype) * gamma
+    # A cell without a breakpoint takes the count at its own key value, which lies in the cell
+    # (as a real number) while no b'_k does, so the count is constant on the cell.
+    all_codes = torch.arange(_NUM_CELLS, device=device, dtype=torch.int32)
+    cell_x = all_codes.to(torch.uint16).view(key_dtype).double()
+    cell_values = out_values[torch.searchsorted(b.double(), cell_x, right=True)]
+    cell_values[torch.isnan(cell_x)] = float("nan")
+    values = torch.full((2 * _NUM_CELLS,), float("nan"), device=device, dtype=dtype)
+    values[0::2] = cell_values  # values[2c]
+    values[1:-1:2] = cell_values[1:]  # values[2c - 1] for c >= 1 (cell 0 never has s = -1)
+
+    thresholds = torch.where(all_codes >= 0x8000, -1, 0).to(bits_dtype)
+    thresholds[codes] = torch.where(negative, b_bits + 1, b_bits)
+    # s = -1 means x < b' in positive cells and x >= b' in negative cells.
+    left, right = out_values[:-1], out_values[1:]
+    values[2 * codes - 1] = torch.where(negative, right, left)
+    values[2 * codes] = torch.where(negative, left, right)
+    return CellTable(key_dtype=key_dtype, thresholds=thresholds, values=values, breakpoints=b)
+
+
+def cell_table_lookup(x: torch.Tensor, table: CellTable, chunk: int = _CHUNK) -> torch.Tensor:
+    """Evaluate ``table`` at ``x``: ``[*] -> [*]`` (contiguous), dtype and device of ``x``."""
+    flat = x.contiguous().view(-1)
+    out = torch.empty_like(flat)
+    n = flat.numel()
+    if n == 0:
+        return out.view(x.shape)
+    bits = flat.view(_BITS_DTYPE[x.dtype])
+    m = min(n, chunk)
+    key_buf = torch.empty(m, dtype=table.key_dtype, device=x.device)
+    cell_buf = torch.empty(m, dtype=torch.int32, device=x.device)
+    index_buf = torch.empty(m, dtype=table.thresholds.dtype, device=x.device)
+    for start in range(0, n, m):
+        stop = min(start + m, n)
+        k, c, s = key_buf[: stop - start], cell_buf[: stop - start], index_buf[: stop - start]
+        k.copy_(flat[start:stop])
+        c.copy_(k.view(torch.uint16))
+        torch.index_select(table.thresholds, 0, c, out=s)
+        torch.sub(bits[start:stop], s, out=s)
+        s.clamp_(-1, 0)
+        s.add_(c, alpha=2)
+        torch.index_select(table.values, 0, s, out=out[start:stop])
+    return out.view(x.shape)
 
 
 class _TableSpike(torch.autograd.Function):
@@ -53,7 +211,7 @@ class SignedWaveletNode(MultiLevelNode):
         self._bound: float | None = None
         self._boundaries: torch.Tensor | None = None
         self._counts: torch.Tensor | None = None
-        self._tables: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, torch.Tensor]] = {}
+        self._tables: dict[tuple[torch.device, torch.dtype], CellTable | torch.Tensor] = {}
         if bound is not None:
             self._set_bound(bound)
 
@@ -102,23 +260,58 @@ class SignedWaveletNode(MultiLevelNode):
             )
         self._boundaries, self._counts = boundaries, counts
 
-    def _table(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _table(self, x: torch.Tensor) -> CellTable | torch.Tensor:
+        """The cell table for ``x``'s (device, dtype), built on first use and cached on the
+        module (dropped when the bound changes or the module moves); where no cell table
+        exists, the ``[K]`` breakpoints rounded up to the dtype (for ``bucketize``)."""
         key = (x.device, x.dtype)
         table = self._tables.get(key)
         if table is None:
             assert self._boundaries is not None and self._counts is not None
-            bdtype = torch.float32 if x.dtype in _LOW_PRECISION else x.dtype
-            boundaries = self._boundaries.to(device=x.device, dtype=bdtype)
-            values = self._counts.to(device=x.device, dtype=x.dtype) * self.gamma
-            table = (boundaries, values)
+            table = build_cell_table(self._boundaries, self._counts, self.gamma, x.dtype, x.device)
+            if table is None:
+                table = round_up_to(self._boundaries.to(x.device), x.dtype)
+            self._check_table(table, x.dtype, x.device)
             self._tables[key] = table
         return table
 
+    def _check_table(self, table: CellTable | torch.Tensor, dtype, device) -> None:
+        """Compare the lookup with the closed form at every breakpoint and its lower neighbour
+        (in ``dtype``) and at 0, and with the limits at +-inf (where the closed form is NaN:
+        ``H(inf) = -inf * 0``): the table is exact there or this raises ``RuntimeError``."""
+        assert self._counts is not None
+        b = table.breakpoints if isinstance(table, CellTable) else table
+        zero = torch.zeros(1, dtype=dtype, device=device)
+        probe = torch.cat([b, torch.nextafter(b, torch.full_like(b, float("-inf"))), zero])
+        infs = torch.tensor([float("-inf"), float("inf")], dtype=dtype, device=device)
+        got = self._evaluate(torch.cat([probe, infs]), table)
+        want = (
+            torch.cat([self.count_fn(probe.double()), self._counts[[0, -1]].to(device)]).to(dtype)
+            * self.gamma
+        )
+        if not torch.equal(got, want):
+            bad = torch.cat([probe, infs])[got != want][:5].tolist()
+            raise RuntimeError(
+                f"{self._get_name()}: the {dtype} lookup table disagrees with the closed form "
+                f"at x = {bad}; please report this with the wavelet parameters and bound"
+            )
+
+    def _evaluate(self, x: torch.Tensor, table: CellTable | torch.Tensor) -> torch.Tensor:
+        if isinstance(table, CellTable):
+            return cell_table_lookup(x, table)
+        # Fallback: bucketize on the dtype breakpoints (exact by the same rounding argument).
+        assert self._counts is not None
+        values = self._counts.to(device=x.device, dtype=x.dtype) * self.gamma
+        out = values[torch.bucketize(x.contiguous(), table, right=True)]
+        return out.masked_fill_(torch.isnan(x), float("nan"))
+
     def _lookup(self, x: torch.Tensor) -> torch.Tensor:
-        boundaries, values = self._table(x)
-        xb = x.float() if x.dtype in _LOW_PRECISION else x
-        idx = torch.bucketize(xb, boundaries, right=True)
-        return values[idx]
+        return self._evaluate(x, self._table(x))
+
+    def uses_cell_table(self, dtype: torch.dtype = torch.float32, device="cpu") -> bool:
+        """Whether inputs of ``dtype`` on ``device`` take the fast cell-table path (``False``:
+        the exact ``bucketize`` fallback, when two breakpoints share a float16 cell)."""
+        return isinstance(self._table(torch.empty(0, dtype=dtype, device=device)), CellTable)
 
     @property
     def num_breakpoints(self) -> int:
