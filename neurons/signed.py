@@ -156,15 +156,21 @@ def build_cell_table(
     return CellTable(key_dtype=key_dtype, thresholds=thresholds, values=values, breakpoints=b)
 
 
-def cell_table_lookup(x: torch.Tensor, table: CellTable, chunk: int = _CHUNK) -> torch.Tensor:
-    """Evaluate ``table`` at ``x``: ``[*] -> [*]`` (contiguous), dtype and device of ``x``."""
+def cell_table_lookup(x: torch.Tensor, table: CellTable, chunk: int | None = None) -> torch.Tensor:
+    """Evaluate ``table`` at ``x``: ``[*] -> [*]`` (contiguous), dtype and device of ``x``.
+
+    ``chunk``: elements per pass; default 65536 per CPU thread (so each thread's share of every
+    op stays in its L2 cache), one pass on other devices.
+    """
     flat = x.contiguous().view(-1)
     out = torch.empty_like(flat)
     n = flat.numel()
     if n == 0:
         return out.view(x.shape)
+    if chunk is None:
+        chunk = _CHUNK * torch.get_num_threads() if x.device.type == "cpu" else n
     bits = flat.view(_BITS_DTYPE[x.dtype])
-    m = min(n, chunk)
+    m = min(n, max(1, chunk))
     key_buf = torch.empty(m, dtype=table.key_dtype, device=x.device)
     cell_buf = torch.empty(m, dtype=torch.int32, device=x.device)
     index_buf = torch.empty(m, dtype=table.thresholds.dtype, device=x.device)

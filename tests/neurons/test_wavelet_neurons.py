@@ -122,14 +122,15 @@ def test_wavelet_neuron_multistep_is_elementwise_and_reset_clears_counts(cls):
 
 
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
-def test_wavelet_neurons_support_low_precision(dtype):
-    node = SpikingGELU(y_max=2.0)
-    x = torch.linspace(-4, 4, 999)
-    out = node(x.to(dtype))
+@pytest.mark.parametrize("cls", [SpikingGELU, SpikingSiLU])
+def test_low_precision_forward_equals_closed_form_on_every_finite_value(cls, dtype):
+    node = cls(**{cls.bound_name: 2.0})
+    x = torch.arange(-32768, 32768, dtype=torch.int32).to(torch.int16).view(dtype)
+    x = x[torch.isfinite(x)]  # all 16-bit patterns: an exhaustive check
+    out = node(x)
     assert out.dtype == dtype
-    ref = functional.spiking_gelu_counts(x.to(dtype).double(), node.params, 0.1, 2, node.M_g)
-    assert (node.last_counts.double() - ref).abs().max() <= 1  # boundaries rounded to float32
-    assert torch.equal(node.last_counts.double(), node.last_counts.double().round())
+    ref = node.count_fn(x.double()).to(dtype) * node.step
+    assert torch.equal(out, ref)
 
 
 @pytest.mark.parametrize(
@@ -170,3 +171,123 @@ def test_breakpoint_table_reproduces_a_step_function():
     x = torch.linspace(-5, 5, 10001, dtype=torch.float64)
     assert torch.equal(counts[torch.bucketize(x, boundaries, right=True)], count_fn(x))
     assert math.isclose(boundaries[0].item(), -0.45, abs_tol=1e-12)
+
+
+# --- the exact cell-table forward (neurons.signed) -----------------------------------------
+
+
+def _closed_form_outputs(node, x):
+    return node.count_fn(x.double()).to(x.dtype) * node.step
+
+
+@pytest.mark.parametrize("cls", [SpikingGELU, SpikingSiLU])
+def test_float32_forward_is_exact_on_every_float_near_each_breakpoint(cls):
+    # Every float32 within 2^13 ulps of each breakpoint: the whole bfloat16 cell that holds it,
+    # so each compare and both sides of it are checked exhaustively.
+    node = cls(**{cls.bound_name: 3.0})
+    b = node._table(torch.empty(0)).breakpoints
+    assert b.numel() == node.num_breakpoints > 30
+    offsets = torch.arange(-(1 << 13), 1 << 13, dtype=torch.int32)
+    x = (b.view(torch.int32)[:, None] + offsets).reshape(-1).view(torch.float32)
+    assert torch.equal(node(x), _closed_form_outputs(node, x))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16, torch.bfloat16])
+@pytest.mark.parametrize("cls", [SpikingGELU, SpikingSiLU])
+def test_forward_is_exact_at_each_breakpoint_and_its_lower_neighbour(cls, dtype):
+    node = cls(**{cls.bound_name: 2.5})
+    b = node._table(torch.empty(0, dtype=dtype))
+    b = b.breakpoints if hasattr(b, "breakpoints") else b
+    below = torch.nextafter(b, torch.full_like(b, float("-inf")))
+    x = torch.cat([b, below])
+    assert torch.equal(node(x), _closed_form_outputs(node, x))
+    # the output changes exactly there: one count apart across every breakpoint
+    steps = (node(b) - node(below)).abs() / node.step
+    assert torch.equal(steps.round(), torch.ones_like(steps))
+
+
+def test_rounded_breakpoint_is_the_smallest_dtype_value_not_below_the_float64_one():
+    node = SpikingGELU(y_max=3.0)
+    b64 = node._boundaries
+    for dtype in (torch.float32, torch.float16, torch.bfloat16):
+        b = node._table(torch.empty(0, dtype=dtype))
+        b = b.breakpoints if hasattr(b, "breakpoints") else b
+        below = torch.nextafter(b, torch.full_like(b, float("-inf")))
+        assert bool((b.double() >= b64).all()) and bool((below.double() < b64).all())
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16])
+@pytest.mark.parametrize("cls", [SpikingGELU, SpikingSiLU])
+def test_nan_propagates_and_infinities_give_the_limits(cls, dtype):
+    node = cls(**{cls.bound_name: 2.0})
+    x = torch.tensor([float("nan"), float("inf"), float("-inf"), 0.0, -0.0, 1.0], dtype=dtype)
+    out = node(x)
+    assert torch.isnan(out[0])
+    assert out[1].item() == pytest.approx(node.count_max * node.step, abs=1e-2)
+    assert out[2].item() == 0.0  # both activations tend to 0 at -inf
+    zero = _closed_form_outputs(node, torch.zeros(1, dtype=dtype))
+    assert torch.equal(out[3:5], zero.expand(2)) and not torch.isnan(out[1:]).any()
+    # a NaN payload of any sign and mantissa is still NaN
+    payloads = torch.tensor([0x7F800001, 0x7FFFFFFF, -1, -8388607], dtype=torch.int32)
+    assert torch.isnan(node(payloads.view(torch.float32))).all()
+
+
+@pytest.mark.parametrize("cls", [SpikingGELU, SpikingSiLU])
+def test_non_contiguous_input_gives_the_contiguous_result_without_warnings(cls, recwarn):
+    node = cls(**{cls.bound_name: 2.0})
+    x = torch.randn(4, 6, 5).permute(2, 0, 1)
+    out = node(x)
+    assert out.shape == x.shape and torch.equal(out, node(x.contiguous()))
+    assert not [w for w in recwarn.list if "contiguous" in str(w.message)]
+
+
+def test_lookup_chunks_agree_with_one_pass_including_a_ragged_tail():
+    from neurons.signed import cell_table_lookup
+
+    node = SpikingSiLU(x_max=3.0)
+    x = torch.randn(1000) * 3
+    table = node._table(x)
+    assert torch.equal(cell_table_lookup(x, table, chunk=7), cell_table_lookup(x, table))
+    assert cell_table_lookup(x[:0], table).shape == (0,)
+
+
+def test_tables_are_cached_per_dtype_and_rebuilt_when_the_bound_changes():
+    node = SpikingGELU(y_max=1.0)
+    x = torch.linspace(-3, 6, 2001)
+    assert node(x).max().item() == pytest.approx(1.0)
+    node(x.double())
+    assert len(node._tables) == 2
+    node.y_max = 4.0
+    assert node._tables == {}
+    out = node(x)
+    assert out.max().item() == pytest.approx(4.0)
+    assert torch.equal(out, _closed_form_outputs(node, x))
+    node.double()  # moving / casting the module drops the tables too
+    assert node._tables == {}
+
+
+@pytest.mark.parametrize("bound, key", [(3.0, torch.bfloat16), (40.0, torch.float16)])
+def test_cell_key_is_bfloat16_for_small_bounds_and_float16_when_cells_must_be_finer(bound, key):
+    node = SpikingGELU(y_max=bound)
+    assert node.uses_cell_table()
+    assert node._table(torch.empty(0)).key_dtype == key
+    x = torch.cat([torch.randn(20000) * bound, torch.linspace(-10, bound + 1, 20001)])
+    assert torch.equal(node(x), _closed_form_outputs(node, x))
+
+
+def test_bounds_too_large_for_any_cell_key_fall_back_to_exact_bucketize():
+    node = SpikingSiLU(x_max=300.0)
+    assert not node.uses_cell_table()
+    x = torch.cat([torch.linspace(-10, 310, 30001), torch.tensor([float("nan")])])
+    out = node(x)
+    assert torch.equal(out[:-1], _closed_form_outputs(node, x[:-1])) and torch.isnan(out[-1])
+
+
+def test_table_check_rejects_a_table_that_disagrees_with_the_closed_form():
+    from neurons.signed import build_cell_table
+
+    node = SpikingGELU(y_max=2.0)
+    table = build_cell_table(node._boundaries, node._counts, node.gamma, torch.float32)
+    table.values[table.values == 1.0] = 1.1  # corrupt one output level
+    with pytest.raises(RuntimeError, match="disagrees with the closed form"):
+        node._check_table(table, torch.float32, torch.device("cpu"))
