@@ -9,6 +9,7 @@ call), float32, CPU.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -78,7 +79,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, repeats {args.repeats}")
+    print(
+        f"torch {torch.__version__}, threads {torch.get_num_threads()}, repeats {args.repeats}, "
+        f"load average {os.getloadavg()[0]:.2f} (the ratios are side by side; rerun if high)"
+    )
     pairs: list[tuple[str, str]] = [
         ("MSF D=32", "ReLU"),
         ("MSF D=4", "ReLU"),
@@ -99,6 +103,7 @@ def main() -> None:
                 print(f"  {name:12s} {sec * 1e3:8.3f} ms")
             for a, b in pairs:
                 print(f"  {a} / {b}: {t[a] / t[b]:.2f}x")
+    print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

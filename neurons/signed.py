@@ -46,7 +46,14 @@ import torch
 from .base import MultiLevelNode
 from .functional import breakpoint_table, check_positive
 
-__all__ = ["SignedWaveletNode", "CellTable", "build_cell_table", "cell_table_lookup"]
+__all__ = [
+    "SignedWaveletNode",
+    "CellTable",
+    "KEY_DTYPES",
+    "build_cell_table",
+    "cell_table_lookup",
+    "round_up_to",
+]
 
 _LOW_PRECISION = (torch.float16, torch.bfloat16)
 #: Signed integer dtype with the bit width of each floating dtype (for the bit-pattern view).
@@ -316,7 +323,7 @@ class SignedWaveletNode(MultiLevelNode):
 
     def uses_cell_table(self, dtype: torch.dtype = torch.float32, device="cpu") -> bool:
         """Whether inputs of ``dtype`` on ``device`` take the fast cell-table path (``False``:
-        the exact ``bucketize`` fallback, when two breakpoints share a float16 cell)."""
+        the exact ``bucketize`` fallback, when two breakpoints share even a float16 cell)."""
         return isinstance(self._table(torch.empty(0, dtype=dtype, device=device)), CellTable)
 
     @property
