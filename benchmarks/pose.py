@@ -17,21 +17,60 @@ with partial references (the simulated motions are gentle; 45 deg in 2 s never h
 ``max_depth_ratio`` 1e4 (depth / baseline of simulated pairs often exceeds OpenCV's default 50,
 which would fail every method on those pairs alike).
 
+The SNN's AUC on a few dozen pairs is chaotic: weights scaled by ``1 + 1e-6 N(0, 1)`` (ulp-level
+noise) flip spike counts at rounding boundaries, and the change cascades through 45 spiking
+layers. ``--perturbations`` re-evaluates both networks under such draws and prints the min / max,
+so an ANN-SNN gap can be told apart from floating-point chance.
+
 Usage::
 
     python benchmarks/pose.py --minutes 30 [--workdir DIR] [--json results.json]
+    python benchmarks/pose.py --workdir DIR --ann-checkpoint DIR/ann/last.pt   # re-evaluate
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import torch
+# Run as a script, this folder is sys.path[0]; benchmarks/neurons.py would shadow the package.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
+
+import torch  # noqa: E402
+
+
+def _train(train, TrainConfig, work: Path, args: argparse.Namespace, dataset, train_s: float):
+    return train(
+        TrainConfig(
+            out_dir=str(work / "ann"),
+            model="ann",
+            epochs=10_000,
+            batch_size=args.batch_size,
+            seed=args.seed,
+            max_steps_per_epoch=10,
+            time_budget_s=train_s,
+            progress=False,
+        ),
+        dataset,
+    )
+
+
+def _perturbed(model: torch.nn.Module, draw: int, rel: float = 1e-6) -> torch.nn.Module:
+    """A copy with every weight scaled by ``1 + rel * N(0, 1)`` (about 10 float32 ulps)."""
+    import copy
+
+    out = copy.deepcopy(model)
+    gen = torch.Generator().manual_seed(draw)
+    with torch.no_grad():
+        for p in out.parameters():
+            p.mul_(1 + rel * torch.randn(p.shape, generator=gen))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,6 +87,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
+    parser.add_argument(
+        "--ann-checkpoint",
+        help="skip training: evaluate this trained ANN (e.g. WORKDIR/ann/last.pt)",
+    )
+    parser.add_argument(
+        "--perturbations", type=int, default=3,
+        help="re-evaluate ANN and SNN with weights scaled by 1 + 1e-6 * N(0, 1), this many "
+        "draws, to show how much of a gap is floating-point chance (default 3)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -92,26 +140,26 @@ def main(argv: list[str] | None = None) -> int:
     calib_set = PairDataset(sources, stores, DatasetConfig.no_augmentation(crop=(160, 240)))
     eval_reserve_s = 0.30 * budget_s
     train_s = max(60.0, budget_s - (time.monotonic() - t0) - eval_reserve_s)
-    stamp(f"{len(dataset)} training pairs; training the ANN for up to {train_s:.0f} s")
-    result = train(
-        TrainConfig(
-            out_dir=str(work / "ann"),
-            model="ann",
-            epochs=10_000,
-            batch_size=args.batch_size,
-            seed=args.seed,
-            max_steps_per_epoch=10,
-            time_budget_s=train_s,
-            progress=False,
-        ),
-        dataset,
-    )
+    if args.ann_checkpoint:
+        from neurofeat.checkpoint import load_checkpoint
+        from neurofeat.train import TrainResult
+
+        loaded = load_checkpoint(args.ann_checkpoint)
+        extra = loaded.extra or {}
+        history = extra.get("history", {"epochs": [], "steps": []})
+        epochs = int(extra.get("epoch", -1)) + 1
+        result = TrainResult(loaded.model, Path(args.ann_checkpoint), epochs, history)
+        stamp(f"skipped training: loaded {args.ann_checkpoint}")
+    else:
+        stamp(f"{len(dataset)} training pairs; training the ANN for up to {train_s:.0f} s")
+        result = _train(train, TrainConfig, work, args, dataset, train_s)
     hist = result.history["epochs"]
-    stamp(
-        f"trained {result.epochs_done} epochs x <=10 steps; loss {hist[0]['total']:.3f} -> "
-        f"{hist[-1]['total']:.3f} (det {hist[-1]['det']:.3f}, desc {hist[-1]['desc']:.3f}, "
-        f"sem {hist[-1]['sem']:.3f})"
-    )
+    if hist:
+        stamp(
+            f"trained {result.epochs_done} epochs x <=10 steps; loss {hist[0]['total']:.3f} -> "
+            f"{hist[-1]['total']:.3f} (det {hist[-1]['det']:.3f}, desc {hist[-1]['desc']:.3f}, "
+            f"sem {hist[-1]['sem']:.3f})"
+        )
     ann = result.model
     snn = convert_to_snn(ann, calib_set.calibration_batches(8, batch_size=2))
     save_checkpoint(work / "snn.pt", snn, model_name="snn")
@@ -140,6 +188,24 @@ def main(argv: list[str] | None = None) -> int:
             f"{tau}: ANN-SNN gap {gap:+.2f} points ({'within' if abs(gap) <= 1 else 'NOT within'}"
             f" 1 point); ANN and SNN above ORB: {'yes' if above else 'no'}"
         )
+    if args.perturbations:
+        pcfg = EvalConfig(**{**cfg.__dict__, "methods": ("ann", "snn")})
+        spread: dict[str, list] = {"ann": [], "snn": []}
+        for draw in range(args.perturbations):
+            pert = {m: _perturbed(models[m], draw) for m in ("ann", "snn")}
+            summary = evaluate_sequences(test_dirs, pcfg, pert).summary.set_index("method")
+            for m in ("ann", "snn"):
+                spread[m].append(summary.loc[m])
+        print(
+            f"\nAUC [%] min / max over the run above + {args.perturbations} weight draws "
+            "x(1 + 1e-6 N(0, 1)):"
+        )
+        for m in ("ann", "snn"):
+            cells = []
+            for tau in ("auc@5", "auc@10", "auc@20"):
+                vals = [100 * row[tau] for row in spread[m]] + [100 * s.loc[m, tau]]
+                cells.append(f"{tau} {min(vals):.2f} / {max(vals):.2f}")
+            print(f"  {m}: " + ", ".join(cells))
     print(
         f"\n{len(dataset)} training pairs from {args.train} sequences, "
         f"{result.epochs_done} epochs, "
