@@ -672,6 +672,14 @@ for gamma in GAMMAS:
         if gamma == 0.1:
             staircase[kind] = y
 quantised = pd.DataFrame(rows)
+# Rounding costs at most gamma/2; the rest is the continuous error of section 1 (on [-16, 16]):
+excess = quantised["max |err|"] - quantised["gamma/2"]
+continuous_max = continuous.set_index("interval").loc["[-16, 16]"]
+limit = quantised["neuron"].map(
+    {"GELU": continuous_max["max |Z_wide - GELU|"], "SiLU": continuous_max["max |Z_TCW - SiLU|"]}
+)
+quantised["excess over gamma/2"] = excess
+assert (excess <= limit * (1 + 1e-6)).all()
 print(quantised.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
 """),
     code("""
@@ -681,6 +689,8 @@ for kind, g in quantised.groupby("neuron", sort=False):
     ax1.loglog(g["gamma"], g["max |err|"], "o-", label=f"spiking {kind}, max")
     ax1.loglog(g["gamma"], g["rms err"], "s--", label=f"spiking {kind}, RMS")
 ax1.loglog(GAMMAS, [g / 2 for g in GAMMAS], "k-", label="gamma / 2")
+ax1.set_xticks(GAMMAS, [f"{g:g}" for g in GAMMAS])
+ax1.minorticks_off()
 ax1.set_xlabel("gamma (output step)")
 ax1.set_ylabel("|output - exact activation| on [-8, 4]")
 ax1.set_title("Quantised error against gamma")
@@ -702,7 +712,9 @@ q = quantised.set_index(["neuron", "gamma"])
 display(
     Markdown(
         f"The maximum error is {quantised['max / (gamma/2)'].min():.3f} to "
-        f"{quantised['max / (gamma/2)'].max():.3f} times gamma/2 over all gammas tried; at "
+        f"{quantised['max / (gamma/2)'].max():.3f} times gamma/2 over all gammas tried, the "
+        f"excess (at most {quantised['excess over gamma/2'].max():.2e}) never larger than the "
+        f"continuous error of section 1; at "
         f"gamma = 0.1 it is {q.loc[('GELU', 0.1), 'max |err|']:.4f} (GELU) and "
         f"{q.loc[('SiLU', 0.1), 'max |err|']:.4f} (SiLU). Halving gamma halves the error and "
         f"doubles the number of levels."
@@ -803,10 +815,12 @@ display(
         f"{int(signed[signed['type'] == 'SpikingGELU']['count_max'].max())}, SiLU "
         f"{int(signed[signed['type'] == 'SpikingSiLU']['count_max'].min())} to "
         f"{int(signed[signed['type'] == 'SpikingSiLU']['count_max'].max())}). Counts at the "
-        f"lowest level -m are the GELU / SiLU dip itself (their exact minimum lies inside "
-        f"[-m*gamma, 0]), e.g. on average {g['at -m'].mean()['SpikingGELU']:.2%} of the GELU "
-        f"outputs; at most {g['at M'].max().max():.3%} of the outputs of any site reach M on "
-        f"this held-out surface."
+        f"lowest level -m are not clipping: the exact activations never go below -m*gamma, and "
+        f"the inputs near their minimum round to -m (on average "
+        f"{g['at -m'].mean()['SpikingGELU']:.2%} of the GELU outputs and "
+        f"{g['at -m'].mean()['SpikingSiLU']:.2%} of the SiLU outputs). At most "
+        f"{g['at M'].max().max():.3%} of the outputs of any site reach M on this surface, "
+        f"which was not among the calibration surfaces."
     )
 )
 """),
@@ -816,17 +830,18 @@ display(
 The paper argues (Sec. III-B, spiking SiLU) that an approximation made of a linear term, a
 constant and finitely many wavelets cannot follow SiLU's two asymptotes (slope 1 at $+\infty$,
 slope 0 at $-\infty$): the wavelets decay, so far from 0 only the linear term is left, and
-*more bases do not help*. We fit such an expansion directly to SiLU on $[-16, 16]$,
+more bases cannot remove that tail error. We fit such an expansion directly to SiLU on $[-16, 16]$,
 
 $$Z_{naive}(x) = w\,x + b + \sum_{j=1}^{B} \kappa_j H\!\left(\frac{x-\mu_j}{\sigma_j}\right),$$
 
-with free $w, b, \kappa_j, \mu_j, \sigma_j$ (least squares, `scipy.optimize.least_squares`),
-for $B = 3$ (the TCW budget) and $B = 8$. The wavelet sum is evaluated with the library's
+with free $w, b, \kappa_j, \mu_j, \sigma_j$ (least squares on a 0.05 grid,
+`scipy.optimize.least_squares`, at most 200 evaluations to keep the notebook fast), for $B = 3$
+(the TCW budget) and $B = 8$. The wavelet sum is evaluated with the library's
 `neurons.functional.tcw_residual` (the same Mexican-hat sum as Eq. 9, here applied to signed
 $x$). TCW is the shipped spiking-SiLU fit.
 """),
     code("""
-x_fit = torch.linspace(-16.0, 16.0, 3201, dtype=torch.float64)
+x_fit = torch.linspace(-16.0, 16.0, 641, dtype=torch.float64)  # step 0.05
 silu_fit = F.silu(x_fit)
 
 
@@ -851,30 +866,49 @@ def fit_naive(B):
         [[0.5, 0.0], np.full(B, 0.5), np.linspace(-12, 12, B), np.log(np.full(B, 4.0))]
     )
     res = least_squares(
-        lambda p: (z_naive(x_fit, p, B) - silu_fit).numpy(), p0, max_nfev=4000, x_scale="jac"
+        lambda p: (z_naive(x_fit, p, B) - silu_fit).numpy(), p0, max_nfev=200, x_scale="jac"
     )
+    print(f"B = {B}: {res.nfev} evaluations, {res.message}")
     return res.x
 
 
 naive = {B: fit_naive(B) for B in (3, 8)}
-x_far = torch.linspace(-48.0, 48.0, 9601, dtype=torch.float64)
+x_far = torch.linspace(-80.0, 80.0, 16001, dtype=torch.float64)
 inside = x_far.abs() <= 16
-curves = {f"no tail correction, B={B}": z_naive(x_far, p, B) for B, p in naive.items()}
-curves["TCW (shipped), B=3"] = neurons.z_tcw(x_far, silu_params)
+x_tail = torch.tensor([-1000.0, -500.0, 500.0, 1000.0], dtype=torch.float64)
+
+
+def approximations(x):
+    z = {f"no tail correction, B={B}": z_naive(x, p, B) for B, p in naive.items()}
+    z["TCW (shipped), B=3"] = neurons.z_tcw(x, silu_params)
+    return z
+
+
+def reach(params):
+    # Where the hats have decayed: max_j |mu_j| + 3 sigma_j (|H| < 0.09 beyond 3 sigma).
+    return max(abs(m) + 3 * sg for m, sg in zip(params.mu, params.sigma, strict=True))
+
+
+curves = approximations(x_far)
 rows = []
-for label, z in curves.items():
+for (label, z), z_tail in zip(curves.items(), approximations(x_tail).values(), strict=True):
     err = (z - F.silu(x_far)).abs()
-    fit_slope = None
-    if label.startswith("no tail"):
-        fit_slope = unpack(naive[int(label.split("=")[1])], int(label.split("=")[1]))[0]
+    e_tail = (z_tail - F.silu(x_tail)).abs()
+    B = int(label.split("B=")[1])
+    naive_fit = label.startswith("no tail")
     rows.append(
         {
             "approximation": label,
-            "slope w": fit_slope,
+            "slope w": unpack(naive[B], B)[0] if naive_fit else None,
+            "hats reach |x|": reach(unpack(naive[B], B)[2] if naive_fit else silu_params),
             "max err on [-16,16]": err[inside].max().item(),
-            "err at x=-48": err[0].item(),
-            "err at x=+48": err[-1].item(),
             "share of [-16,16] with err > gamma/2": (err[inside] > 0.05).double().mean().item(),
+            "max err on [-80,80]": err.max().item(),
+            "err at x=-1000": e_tail[0].item(),
+            "err at x=+1000": e_tail[3].item(),
+            # growth of the error per unit |x| far out, where every wavelet has decayed
+            "d err/d|x|, x<0": ((e_tail[0] - e_tail[1]) / 500).item(),
+            "d err/d|x|, x>0": ((e_tail[3] - e_tail[2]) / 500).item(),
         }
     )
 tails = pd.DataFrame(rows)
@@ -885,10 +919,11 @@ fig = Figure(figsize=(12, 4))
 ax1, ax2 = fig.subplots(1, 2)
 for label, z in curves.items():
     ax1.semilogy(x_far, (z - F.silu(x_far)).abs().clamp_min(1e-8), label=label)
+ax1.set_ylim(5e-9, None)
 ax1.axvspan(-16, 16, color="k", alpha=0.07, label="fitting range [-16, 16]")
 ax1.axhline(0.05, color="k", ls="--", lw=1, label="gamma / 2 = 0.05")
 ax1.set_xlabel("input x")
-ax1.set_ylabel("|Z - SiLU| (log scale)")
+ax1.set_ylabel("|Z - SiLU| (log scale, floored at 1e-8)")
 ax1.set_title("Approximation error inside and outside the fitting range")
 ax1.legend(fontsize=7)
 ax1.grid(True, which="both", alpha=0.3)
@@ -915,11 +950,19 @@ display(
         f"maximum error is {n3['max err on [-16,16]']:.3g} (B = 3) and "
         f"{n8['max err on [-16,16]']:.3g} (B = 8), above half a step on "
         f"{n3['share of [-16,16] with err > gamma/2']:.1%} and "
-        f"{n8['share of [-16,16] with err > gamma/2']:.1%} of the interval; outside it the error "
-        f"grows linearly (at x = -48: {n3['err at x=-48']:.3g} and {n8['err at x=-48']:.3g}; "
-        f"at x = +48: {n3['err at x=+48']:.3g} and {n8['err at x=+48']:.3g}). TCW with the same "
-        f"B = 3 has a maximum error of {tcw['max err on [-16,16]']:.2e} on [-16, 16] and "
-        f"{tcw['err at x=-48']:.1e} / {tcw['err at x=+48']:.1e} at x = -48 / +48: ReLU carries "
+        f"{n8['share of [-16,16] with err > gamma/2']:.1%} of the interval. Outside it the "
+        f"error grows without bound (up to {n3['max err on [-80,80]']:.3g} and "
+        f"{n8['max err on [-80,80]']:.3g} on [-80, 80]; at x = -1000: "
+        f"{n3['err at x=-1000']:.4g} and {n8['err at x=-1000']:.4g}), by "
+        f"{n3['d err/d|x|, x<0']:.4f} and {n8['d err/d|x|, x<0']:.4f} per unit of |x| for "
+        f"x < 0 and {n3['d err/d|x|, x>0']:.4f} and {n8['d err/d|x|, x>0']:.4f} for x > 0: the "
+        f"mismatch between w and the asymptotic slopes 0 and 1, whatever B. More bases shrink "
+        f"the error inside the fitting range only (the hats of the B = 8 fit reach out to "
+        f"|x| = {n8['hats reach |x|']:.0f} before they decay). TCW with the same B = 3 has a "
+        f"maximum error of "
+        f"{tcw['max err on [-16,16]']:.2e} on [-16, 16], {tcw['max err on [-80,80]']:.2e} on "
+        f"[-80, 80] and {tcw['err at x=-1000']:.1e} / {tcw['err at x=+1000']:.1e} at x = "
+        f"-1000 / +1000: ReLU carries "
         f"both asymptotes exactly, and the wavelets only fit the residual that decays to 0."
     )
 )
