@@ -36,20 +36,6 @@ def _size(text: str) -> tuple[int, int]:
     return h, w
 
 
-def _sensor(text: str) -> tuple[int, int]:
-    """``"WxH"`` -> ``(W, H)`` (sensor sizes are given width first, as cameras are)."""
-    parts = text.lower().split("x")
-    try:
-        w, h = (int(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected WIDTHxHEIGHT such as 240x180, got {text!r}"
-        ) from None
-    if h <= 0 or w <= 0:
-        raise argparse.ArgumentTypeError(f"sizes must be positive, got {text!r}")
-    return w, h
-
-
 def _thresholds(text: str) -> tuple[float, ...]:
     """``"1:45"`` (integers first..last) or ``"1,2,5,10"``."""
     try:
@@ -108,7 +94,10 @@ def register(subparsers: Any) -> None:
         help="label stores, one subfolder per sequence name (default OUT/labels); missing "
         "labels are made with the built-in labeller",
     )  # fmt: skip
-    t.add_argument("--sensor-size", type=_sensor, default=(240, 180), metavar="WxH")
+    t.add_argument(
+        "--sensor-size", type=_size, default=(180, 240), metavar="HxW",
+        help="sensor of the ECD-layout folders, height x width (180x240)",
+    )  # fmt: skip
     t.add_argument("--model", choices=("ann", "superevent", "snn"), default="ann")
     t.add_argument("--init", metavar="CKPT", help="start from these weights (snn: the ANN)")
     t.add_argument("--epochs", type=_non_negative_int, default=10, help="0 with --model snn: "
@@ -141,7 +130,10 @@ def register(subparsers: Any) -> None:
     )  # fmt: skip
     for name in ("superevent", "ann", "snn"):
         e.add_argument(f"--{name}-weights", metavar="CKPT", help=f"checkpoint of {name}")
-    e.add_argument("--sensor-size", type=_sensor, default=(240, 180), metavar="WxH")
+    e.add_argument(
+        "--sensor-size", type=_size, default=(180, 240), metavar="HxW",
+        help="sensor of the sequences, height x width (180x240)",
+    )  # fmt: skip
     e.add_argument("--crop", type=_size, metavar="HxW", help="network input (default: largest)")
     e.add_argument("--ransac-threshold", type=float, default=1.0, help="px (ECD 1.0, EDS 3.0)")
     e.add_argument("--max-depth-ratio", type=float, default=50.0, help="recoverPose distanceThresh")
@@ -192,7 +184,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         device=args.device,
     )
     label_root = Path(args.labels) if args.labels else Path(args.out) / "labels"
-    width, height = args.sensor_size
+    height, width = args.sensor_size
     sources = [SequenceSource.from_ecd(s, width=width, height=height) for s in args.sequences]
     for k in range(args.simulate):
         seed = args.sim_seed + k
@@ -269,10 +261,13 @@ def cmd_eval(args: argparse.Namespace) -> None:
     calibration = None
     if "snn" in methods and "snn" not in weights:
         calibration = calibration_surfaces(
-            args.sequences[0], args.calibration_samples, args.crop, sensor_size=args.sensor_size
+            args.sequences[0],
+            args.calibration_samples,
+            args.crop,
+            sensor_size=args.sensor_size[::-1],
         )
     models = load_eval_models(methods, weights, calibration, seed=args.seed)
-    result = evaluate_sequences(args.sequences, config, models, sensor_size=args.sensor_size)
+    result = evaluate_sequences(args.sequences, config, models, sensor_size=args.sensor_size[::-1])
     if args.json:
         result.write_json(args.json)
     if args.plot:

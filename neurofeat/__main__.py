@@ -1,0 +1,7 @@
+"""``python -m neurofeat ...`` (and ``torchrun -m neurofeat train ...``) run the command line."""
+
+import sys
+
+from neurofeat.cli import main
+
+sys.exit(main())
