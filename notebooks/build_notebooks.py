@@ -422,6 +422,12 @@ with torch.no_grad():
 outputs_vs_D = pd.DataFrame(rows)
 print(outputs_vs_D.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
 print("mean keypoint probability of the ANN:", f"{out_ann['prob'].mean().item():.4g}")
+# What the heads see: the fused FPN feature f [B, 128, H/8, W/8] (a spiking-SiLU output in the SNN)
+with torch.no_grad():
+    f_snn, f_ann = snn.model.features(x_eval), ann.model.features(x_eval)
+f_nonzero = (f_snn != 0).double().mean().item()
+f_ann_small = (f_ann.abs() < 0.05).double().mean().item()
+print(f"FPN output f: nonzero in SNN {f_nonzero:.4%}; |f| < gamma/2 in ANN {f_ann_small:.2%}")
 """),
     code("""
 fig = Figure(figsize=(12, 4))
@@ -454,8 +460,11 @@ display(
         f"SNN the error levels off at {full.loc[64, 'prob rel L1 err']:.3g} (D = 64; "
         f"{full.loc[32, 'prob rel L1 err']:.3g} at D = 32), within 10 % of it from D = "
         f"{plateau_D}: from there on the spiking GELU / SiLU upstream, not D, limit the "
-        f"agreement (mean cosine "
-        f"{full.loc[32, 'desc cos mean']:.4f} at D = 32)."
+        f"agreement (mean cosine {full.loc[32, 'desc cos mean']:.4f} at D = 32). With these "
+        f"random weights that floor is mostly the FPN output: {f_ann_small:.2%} of the ANN's "
+        f"fused feature lies within gamma / 2 of 0, so the spiking SiLU at the FPN output leaves "
+        f"only {f_nonzero:.4%} of it nonzero and the heads of the full SNN see almost no input; "
+        f"the MSF-only variant isolates D's effect from that."
     )
 )
 """),
@@ -1007,8 +1016,10 @@ from neurofeat.workflows import prepare_model
 
 # The paper's energy table (E-S2Feat, Sec. IV), "at 480x640", fp32 45 nm.
 PAPER_MJ = {"superevent": 7.50, "ann": 12.02, "snn": 2.52}
+PAPER_PARAMS_ANN = 2.39e6  # "2.39 M parameters" (paper, Sec. IV)
 LABELS = {"superevent": "SuperEvent", "ann": "E-S2Feat ANN", "snn": "E-S2Feat SNN"}
 print(pd.Series(PAPER_MJ, name="paper (mJ)").to_string())
+print(f"paper: E-S2Feat has {PAPER_PARAMS_ANN / 1e6:.2f} M parameters")
 
 RES = (160, 240)
 rec = load_sample()
@@ -1033,7 +1044,7 @@ other categories or presets without running the network again.
 """),
     code("""
 reports = {name: energy.profile(p.model, x) for name, p in models.items()}
-for name, report in reports.items():
+for report in reports.values():
     print(report.summary(), end="\\n\\n")
 """),
     code("""
@@ -1065,26 +1076,42 @@ print(parts.to_string())
     code("""
 comparison = energy.compare(reports["ann"], reports["snn"], labels=("ANN", "SNN"))
 show(energy.plot_energy(comparison, top=25))
+show(energy.plot_energy(reports["superevent"], top=12))
+"""),
+    code("""
 snn_layers = reports["snn"].layers
 snn_linear = snn_layers[snn_layers["category"] == "linear"]
-dense_share = snn_linear[snn_linear["input_kind"].str.startswith("dense")]["energy_pj"].sum() / (
-    snn_linear["energy_pj"].sum()
+is_dense = snn_linear["input_kind"].str.startswith("dense")
+dense_share = snn_linear[is_dense]["energy_pj"].sum() / snn_linear["energy_pj"].sum()
+kinds = snn_linear.assign(kind=snn_linear["input_kind"].str.split("[").str[0])
+print("SNN linear ops by input kind (spike = fed by a spiking neuron):")
+print(kinds.groupby("kind")[["macs", "synops", "shift_adds", "energy_pj"]].sum().to_string())
+print("\\nthe SNN's most expensive linear ops and what feeds them:")
+top_ops = snn_linear.sort_values("energy_pj", ascending=False).head(8)
+print(top_ops[["name", "op", "input_kind", "macs", "synops", "energy_pj"]].to_string(index=False))
+fire = reports["snn"].firing
+fpn_out = fire[fire["name"].str.startswith("fpn.")].iloc[-1]  # the last FPN site = its output
+sem = parts.loc["ann", ["semantic_head", "semantic_attention", "semantic_fusion"]].sum()
+print(
+    f"\\nFPN output site {fpn_out['name']}: counts [{fpn_out['count_min']}, "
+    f"{fpn_out['count_max']}], fired fraction {fpn_out['fired_fraction']:.5f}"
 )
-kinds = snn_linear.assign(kind=snn_linear["input_kind"].str.split("[").str[0]).groupby("kind")[
-    ["macs", "synops", "shift_adds", "energy_pj"]
-].sum()
-print("SNN linear layers by input kind:")
-print(kinds.to_string())
-top = comparison.table.sort_values("energy_pj_SNN", ascending=False).head(1).iloc[0]
+top = top_ops.iloc[0]
 display(
     Markdown(
         f"The SNN costs {comparison.energy_ratio:.3f} of the ANN's energy at this size. "
-        f"{dense_share:.1%} of its linear energy is still dense MACs: the layers whose input "
-        f"is not a spike tensor (the stem and downsampling convolutions on the MCTS input and on "
-        f"LayerNorm outputs, the attention qkv / projection layers after LayerNorm and the "
-        f"attention matmuls between two dense tensors). Its most expensive layer is "
-        f"`{top['name']}` ({top['energy_pj_SNN'] * 1e-6:.1f} µJ, {int(top['macs_SNN']):,} MACs, "
-        f"{int(top['acs_SNN']):,} ACs)."
+        f"{dense_share:.1%} of its linear energy is still dense MACs, in the ops whose input is "
+        f"not a spike tensor (input kind `dense`: convolutions such as the stem on the MCTS "
+        f"input, the downsampling convolutions after LayerNorm and the semantic fusion "
+        f"convolution on the attention-weighted descriptors; `dense x dense`: matrix products "
+        f"with a dense input, i.e. the qkv and MLP-in layers after LayerNorm and the attention "
+        f"products). Its most expensive op is `{top['name']}` ({top['op']}, "
+        f"{top['energy_pj'] * 1e-6:.1f} µJ, {int(top['macs']):,} MACs, input {top['input_kind']}). "
+        f"The semantic branch alone costs {sem:.3f} mJ in the ANN. The heads are cheap in the SNN "
+        f"because the FPN output site `{fpn_out['name']}` fired on only "
+        f"{fpn_out['fired_fraction']:.3%} of its elements: with random weights the late FPN "
+        f"activations are mostly below gamma / 2, so the synaptic operations of these layers "
+        f"say little about a trained network."
     )
 )
 """),
@@ -1122,9 +1149,11 @@ lin = preset_table.pivot(index="model", columns="preset", values="linear only (m
 print("linear only (mJ):")
 print(lin.to_string(float_format=lambda v: f"{v:.4f}"))
 print("\\nSNN / ANN, linear only:")
-print((lin.loc[["snn (bitplane)", "snn (count)"]] / lin.loc["ann"]).to_string(
-    float_format=lambda v: f"{v:.3f}"
-))
+print(
+    (lin.loc[["snn (bitplane)", "snn (count)"]] / lin.loc["ann"]).to_string(
+        float_format=lambda v: f"{v:.3f}"
+    )
+)
 counts = pd.DataFrame({label: linear_counts(r) for label, r in runs.items()}).T
 print("\\ncounts behind the linear-only figures:")
 print(counts.to_string())
@@ -1240,14 +1269,19 @@ for (name, convention, res), report in entries.items():
             "ours all (mJ)": report.energy_mj,
             "linear MACs": linear_counts(report)["linear MACs"],
             "linear ACs": int(
-                sum(linear_counts(report)[k] for k in ("linear synops", "linear shift-adds",
-                                                       "linear bias adds"))
+                sum(
+                    linear_counts(report)[k]
+                    for k in ("linear synops", "linear shift-adds", "linear bias adds")
+                )
             ),
             "MAC pJ": lin_report.costs.e_mac_pj,
             "AC pJ": lin_report.costs.e_ac_pj,
         }
     )
-paper_table = pd.DataFrame(rows).sort_values(["resolution", "model", "convention"])
+order = {label: i for i, label in enumerate(LABELS.values())}
+paper_table = pd.DataFrame(rows).sort_values(
+    ["resolution", "model", "convention"], key=lambda c: c.map(order) if c.name == "model" else c
+)
 print(paper_table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
 # The linear-only figure is exactly the counts times the unit costs:
 check = (
@@ -1279,9 +1313,12 @@ display(
         f"480x640, {ann_160 / se_160:.3f}x SuperEvent; the paper's ratio is "
         f"{PAPER_MJ['ann'] / PAPER_MJ['superevent']:.3f}x ({PAPER_MJ['ann']:.2f} mJ, which "
         f"matches neither of our sizes: {PAPER_MJ['ann'] / ann_160:.3f}x our 160x240 figure). "
-        f"The paper does not describe the semantic branch's layers in enough detail to count "
-        f"them; ours has the parameter count of the paper's network, and the difference is in "
-        f"that branch, whose layer sizes we had to choose.\\n\\n"
+        f"E-S2Feat is SuperEvent plus the semantic branch, so the difference lies in that "
+        f"branch: ours adds {ann_160 - se_160:.2f} mJ, the paper's "
+        f"{PAPER_MJ['ann'] - PAPER_MJ['superevent']:.2f} mJ. "
+        f"The paper does not give the branch's layer sizes; ours were chosen to match its "
+        f"parameter count ({models['ann'].params:,} against {PAPER_PARAMS_ANN / 1e6:.2f} M), "
+        f"which fixes weights, not the resolution each layer runs at.\\n\\n"
         f"**E-S2Feat SNN.** Ours costs {snn_160:.2f} mJ at 160x240 and {snn_640:.2f} mJ at "
         f"480x640 (bitplane; {snn_640_count:.2f} mJ under count), i.e. "
         f"{snn_160 / ann_160:.3f} of our ANN against the paper's "
