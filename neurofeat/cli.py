@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -144,19 +142,12 @@ def _parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------------------------ helpers
 def _write_atomic(path: str, data: str | bytes) -> None:
+    from neurofeat.atomic import atomic_write_bytes
+
     target = Path(path)
     if not target.parent.is_dir():
         raise UsageError(f"cannot write {path}: directory {target.parent} does not exist")
-    mode = "wb" if isinstance(data, bytes) else "w"
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, mode) as fh:
-            fh.write(data)
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    atomic_write_bytes(target, data.encode("utf-8") if isinstance(data, str) else data)
 
 
 def _emit(text: str, out: str | None) -> None:

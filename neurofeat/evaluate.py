@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -43,6 +42,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import nn
 
+from neurofeat.atomic import atomic_write_text
 from neurofeat.classical import ClassicalConfig, detect_and_describe, match_features
 from neurofeat.crop import check_size, crop_offset, valid_crop_size
 from neurofeat.data import ECDSequence, EventChunk
@@ -408,17 +408,8 @@ class EvalResult:
         out = Path(path)
         if not out.parent.is_dir():
             raise FileNotFoundError(f"folder of the JSON output does not exist: {out.parent}")
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(self.to_dict(), f, indent=1, default=_json_default)
-                f.write("\n")
-            os.replace(tmp, out)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return out
+        text = json.dumps(self.to_dict(), indent=1, default=_json_default) + "\n"
+        return atomic_write_text(out, text)
 
     def plot(self, path: str | os.PathLike[str]) -> Path:
         """Recall curves of all methods (:func:`neurofeat.pose.plot_recall_curves`)."""

@@ -26,7 +26,6 @@ Conventions
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,8 @@ import cv2
 import numpy as np
 import pandas as pd
 from scipy.spatial.transform import Rotation
+
+from neurofeat.atomic import atomic_save_figure
 
 __all__ = [
     "POSE_COLUMNS",
@@ -592,13 +593,4 @@ def plot_recall_curves(
     ax.set_ylabel("recall (fraction of pairs)")
     ax.legend(fontsize="small", title="AUC [%]")
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=out.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp)
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return out
+    return atomic_save_figure(fig, out)

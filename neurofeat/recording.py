@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from neurofeat.atomic import atomic_savez
 from neurofeat.crop import center_crop, check_size
 from neurofeat.data import (
     DSEC_LAYOUT,
@@ -180,10 +181,8 @@ def _read_npz(path: Path) -> Recording:
 
 def write_npz_recording(path: str | Path, events: EventChunk, height: int, width: int) -> Path:
     """Write ``events`` as a neurofeat ``.npz`` recording, atomically (compressed)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.npz")
-    np.savez_compressed(
-        tmp,
+    return atomic_savez(
+        path,
         t=events.t,
         x=events.x.astype(np.uint16),
         y=events.y.astype(np.uint16),
@@ -191,8 +190,6 @@ def write_npz_recording(path: str | Path, events: EventChunk, height: int, width
         height=np.int64(height),
         width=np.int64(width),
     )
-    tmp.replace(path)
-    return path
 
 
 def _read_h5(

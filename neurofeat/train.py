@@ -34,11 +34,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import random
-import tempfile
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +45,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
+from neurofeat.atomic import atomic_save_figure, atomic_write_text
 from neurofeat.checkpoint import load_checkpoint, save_checkpoint
 from neurofeat.dataset import PairDataset, collate_pairs
 from neurofeat.distributed import (
@@ -294,26 +292,6 @@ def compute_loss(
 # --------------------------------------------------------------------------- files
 
 
-def _atomic_write(path: Path, write: Callable[[str], None], suffix: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _write_text(path: Path, text: str) -> None:
-    def write(tmp: str) -> None:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-
-    _atomic_write(path, write, ".tmp")
-
-
 def _write_logs(
     out_dir: Path, history: dict[str, list[dict[str, float]]], cfg: TrainConfig
 ) -> None:
@@ -321,9 +299,9 @@ def _write_logs(
     lines = [",".join(_LOG_FIELDS)]
     lines += [",".join(repr(float(r[k])) if k not in ("epoch", "step") else str(int(r[k]))
                        for k in _LOG_FIELDS) for r in rows]  # fmt: skip
-    _write_text(out_dir / "log.csv", "\n".join(lines) + "\n")
+    atomic_write_text(out_dir / "log.csv", "\n".join(lines) + "\n")
     doc = {"config": asdict(cfg), "steps": rows, "epochs": history["epochs"]}
-    _write_text(out_dir / "log.json", json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(out_dir / "log.json", json.dumps(doc, indent=1) + "\n")
     if rows:
         _plot_losses(out_dir / "loss.png", rows)
 
@@ -342,7 +320,7 @@ def _plot_losses(path: Path, rows: list[dict[str, float]]) -> None:
     ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    _atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"), ".png")
+    atomic_save_figure(fig, path)
 
 
 def _rng_state() -> dict[str, Any]:

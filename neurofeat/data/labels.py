@@ -32,7 +32,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._io import atomic_savez
+from neurofeat.atomic import atomic_savez
+
 from .events import DatasetFormatError
 from .sequence import CameraIntrinsics
 

@@ -40,7 +40,8 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ._io import atomic_imwrite, atomic_save_npy, atomic_write
+from neurofeat.atomic import atomic_imwrite, atomic_save_npy, atomic_write
+
 from .events import EventChunk
 from .sequence import CameraIntrinsics, PoseTrajectory
 

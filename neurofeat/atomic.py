@@ -1,4 +1,10 @@
-"""Atomic file writes: write to a temporary file in the same folder, then ``os.replace``."""
+"""Atomic file writes: write to a temporary file in the same folder, then ``os.replace``.
+
+Everything ``neurofeat`` writes for a user (checkpoints, reports, logs, plots, recordings,
+simulated sequences, labels) goes through :func:`atomic_write`, so a crash or a kill never leaves
+a half-written file under the final name, and an existing file is replaced only by a complete one.
+The parent folder is created if missing.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +12,20 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import cv2
 import numpy as np
 
-__all__ = ["atomic_write", "atomic_imwrite", "atomic_save_npy", "atomic_savez"]
+__all__ = [
+    "atomic_imwrite",
+    "atomic_save_figure",
+    "atomic_save_npy",
+    "atomic_savez",
+    "atomic_write",
+    "atomic_write_bytes",
+    "atomic_write_text",
+]
 
 
 def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
@@ -30,6 +44,23 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically."""
+    return atomic_write(path, lambda handle: handle.write(data))
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_save_figure(fig: Any, path: str | Path, **savefig_kwargs: Any) -> Path:
+    """``fig.savefig`` atomically; the format follows ``path``'s suffix (``.png``, ``.pdf``...)."""
+    path = Path(path)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    return atomic_write(path, lambda handle: fig.savefig(handle, format=fmt, **savefig_kwargs))
 
 
 def atomic_imwrite(path: str | Path, image: np.ndarray) -> Path:
