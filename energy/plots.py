@@ -2,34 +2,26 @@
 
 from __future__ import annotations
 
+import io
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .report import Comparison, EnergyReport
+from .report import Comparison, EnergyReport, write_atomic
 
 __all__ = ["plot_energy", "plot_firing_rates", "save_figure"]
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 150) -> Path:
-    """Save ``fig`` atomically (temporary file in the same folder, then ``os.replace``)."""
+    """Save ``fig`` atomically (format from the suffix; see :func:`energy.report.write_atomic`)."""
     target = Path(path)
-    if not target.parent.exists():
-        raise FileNotFoundError(f"cannot write {str(target)!r}: folder does not exist")
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.stem}.", suffix=target.suffix)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return target
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=target.suffix.lstrip(".").lower() or "png", dpi=dpi,
+                bbox_inches="tight")  # fmt: skip
+    return write_atomic(target, buffer.getvalue())
 
 
 def _new_figure(width: float, height: float) -> Figure:

@@ -280,14 +280,11 @@ def _plot_energy(report: Any, other: Any, args: argparse.Namespace, prepared: An
 
 
 def _save_figure(fig: Any, path: str) -> None:
-    import io
+    import energy
 
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    _write_atomic(path, buf.getvalue())
+    if not Path(path).parent.is_dir():
+        raise UsageError(f"cannot write {path}: directory {Path(path).parent} does not exist")
+    energy.save_figure(fig, path, dpi=120)
     print(f"wrote {path}", file=sys.stderr)
 
 
