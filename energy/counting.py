@@ -69,14 +69,21 @@ from typing import Any
 import torch
 from spikingjelly.activation_based.neuron import BaseNode
 from torch import nn
-from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils._python_dispatch import (
+    TorchDispatchMode,
+    _get_current_dispatch_mode,
+    _pop_mode,
+    _push_mode,
+)
 from torch.utils.weak import WeakIdKeyDictionary
 
 from .spikes import (
     SpikeInfo,
-    bit_length_table,
-    bitplane_count,
+    count_histogram,
     count_range_of,
+    element_costs,
+    level_tables,
+    popcount_table,
     propagate,
     spike_preserving_ops,
 )
@@ -230,6 +237,7 @@ class _Firing:
     count_min: int
     count_max: int
     histogram: torch.Tensor
+    outside: torch.Tensor  # elements outside [count_min, count_max]: a broken neuron contract
 
 
 class OpCounter(TorchDispatchMode):
@@ -258,7 +266,9 @@ class OpCounter(TorchDispatchMode):
         self._firing: dict[str, _Firing] = {}
         self._rules: dict[int, Callable[..., None] | None] = {}
         self._has_marks = False  # WeakIdKeyDictionary.__len__ is slow: test this flag instead
-        self._fanouts: dict[tuple[Any, ...], torch.Tensor] = {}
+        self._fanouts: dict[tuple[Any, ...], tuple[torch.Tensor, int | None]] = {}
+        self._tables: dict[tuple[Any, ...], Any] = {}
+        self._suspended = False  # this mode is off the dispatch stack while a neuron runs
         self._handles: list[Any] = []
         self._neuron_input: Any = None
         self._weight_storages: set[int] | None = None
@@ -278,7 +288,26 @@ class OpCounter(TorchDispatchMode):
         for handle in self._handles:
             handle.remove()
         self._handles.clear()
+        self._resume()  # a neuron whose post-hook never ran must not leave the mode off
         super().__exit__(*exc)
+
+    def _suspend(self) -> None:
+        """Take this mode off the dispatch stack while a neuron runs.
+
+        Nothing inside a neuron is billed except its update count, and a neuron may run many
+        small operators (``neurons``' signed neurons run chunked table look-ups): skipping
+        them in C++ instead of in ``__torch_dispatch__`` is most of the counter's speed on
+        SNNs. Only done when this mode is the innermost one (another mode entered inside it
+        keeps seeing every operator; the neuron's operators are then skipped by depth).
+        """
+        if _get_current_dispatch_mode() is self:
+            _pop_mode()
+            self._suspended = True
+
+    def _resume(self) -> None:
+        if self._suspended:
+            self._suspended = False
+            _push_mode(self)
 
     def _pre_hook(self, name: str) -> Callable[..., None]:
         def hook(module: nn.Module, inputs: Any) -> None:
@@ -286,6 +315,7 @@ class OpCounter(TorchDispatchMode):
             if isinstance(module, BaseNode):
                 if self._neuron_depth == 0:
                     self._neuron_input = inputs[0] if inputs else None
+                    self._suspend()
                 self._neuron_depth += 1
 
         return hook
@@ -298,9 +328,14 @@ class OpCounter(TorchDispatchMode):
                 # Record while still "inside" the neuron, so the bookkeeping ops are not billed.
                 # A neurons node in calibration mode is its ANN activation: its output is dense.
                 calibrating = bool(getattr(module, "calibrating", False))
-                if self._neuron_depth == 1 and isinstance(output, torch.Tensor) and not calibrating:
-                    self._record_neuron(name, module, output)
-                self._neuron_depth -= 1
+                try:
+                    if self._neuron_depth == 1:
+                        if isinstance(output, torch.Tensor) and not calibrating:
+                            self._record_neuron(name, module, output)
+                finally:
+                    self._neuron_depth -= 1
+                    if self._neuron_depth == 0:
+                        self._resume()
 
         return hook
 
@@ -334,34 +369,74 @@ class OpCounter(TorchDispatchMode):
     def _kind(self, info: SpikeInfo | None) -> str:
         return "dense" if info is None else info.label
 
-    def _cost_sum(self, t: torch.Tensor, info: SpikeInfo, dim: tuple[int, ...] | None = None):
-        """``Σ c(n)`` over ``dim`` (all if None), float64, under the convention."""
+    def _level_tables(self, info: SpikeInfo, device: torch.device) -> Any:
+        """Cached :func:`energy.spikes.level_tables` for ``info``'s count range."""
+        key = (info.count_min, info.count_max, device)
+        tables = self._tables.get(key)
+        if tables is None:
+            tables = level_tables(info.count_min, info.count_max, self.convention, device)
+            self._tables[key] = tables
+        return tables
+
+    def _element_costs(self, t: torch.Tensor, info: SpikeInfo) -> torch.Tensor:
+        """Per-element cost ``c(n)`` (integer tensor of ``t``'s shape)."""
         counts = t if info.counts is None else info.counts
-        if self.convention == "count":
-            per = counts.detach().abs()
-        else:
-            per = bitplane_count(counts.detach(), info.level_max)
-        if dim is None:
-            return per.sum(dtype=torch.float64)
-        return per.sum(dim=dim, dtype=torch.float64)
+        popcounts = None
+        if self.convention == "bitplane":
+            key = ("popcount", info.level_max, counts.device)
+            popcounts = self._tables.get(key)
+            if popcounts is None:
+                popcounts = popcount_table(info.level_max, counts.device).to(torch.uint8)
+                self._tables[key] = popcounts
+        return element_costs(counts, info.level_max, self.convention, popcounts)
+
+    def _sum_dtype(self, info: SpikeInfo, terms: int) -> torch.dtype:
+        """int32 where a sum of ``terms`` element costs cannot overflow it, else int64."""
+        top = info.level_max if self.convention == "count" else info.level_max.bit_length()
+        return torch.int32 if terms * top < 2**31 else torch.int64
+
+    def _cost_total(self, t: torch.Tensor, info: SpikeInfo) -> torch.Tensor:
+        """``Σ_i c(n_i)`` over the whole tensor: a 0-dim int64 tensor (no device sync).
+
+        From the histogram when it is known (a dot product over the levels), else one pass.
+        """
+        if info.histogram is not None:
+            cost = self._level_tables(info, info.histogram.device)[0]
+            return (info.histogram * cost).sum()
+        return self._element_costs(t, info).sum(dtype=torch.int64)
+
+    def _cost_map(self, t: torch.Tensor, info: SpikeInfo, dim: tuple[int, ...]) -> torch.Tensor:
+        """``Σ c(n)`` over ``dim`` (integer tensor of the remaining dims)."""
+        per = self._element_costs(t, info)
+        terms = math.prod(t.shape[d] for d in dim)
+        return per.sum(dim=dim, dtype=self._sum_dtype(info, terms))
 
     def _shift_adds(self, t: torch.Tensor, info: SpikeInfo, outputs: int) -> torch.Tensor | int:
         """Plane-combining additions: ``(P_+ + P_- - 1)·outputs`` (0 under ``count``).
 
         ``P_± = bit_length(max n^±)`` over the whole tensor, as ``neurons.bitplane`` splits the
-        positive and negative parts into the planes the data needs. A 0-dim float64 tensor, so
-        that no device sync happens per operator.
+        positive and negative parts into the planes the data needs; read from the histogram
+        when it is known (the levels present), else from the tensor's min and max. A 0-dim
+        int64 tensor, so that no device sync happens per operator.
         """
         if self.convention != "bitplane":
             return 0
-        counts = (t if info.counts is None else info.counts).detach()
-        if counts.numel() == 0:
-            return 0
-        lo, hi = torch.aminmax(counts)
-        table = bit_length_table(info.level_max, counts.device)
-        top = info.level_max
-        planes = table[hi.clamp(0, top).long()] + table[(-lo).clamp(0, top).long()]
-        return (planes - 1).clamp_min(0) * float(outputs)
+        if info.histogram is not None:
+            _, planes_pos, planes_neg = self._level_tables(info, info.histogram.device)
+            present = info.histogram > 0
+            planes = (planes_pos * present).max() + (planes_neg * present).max()
+        else:
+            counts = (t if info.counts is None else info.counts).detach()
+            if counts.numel() == 0:
+                return 0
+            lo, hi = torch.aminmax(counts)
+            _, planes_pos, planes_neg = self._level_tables(info, counts.device)
+            top = info.count_max - info.count_min
+            # planes_* are indexed by level - count_min; max n^+ and max n^- lie in the range.
+            hi_index = (hi.clamp_min(0) - info.count_min).clamp(0, top).long()
+            lo_index = (lo.clamp_max(0) - info.count_min).clamp(0, top).long()
+            planes = planes_pos[hi_index] + planes_neg[lo_index]
+        return (planes - 1).clamp_min(0) * outputs
 
     def _act_memory(self, row: _Row, t: torch.Tensor, info: SpikeInfo | None) -> None:
         if info is None:
@@ -381,21 +456,18 @@ class OpCounter(TorchDispatchMode):
         if self.memory and isinstance(inp, torch.Tensor):
             self._act_memory(row, inp, in_info)
             row.values["spike_bits"] += output.numel() * max(1, (hi - lo).bit_length())
-        info = SpikeInfo(None if counts is output else counts, lo, hi, name)
+        # One bincount: the firing statistics, and the costs of every consumer that sees the
+        # whole tensor (see energy.spikes). Out-of-range counts are reported by firing().
+        hist, outside = count_histogram(counts, lo, hi)
+        info = SpikeInfo(None if counts is output else counts, lo, hi, name, hist)
         self._marks[output] = info
         self._has_marks = True
-        idx = (counts.detach().reshape(-1) - lo).long()
-        hist = torch.bincount(idx, minlength=hi - lo + 1)
-        if hist.numel() > hi - lo + 1:
-            raise ValueError(
-                f"neuron {name!r} ({type(module).__name__}) emitted counts above its "
-                f"count_max={hi}; its count range does not match its output"
-            )
         prev = self._firing.get(name)
         if prev is None:
-            self._firing[name] = _Firing(type(module).__name__, lo, hi, hist)
+            self._firing[name] = _Firing(type(module).__name__, lo, hi, hist, outside)
         else:
             prev.histogram = prev.histogram + hist
+            prev.outside = prev.outside + outside
 
     # ------------------------------------------------------------------ dispatch
     def __torch_dispatch__(self, func: Any, types: Any, args: tuple = (), kwargs: Any = None):
@@ -535,7 +607,8 @@ class OpCounter(TorchDispatchMode):
         dilation: Sequence[int],
         transposed: bool,
         device: torch.device,
-    ) -> torch.Tensor:
+    ) -> tuple[torch.Tensor, int | None]:
+        """Fan-out map ``F[pos] = Π_d f_d(pos_d)`` (float64) and its value if it is constant."""
         key = (
             tuple(in_spatial),
             tuple(out_spatial),
@@ -553,7 +626,8 @@ class OpCounter(TorchDispatchMode):
             def per_dim(values: Sequence[int], d: int) -> int:
                 return values[d] if len(values) > 1 else values[0]
 
-            fan = torch.ones((), dtype=torch.float64, device=device)
+            fan_map = torch.ones((), dtype=torch.float64, device=device)
+            constant: int | None = 1
             for d in range(dims):
                 f = conv_fanout_1d(
                     in_spatial[d],
@@ -564,9 +638,13 @@ class OpCounter(TorchDispatchMode):
                     per_dim(dilation, d),
                     transposed,
                 )
+                if constant is not None and f and min(f) == max(f):
+                    constant *= f[0]
+                else:
+                    constant = None
                 vec = torch.tensor(f, dtype=torch.float64, device=device)
-                fan = fan.unsqueeze(-1) * vec
-            self._fanouts[key] = fan
+                fan_map = fan_map.unsqueeze(-1) * vec
+            fan = self._fanouts[key] = (fan_map, constant)
         return fan
 
     def _conv(self, func: Any, args: tuple, kwargs: dict, out: torch.Tensor) -> None:
@@ -582,7 +660,7 @@ class OpCounter(TorchDispatchMode):
             v["macs"] += conv_macs(x.shape, w.shape, out.shape, transposed)
         else:
             c_out_per_group = w.shape[1] if transposed else w.shape[0] // groups
-            fan = self._fanout_map(
+            fan_map, fan_constant = self._fanout_map(
                 x.shape[2:],
                 out.shape[2:],
                 w.shape[2:],
@@ -592,8 +670,13 @@ class OpCounter(TorchDispatchMode):
                 transposed,
                 x.device,
             )
-            spatial = self._cost_sum(x, info, dim=(0, 1))
-            row.synops_parts.append((spatial * fan).sum() * c_out_per_group)
+            if fan_constant is not None:
+                # Every input element reaches as many outputs (e.g. a 1x1 conv): a total suffices.
+                synops = self._cost_total(x, info) * (fan_constant * c_out_per_group)
+            else:
+                spatial = self._cost_map(x, info, dim=(0, 1))
+                synops = (spatial.to(torch.float64) * fan_map).sum() * c_out_per_group
+            row.synops_parts.append(synops)
             row.shift_parts.append(self._shift_adds(x, info, out.numel()))
         if bias is not None:
             v["bias_adds"] += out.numel()
@@ -652,7 +735,7 @@ class OpCounter(TorchDispatchMode):
             options = []
             for t, info, fan in ((a, info_a, fan_a), (b, info_b, fan_b)):
                 if info is not None:
-                    synops = self._cost_sum(t, info) * fan
+                    synops = self._cost_total(t, info) * fan
                     options.append((synops, self._shift_adds(t, info, outputs)))
             if len(options) == 2:
                 # Both operands are spikes: the cheaper one is streamed as events (one sync).
@@ -771,9 +854,20 @@ class OpCounter(TorchDispatchMode):
         return result
 
     def firing(self) -> list[dict[str, Any]]:
-        """Firing statistics of each neuron module, from its histogram of spike levels."""
+        """Firing statistics of each neuron module, from its histogram of spike levels.
+
+        Raises:
+            ValueError: a neuron emitted counts outside its declared ``count_min..count_max``.
+        """
         result = []
         for name, f in self._firing.items():
+            outside = int(f.outside)
+            if outside:
+                raise ValueError(
+                    f"neuron {name!r} ({f.neuron_type}) emitted {outside} counts outside its "
+                    f"range count_min..count_max = {f.count_min}..{f.count_max}; its count "
+                    "range does not match its output"
+                )
             hist = [int(h) for h in f.histogram.tolist()]
             levels = range(f.count_min, f.count_min + len(hist))
             total = sum(hist)

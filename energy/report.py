@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from .costs import Costs, get_costs
@@ -77,24 +78,28 @@ def resolve_include(include: str | Iterable[str] | None, memory: bool) -> tuple[
 
 
 def _energy_columns(layers: pd.DataFrame, costs: Costs, include: Sequence[str]) -> pd.DataFrame:
-    df = layers.copy()
-    acs = sum(df[c] for c in AC_COLUMNS)
+    # numpy on whole columns: pandas' per-column arithmetic costs ~ms per report on SNNs with
+    # hundreds of rows, a visible share of a profile; same formulas, same operation order.
+    col = {c: layers[c].to_numpy() for c in (*AC_COLUMNS, *COUNT_COLUMNS)}
+    acs = sum(col[c] for c in AC_COLUMNS)
     compute = (
-        costs.e_mac_pj * df["macs"]
+        costs.e_mac_pj * col["macs"]
         + costs.e_ac_pj * acs
-        + costs.e_mul_pj * df["muls"]
-        + costs.e_special_pj * df["specials"]
-        + costs.e_neuron_pj * df["neuron_updates"]
+        + costs.e_mul_pj * col["muls"]
+        + costs.e_special_pj * col["specials"]
+        + costs.e_neuron_pj * col["neuron_updates"]
     )
-    mem_bits = (df["weight_values"] + df["act_values"]) * costs.bits + df["spike_bits"]
+    mem_bits = (col["weight_values"] + col["act_values"]) * costs.bits + col["spike_bits"]
     memory = costs.e_sram_pj * mem_bits / 64.0
-    billed = df["category"].isin([c for c in include if c != "memory"])
-    df["compute_pj"] = compute.where(billed, 0.0).astype(float)
-    df["memory_pj"] = (memory if "memory" in include else memory * 0.0).astype(float)
-    df["energy_pj"] = df["compute_pj"] + df["memory_pj"]
-    total = float(df["energy_pj"].sum())
-    df["share"] = df["energy_pj"] / total if total > 0 else 0.0
-    return df
+    billed = layers["category"].isin([c for c in include if c != "memory"]).to_numpy()
+    compute_pj = np.where(billed, compute, 0.0).astype(float)
+    memory_pj = (memory if "memory" in include else memory * 0.0).astype(float)
+    energy_pj = compute_pj + memory_pj
+    total = float(energy_pj.sum())
+    share = energy_pj / total if total > 0 else np.zeros_like(energy_pj)
+    return layers.assign(
+        compute_pj=compute_pj, memory_pj=memory_pj, energy_pj=energy_pj, share=share
+    )
 
 
 @dataclass
@@ -141,22 +146,27 @@ class EnergyReport:
         **meta: Any,
     ) -> EnergyReport:
         """Build a report from :meth:`energy.counting.OpCounter.rows` and ``.firing``."""
-        columns = ["name", "op", "category", "input_kind", *COUNT_COLUMNS]
-        layers = pd.DataFrame(rows, columns=columns)
+        keys = ("name", "op", "category", "input_kind")
+        data: dict[str, Any] = {k: [r[k] for r in rows] for k in keys}
         for c in COUNT_COLUMNS:
-            layers[c] = layers[c].astype("int64")
+            data[c] = np.array([r[c] for r in rows], dtype=np.int64)
+        stats = {f["name"]: f for f in firing}
+        for c in FIRING_COLUMNS:
+            data[c] = np.array(
+                [
+                    float(stats[r["name"]][c])
+                    if r["category"] == "neuron" and r["name"] in stats
+                    else float("nan")
+                    for r in rows
+                ],
+                dtype=np.float64,
+            )
+        layers = pd.DataFrame(data)
         fire = pd.DataFrame(
             firing,
             columns=["name", "neuron_type", "count_min", "count_max", "elements",
                      *FIRING_COLUMNS, "histogram"],
         )  # fmt: skip
-        stats = fire.set_index("name")[list(FIRING_COLUMNS)] if len(fire) else None
-        for c in FIRING_COLUMNS:
-            layers[c] = float("nan")
-        if stats is not None:
-            is_neuron = layers["category"] == "neuron"
-            for c in FIRING_COLUMNS:
-                layers.loc[is_neuron, c] = layers.loc[is_neuron, "name"].map(stats[c])
         return cls(layers=layers, firing=fire, **meta)
 
     def recost(

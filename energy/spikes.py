@@ -10,10 +10,20 @@ that ``output = step · counts`` for ``neurons``' multi-level neurons, ``counts 
 SpikingJelly's binary ``IFNode``/``LIFNode`` and integer ``ILIFNode``) and its count range.
 Propagation applies the same aten operator to the counts tensor, so the counts stay aligned with
 the values element by element.
+
+A spike tensor may also carry the exact histogram of its counts (elements per level). The source
+neuron's histogram is computed once (it gives the firing statistics), and it stays exact through
+operators that move every element a known number of times: a permutation of the elements
+(view, permute, copy, pixel shuffle, flip ...), concatenation (the histograms add), a uniform
+repetition (expand, repeat, nearest upsampling by integer factors: times the factor) and zero
+padding (zeros added). An operator that keeps only some elements (slicing, max pooling) drops
+it. Every cost that depends on the multiset of counts only (a Linear's synaptic operations, the
+bit planes a layer needs) is then read from the histogram instead of a pass over the tensor.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -25,7 +35,10 @@ __all__ = [
     "SpikeInfo",
     "bit_length_table",
     "bitplane_count",
+    "count_histogram",
     "count_range_of",
+    "element_costs",
+    "level_tables",
     "num_planes",
     "popcount_table",
     "spike_preserving_ops",
@@ -45,12 +58,16 @@ class SpikeInfo:
         count_min: lowest count the source neuron can emit (< 0 for signed neurons).
         count_max: highest count the source neuron can emit.
         source: qualified name of the neuron module it came from.
+        histogram: elements of this tensor per count level, ``histogram[i]`` = number of
+            elements whose count is ``count_min + i`` (int64, ``count_max - count_min + 1``
+            levels), or ``None`` where an operator selected a subset of the elements.
     """
 
     counts: torch.Tensor | None
     count_min: int
     count_max: int
     source: str
+    histogram: torch.Tensor | None = None
 
     @property
     def level_max(self) -> int:
@@ -102,6 +119,93 @@ def bitplane_count(counts: torch.Tensor, level_max: int) -> torch.Tensor:
     """
     table = popcount_table(level_max, counts.device)
     return table[counts.abs().clamp_max(level_max).long()]
+
+
+def level_tables(
+    count_min: int, count_max: int, convention: str, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-level tables over the counts ``n = count_min .. count_max`` (int64 on ``device``).
+
+    Returns:
+        ``(cost, planes_pos, planes_neg)``: ``cost[i] = c(n)`` under the convention (``|n|``
+        for ``"count"``, ``popcount(|n|)`` for ``"bitplane"``), ``planes_pos[i] =
+        bit_length(max(n, 0))`` and ``planes_neg[i] = bit_length(max(-n, 0))``, so that for a
+        histogram ``h`` over the same levels ``Σ h·cost`` is the tensor's ``Σ_i c(n_i)`` and
+        ``max(planes_pos[h > 0])`` is ``P_+ = bit_length(max n^+)``.
+    """
+    levels = range(count_min, count_max + 1)
+    if convention == "count":
+        cost = [abs(n) for n in levels]
+    else:
+        cost = [bin(abs(n)).count("1") for n in levels]
+    rows = [
+        cost,
+        [max(n, 0).bit_length() for n in levels],
+        [max(-n, 0).bit_length() for n in levels],
+    ]
+    table = torch.tensor(rows, dtype=torch.int64, device=device)
+    return table[0], table[1], table[2]
+
+
+def element_costs(
+    counts: torch.Tensor, level_max: int, convention: str, popcounts: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Per-element cost ``c(n)`` of integer-valued counts, as an integer tensor (exact).
+
+    ``c(n) = |n|`` (``"count"``) or ``popcount(|n|)`` (``"bitplane"``); magnitudes are clipped
+    to ``level_max``. Works on a 4-byte integer copy of the counts (no float64 temporaries).
+
+    Args:
+        counts: integer-valued counts, any shape and dtype.
+        level_max: largest magnitude the counts can reach.
+        convention: ``"count"`` or ``"bitplane"``.
+        popcounts: ``popcount(k)`` for ``k = 0..level_max`` (uint8 on the counts' device), to
+            reuse a table; built when ``None``.
+
+    Returns:
+        int32 (``"count"``) or uint8 (``"bitplane"``) tensor of the counts' shape.
+    """
+    magnitude = counts.detach().to(torch.int32).abs_().clamp_max_(level_max)
+    if convention == "count":
+        return magnitude
+    if popcounts is None:
+        popcounts = popcount_table(level_max, counts.device).to(torch.uint8)
+    return popcounts.index_select(0, magnitude.reshape(-1)).reshape(counts.shape)
+
+
+def count_histogram(
+    counts: torch.Tensor, count_min: int, count_max: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Elements per count level, in one ``bincount`` (no device sync).
+
+    Counts whose range fits int8 are converted to int8 and counted through their uint8 view
+    (two's complement puts ``n < 0`` in bin ``256 + n``): the narrowest index is the fastest
+    bincount, and no offset pass is needed. Wider ranges use an int32 index with one bin below
+    and one above the range.
+
+    Args:
+        counts: integer-valued counts, any shape and dtype.
+        count_min: lowest level.
+        count_max: highest level.
+
+    Returns:
+        ``(histogram, outside)``: int64 ``[count_max - count_min + 1]``, ``histogram[i]`` =
+        elements equal to ``count_min + i``; and a 0-dim int64 count of elements outside the
+        range (0 for a neuron that keeps its contract; int8 conversion of a float outside
+        [-128, 127] is not defined, so for narrow ranges this check is best effort).
+    """
+    flat = counts.detach().reshape(-1)
+    levels = count_max - count_min + 1
+    if -128 <= count_min and count_max <= 127:
+        full = torch.bincount(flat.to(torch.int8).view(torch.uint8), minlength=256)
+        if count_min < 0:
+            hist = torch.cat((full[256 + count_min :], full[: count_max + 1]))
+        else:
+            hist = full[count_min : count_max + 1]
+        return hist, flat.numel() - hist.sum()
+    idx = flat.to(torch.int32).sub_(count_min - 1).clamp_(0, levels + 1)
+    full = torch.bincount(idx, minlength=levels + 2)
+    return full[1 : levels + 1], full[0] + full[levels + 1]
 
 
 def count_range_of(module: torch.nn.Module, counts: torch.Tensor) -> tuple[int, int]:
@@ -207,6 +311,91 @@ def spike_preserving_ops() -> dict[Any, Callable[[tuple[Any, ...], dict[str, Any
     return ops
 
 
+# How an operator maps the multiset of its input counts onto its output (see the module doc).
+_PERMUTING = frozenset(
+    "view _unsafe_view reshape _reshape_alias permute transpose t squeeze unsqueeze flatten "
+    "unflatten clone contiguous _to_copy detach alias pixel_shuffle pixel_unshuffle "
+    "channel_shuffle native_channel_shuffle roll flip movedim".split()
+)
+_SELECTING = frozenset("slice select narrow split split_with_sizes unbind chunk".split())
+_GATHERING = frozenset(("cat", "stack"))
+_REPEATING = frozenset(("expand", "repeat"))
+_NEAREST = frozenset(
+    f"{kind}{d}d" for kind in ("upsample_nearest", "_upsample_nearest_exact") for d in (1, 2, 3)
+)
+
+
+def _nearest_multiplicity(args: tuple[Any, ...], x: torch.Tensor, out: torch.Tensor) -> int | None:
+    """Copies of each input element in a nearest upsampling, if the same for all of them.
+
+    Nearest (and nearest-exact) upsampling reads input index ``floor(o / s)`` (or
+    ``floor((o + 1/2) / s)``) with ``s = out/in`` unless a scale is given; each input element is
+    read exactly ``r`` times when every output size is ``r_d · in_d`` and any given scale is
+    ``r_d``.
+    """
+    in_sizes, out_sizes = list(x.shape[2:]), list(out.shape[2:])
+    if len(in_sizes) != len(out_sizes) or any(i <= 0 for i in in_sizes):
+        return None
+    ratios = []
+    for i, o in zip(in_sizes, out_sizes, strict=True):
+        if o % i:
+            return None
+        ratios.append(o // i)
+    scales: list[Any] = []
+    for a in args[2:]:
+        scales.extend(a if isinstance(a, (list, tuple)) else [a])
+    given = [float(sc) for sc in scales if sc is not None]
+    if given and given != [float(r) for r in ratios]:
+        return None
+    return math.prod(ratios)
+
+
+def _align(histogram: torch.Tensor, count_min: int, lo: int, hi: int) -> torch.Tensor:
+    """A histogram over ``count_min..`` re-indexed over the wider range ``lo..hi``."""
+    before = count_min - lo
+    after = (hi - lo + 1) - before - histogram.numel()
+    return torch.nn.functional.pad(histogram, (before, after))
+
+
+def _propagated_histogram(
+    name: str,
+    args: tuple[Any, ...],
+    infos: list[SpikeInfo],
+    inputs: list[torch.Tensor],
+    outs: list[torch.Tensor],
+    count_min: int,
+    count_max: int,
+) -> torch.Tensor | None:
+    """The exact histogram of the (single) output, or None where it is not known exactly."""
+    if len(outs) != 1 or any(info.histogram is None for info in infos):
+        return None
+    out = outs[0]
+    if name in _GATHERING:
+        hists = [_align(i.histogram, i.count_min, count_min, count_max) for i in infos]  # type: ignore[arg-type]
+        return torch.stack(hists).sum(0) if len(hists) > 1 else hists[0]
+    if len(infos) != 1:
+        return None
+    hist, x = infos[0].histogram, inputs[0]
+    assert hist is not None
+    if name in _PERMUTING or (name in _SELECTING and out.numel() == x.numel()):
+        return hist if out.numel() == x.numel() else None
+    if name in _REPEATING:
+        if x.numel() == 0 or out.numel() % x.numel():
+            return None
+        return hist * (out.numel() // x.numel())
+    if name in _NEAREST:
+        times = _nearest_multiplicity(args, x, out)
+        return None if times is None else hist * times
+    if name == "constant_pad_nd":
+        pads = args[1] if len(args) > 1 else ()
+        if any(int(p) < 0 for p in pads) or not count_min <= 0 <= count_max:
+            return None
+        zero = torch.zeros_like(hist)
+        zero[-count_min] = out.numel() - x.numel()
+        return hist + zero
+    return None
+
+
 def propagate(
     func: Any,
     args: tuple[Any, ...],
@@ -214,7 +403,7 @@ def propagate(
     out: Any,
     lookup: Callable[[torch.Tensor], SpikeInfo | None],
 ) -> list[tuple[torch.Tensor, SpikeInfo]]:
-    """Apply a spike-preserving op to the counts of its spike inputs.
+    """Apply a spike-preserving op to the counts (and histogram) of its spike inputs.
 
     Every tensor argument must be a spike tensor (a cat of a spike tensor with a dense one is
     dense). ``mul``/``div`` by a scalar are the exception: the factor rescales the values, not
@@ -228,24 +417,25 @@ def propagate(
         return _propagate_scaling(args, out, lookup)
     flat_args, _ = tree_flatten((args, kwargs))
     infos: list[SpikeInfo] = []
+    inputs: list[torch.Tensor] = []
     for a in flat_args:
         if isinstance(a, torch.Tensor):
             info = lookup(a)
             if info is None:
                 return []
             infos.append(info)
+            inputs.append(a)
     if not infos:
         return []
     count_min = min(info.count_min for info in infos)
     count_max = max(info.count_max for info in infos)
     source = infos[0].source
     out_flat, _ = tree_flatten(out)
+    outs = [o for o in out_flat if isinstance(o, torch.Tensor) and o.is_floating_point()]
+    name = func._overloadpacket.__name__
+    hist = _propagated_histogram(name, args, infos, inputs, outs, count_min, count_max)
     if all(info.counts is None for info in infos):
-        return [
-            (o, SpikeInfo(None, count_min, count_max, source))
-            for o in out_flat
-            if isinstance(o, torch.Tensor) and o.is_floating_point()
-        ]
+        return [(o, SpikeInfo(None, count_min, count_max, source, hist)) for o in outs]
 
     def substitute(a: Any) -> Any:
         if isinstance(a, torch.Tensor):
@@ -257,7 +447,7 @@ def propagate(
     new_args, new_kwargs = tree_map(substitute, (args, kwargs))
     counts_flat, _ = tree_flatten(func(*new_args, **new_kwargs))
     return [
-        (o, SpikeInfo(c, count_min, count_max, source))
+        (o, SpikeInfo(c, count_min, count_max, source, hist))
         for o, c in zip(out_flat, counts_flat, strict=True)
         if isinstance(o, torch.Tensor) and o.is_floating_point() and isinstance(c, torch.Tensor)
     ]
@@ -277,6 +467,10 @@ def _propagate_scaling(
     if factor == 0:
         return []
     counts = x if info.counts is None else info.counts  # out's values are no longer counts
+    hist = info.histogram
+    if out.numel() != x.numel():  # a broadcast 0-dim factor cannot grow x, but be exact
+        hist = None
     if factor > 0:
-        return [(out, SpikeInfo(counts, info.count_min, info.count_max, info.source))]
-    return [(out, SpikeInfo(-counts, -info.count_max, -info.count_min, info.source))]
+        return [(out, SpikeInfo(counts, info.count_min, info.count_max, info.source, hist))]
+    flipped = None if hist is None else hist.flip(0)
+    return [(out, SpikeInfo(-counts, -info.count_max, -info.count_min, info.source, flipped))]
