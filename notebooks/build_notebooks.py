@@ -988,7 +988,8 @@ ENERGY = _cells(
 # Energy of SuperEvent, the E-S2Feat ANN and its SNN
 
 `energy.profile` runs one forward pass under an operator-level counter and bills every count
-with a CMOS cost table (Horowitz, ISSCC 2014, 45 nm: fp32 MAC 4.6 pJ, AC 0.9 pJ). It reports
+with a CMOS cost table (Horowitz, ISSCC 2014, 45 nm; the unit costs are printed with every
+report below). It reports
 MACs (dense inputs), synaptic operations (spike inputs, known by their origin at a spiking
 neuron), neuron updates, normalisation, softmax and elementwise operations per layer. This
 notebook shows
