@@ -236,7 +236,7 @@ def _cmd_energy(args: argparse.Namespace) -> None:
             "energy_ratio": (report.energy_pj / other[1].energy_pj) if other[1].energy_pj else None,
         }
     if args.plot:
-        _plot_energy(report, other[1] if other else None, args, prepared, other)
+        _plot_energy(report, other[1] if other else None, args)
     if args.format == "json":
         _emit(json.dumps(doc, indent=2) + "\n", args.out)
         return
@@ -269,13 +269,14 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     _emit("\n".join(parts) + "\n", args.out)
 
 
-def _plot_energy(report: Any, other: Any, args: argparse.Namespace, prepared: Any, o: Any) -> None:
+def _plot_energy(report: Any, other: Any, args: argparse.Namespace) -> None:
+    """Per-layer energy of ``report``, beside ``other`` (the ``--compare`` model) when given."""
     import energy
 
     if other is not None:
         fig = energy.plot_energy(other, report, labels=(args.compare, args.model))
     else:
-        fig = energy.plot_energy(report, labels=(args.model,))
+        fig = energy.plot_energy(report, labels=(args.model, ""))
     _save_figure(fig, args.plot)
 
 
