@@ -1181,8 +1181,9 @@ display(
 
 The three networks at 80x120, 160x240 and 480x640 (centre crops of the same sample surface;
 the SNN keeps the bounds calibrated at 160x240, bitplane convention), linear only, fp32 45 nm.
-Every layer is convolutional or windowed (5x5 partitions), so the ANNs' MACs grow exactly with
-the pixel count; the SNN's synaptic operations follow the events in the crop.
+Every layer is convolutional or windowed (5x5 partitions), so SuperEvent's MACs grow exactly
+with the pixel count, and the E-S2Feat ANN's almost (the fully connected layers of its SE channel
+attention run once per image); the SNN's synaptic operations follow the events in the crop.
 """),
     code("""
 RESOLUTIONS = [(80, 120), (160, 240), (480, 640)]
@@ -1370,7 +1371,11 @@ def execute_notebook(
 ) -> nbformat.NotebookNode:
     """Run every cell of ``nb`` in a fresh ``python3`` kernel (in place); raise on a cell error."""
     client = NotebookClient(
-        nb, timeout=timeout_s, kernel_name=KERNEL_NAME, resources={"metadata": {"path": str(cwd)}}
+        nb,
+        timeout=timeout_s,
+        kernel_name=KERNEL_NAME,
+        resources={"metadata": {"path": str(cwd)}},
+        record_timing=False,  # no per-cell timestamps: a rebuild without changes diffs clean
     )
     client.execute()
     return nb
