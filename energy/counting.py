@@ -240,6 +240,53 @@ class _Firing:
     outside: torch.Tensor  # elements outside [count_min, count_max]: a broken neuron contract
 
 
+_Border = tuple[int, torch.Tensor | None, torch.Tensor | None]
+
+
+@dataclass
+class _FanOut:
+    """A conv's input fan-out ``F = f_0 ⊗ f_1 ⊗ …`` in the forms ``_conv_synops`` uses.
+
+    Attributes:
+        map: the full map ``F`` (float64, the input's spatial shape).
+        constant: its value where it is the same at every position, else None.
+        border: 2-D only, ``f_d = m_d − δ_d`` with ``m_d = max f_d``: per dim ``(m_d,
+            positions where δ_d ≠ 0, δ_d there)`` (int64), when those rows and columns hold
+            fewer elements than the map; else None.
+    """
+
+    map: torch.Tensor
+    constant: int | None
+    border: tuple[_Border, _Border] | None
+
+    @classmethod
+    def build(cls, vectors: list[list[int]], device: torch.device) -> _FanOut:
+        fan_map = torch.ones((), dtype=torch.float64, device=device)
+        for f in vectors:
+            fan_map = fan_map.unsqueeze(-1) * torch.tensor(f, dtype=torch.float64, device=device)
+        constant: int | None = None
+        if all(f and min(f) == max(f) for f in vectors):
+            constant = math.prod(f[0] for f in vectors)
+        border = None
+        if constant is None and len(vectors) == 2 and all(vectors):
+            parts: list[_Border] = []
+            for f in vectors:
+                top = max(f)
+                where = [i for i, v in enumerate(f) if v != top]
+                if where:
+                    idx = torch.tensor(where, dtype=torch.int64, device=device)
+                    deficit = torch.tensor([top - f[i] for i in where], device=device)
+                    parts.append((top, idx, deficit))
+                else:
+                    parts.append((top, None, None))
+            height, width = len(vectors[0]), len(vectors[1])
+            n_rows = 0 if parts[0][1] is None else parts[0][1].numel()
+            n_cols = 0 if parts[1][1] is None else parts[1][1].numel()
+            if n_rows * width + height * n_cols < height * width:
+                border = (parts[0], parts[1])
+        return cls(fan_map, constant, border)
+
+
 class OpCounter(TorchDispatchMode):
     """Dispatch mode that counts every aten operator of a forward pass, per module.
 
@@ -266,7 +313,7 @@ class OpCounter(TorchDispatchMode):
         self._firing: dict[str, _Firing] = {}
         self._rules: dict[int, Callable[..., None] | None] = {}
         self._has_marks = False  # WeakIdKeyDictionary.__len__ is slow: test this flag instead
-        self._fanouts: dict[tuple[Any, ...], tuple[torch.Tensor, int | None]] = {}
+        self._fanouts: dict[tuple[Any, ...], _FanOut] = {}
         self._tables: dict[tuple[Any, ...], Any] = {}
         self._suspended = False  # this mode is off the dispatch stack while a neuron runs
         self._handles: list[Any] = []
@@ -378,9 +425,8 @@ class OpCounter(TorchDispatchMode):
             self._tables[key] = tables
         return tables
 
-    def _element_costs(self, t: torch.Tensor, info: SpikeInfo) -> torch.Tensor:
-        """Per-element cost ``c(n)`` (integer tensor of ``t``'s shape)."""
-        counts = t if info.counts is None else info.counts
+    def _element_costs(self, counts: torch.Tensor, info: SpikeInfo) -> torch.Tensor:
+        """Per-element cost ``c(n)`` of ``counts`` (the counts of ``info``'s tensor, or a part)."""
         popcounts = None
         if self.convention == "bitplane":
             key = ("popcount", info.level_max, counts.device)
@@ -395,20 +441,39 @@ class OpCounter(TorchDispatchMode):
         top = info.level_max if self.convention == "count" else info.level_max.bit_length()
         return torch.int32 if terms * top < 2**31 else torch.int64
 
+    def _histogram_costs(self, info: SpikeInfo) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Σ_i c(n_i), P_+ + P_-)`` of a tensor with a known histogram (0-dim int64 each).
+
+        ``Σ h·cost`` over the levels, and the bit planes of the largest positive and negative
+        levels present. Cached per histogram: views of a spike tensor share it.
+        """
+        hist = info.histogram
+        assert hist is not None
+        key = ("histogram", id(hist), info.count_min)
+        cached = self._tables.get(key)
+        if cached is None or cached[0] is not hist:
+            cost, planes_pos, planes_neg = self._level_tables(info, hist.device)
+            present = hist > 0
+            planes = (planes_pos * present).max() + (planes_neg * present).max()
+            cached = self._tables[key] = (hist, (hist * cost).sum(), planes)
+        return cached[1], cached[2]
+
     def _cost_total(self, t: torch.Tensor, info: SpikeInfo) -> torch.Tensor:
         """``Σ_i c(n_i)`` over the whole tensor: a 0-dim int64 tensor (no device sync).
 
         From the histogram when it is known (a dot product over the levels), else one pass.
         """
         if info.histogram is not None:
-            cost = self._level_tables(info, info.histogram.device)[0]
-            return (info.histogram * cost).sum()
-        return self._element_costs(t, info).sum(dtype=torch.int64)
+            return self._histogram_costs(info)[0]
+        counts = t if info.counts is None else info.counts
+        return self._element_costs(counts, info).sum(dtype=torch.int64)
 
-    def _cost_map(self, t: torch.Tensor, info: SpikeInfo, dim: tuple[int, ...]) -> torch.Tensor:
-        """``Σ c(n)`` over ``dim`` (integer tensor of the remaining dims)."""
-        per = self._element_costs(t, info)
-        terms = math.prod(t.shape[d] for d in dim)
+    def _cost_map(
+        self, counts: torch.Tensor, info: SpikeInfo, dim: tuple[int, ...]
+    ) -> torch.Tensor:
+        """``Σ c(n)`` of ``counts`` over ``dim`` (integer tensor of the remaining dims)."""
+        per = self._element_costs(counts, info)
+        terms = math.prod(counts.shape[d] for d in dim)
         return per.sum(dim=dim, dtype=self._sum_dtype(info, terms))
 
     def _shift_adds(self, t: torch.Tensor, info: SpikeInfo, outputs: int) -> torch.Tensor | int:
@@ -422,9 +487,7 @@ class OpCounter(TorchDispatchMode):
         if self.convention != "bitplane":
             return 0
         if info.histogram is not None:
-            _, planes_pos, planes_neg = self._level_tables(info, info.histogram.device)
-            present = info.histogram > 0
-            planes = (planes_pos * present).max() + (planes_neg * present).max()
+            planes = self._histogram_costs(info)[1]
         else:
             counts = (t if info.counts is None else info.counts).detach()
             if counts.numel() == 0:
@@ -536,7 +599,14 @@ class OpCounter(TorchDispatchMode):
 
     def _preserve_rule(self, condition: Callable[..., bool] | None) -> Callable[..., None]:
         def rule(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
-            if not self._has_marks:
+            if not self._has_marks or not args:
+                return
+            # Quick reject before the pytree walk: the first input (of cat/stack: the first
+            # tensor of the list) must be a spike tensor for the output to be one.
+            first = args[0]
+            if isinstance(first, (list, tuple)) and first:
+                first = first[0]
+            if isinstance(first, torch.Tensor) and first not in self._marks:
                 return
             if condition is not None and not condition(args, kwargs):
                 return
@@ -607,8 +677,8 @@ class OpCounter(TorchDispatchMode):
         dilation: Sequence[int],
         transposed: bool,
         device: torch.device,
-    ) -> tuple[torch.Tensor, int | None]:
-        """Fan-out map ``F[pos] = Π_d f_d(pos_d)`` (float64) and its value if it is constant."""
+    ) -> _FanOut:
+        """The fan-out ``F[pos] = Π_d f_d(pos_d)`` of a conv's input positions (cached)."""
         key = (
             tuple(in_spatial),
             tuple(out_spatial),
@@ -621,15 +691,12 @@ class OpCounter(TorchDispatchMode):
         )
         fan = self._fanouts.get(key)
         if fan is None:
-            dims = len(in_spatial)
 
             def per_dim(values: Sequence[int], d: int) -> int:
                 return values[d] if len(values) > 1 else values[0]
 
-            fan_map = torch.ones((), dtype=torch.float64, device=device)
-            constant: int | None = 1
-            for d in range(dims):
-                f = conv_fanout_1d(
+            vectors = [
+                conv_fanout_1d(
                     in_spatial[d],
                     out_spatial[d],
                     kernel[d],
@@ -638,14 +705,46 @@ class OpCounter(TorchDispatchMode):
                     per_dim(dilation, d),
                     transposed,
                 )
-                if constant is not None and f and min(f) == max(f):
-                    constant *= f[0]
-                else:
-                    constant = None
-                vec = torch.tensor(f, dtype=torch.float64, device=device)
-                fan_map = fan_map.unsqueeze(-1) * vec
-            fan = self._fanouts[key] = (fan_map, constant)
+                for d in range(len(in_spatial))
+            ]
+            fan = self._fanouts[key] = _FanOut.build(vectors, device)
         return fan
+
+    def _conv_synops(self, x: torch.Tensor, info: SpikeInfo, fan: _FanOut) -> torch.Tensor:
+        """``Σ_i c(n_i)·F[pos_i]`` over the conv input (times ``C_out/G`` by the caller).
+
+        Three exact evaluations, the cheapest that applies: a constant fan-out (1x1 convs,
+        non-overlapping kernels) needs only the total ``Σ c``; a 2-D fan-out that is constant
+        but for a few border rows and columns (stride-1 convs: ``f_d = m_d − δ_d``) needs the
+        total and the costs of those rows and columns only, by
+
+        ``Σ S·F = m_h·m_w·Σ S − m_w·Σ_h δ_h·R_h − m_h·Σ_w δ_w·C_w + Σ_{h,w} δ_h·δ_w·S``
+
+        with ``S`` the per-position costs summed over batch and channels, ``R``/``C`` its row and
+        column sums; otherwise the per-position costs ``S`` weighted by the full map. The first
+        two read the total from the histogram where it is known.
+        """
+        counts = x if info.counts is None else info.counts
+        if fan.constant is not None:
+            return self._cost_total(x, info) * fan.constant
+        border = fan.border
+        if border is not None and info.histogram is not None:
+            (m_h, rows, d_rows), (m_w, cols, d_cols) = border
+            synops = self._cost_total(x, info) * (m_h * m_w)
+            if rows is not None:
+                s_rows = self._cost_map(counts.index_select(2, rows), info, (0, 1))  # [r, W]
+                r_sums = s_rows.sum(1, dtype=torch.int64)
+                synops = synops - m_w * (d_rows * r_sums).sum()
+                if cols is not None:
+                    corner = s_rows.index_select(1, cols).to(torch.int64)
+                    synops = synops + (d_rows.unsqueeze(1) * corner * d_cols).sum()
+            if cols is not None:
+                s_cols = self._cost_map(counts.index_select(3, cols), info, (0, 1))  # [H, c]
+                c_sums = s_cols.sum(0, dtype=torch.int64)
+                synops = synops - m_h * (d_cols * c_sums).sum()
+            return synops
+        spatial = self._cost_map(counts, info, (0, 1))
+        return (spatial.to(torch.float64) * fan.map).sum()
 
     def _conv(self, func: Any, args: tuple, kwargs: dict, out: torch.Tensor) -> None:
         x, w, bias = args[0], args[1], args[2]
@@ -660,7 +759,7 @@ class OpCounter(TorchDispatchMode):
             v["macs"] += conv_macs(x.shape, w.shape, out.shape, transposed)
         else:
             c_out_per_group = w.shape[1] if transposed else w.shape[0] // groups
-            fan_map, fan_constant = self._fanout_map(
+            fan = self._fanout_map(
                 x.shape[2:],
                 out.shape[2:],
                 w.shape[2:],
@@ -670,13 +769,7 @@ class OpCounter(TorchDispatchMode):
                 transposed,
                 x.device,
             )
-            if fan_constant is not None:
-                # Every input element reaches as many outputs (e.g. a 1x1 conv): a total suffices.
-                synops = self._cost_total(x, info) * (fan_constant * c_out_per_group)
-            else:
-                spatial = self._cost_map(x, info, dim=(0, 1))
-                synops = (spatial.to(torch.float64) * fan_map).sum() * c_out_per_group
-            row.synops_parts.append(synops)
+            row.synops_parts.append(self._conv_synops(x, info, fan) * c_out_per_group)
             row.shift_parts.append(self._shift_adds(x, info, out.numel()))
         if bias is not None:
             v["bias_adds"] += out.numel()

@@ -198,7 +198,9 @@ def count_histogram(
     levels = count_max - count_min + 1
     if -128 <= count_min and count_max <= 127:
         full = torch.bincount(flat.to(torch.int8).view(torch.uint8), minlength=256)
-        if count_min < 0:
+        if count_max < 0:
+            hist = full[256 + count_min : 256 + count_max + 1]
+        elif count_min < 0:
             hist = torch.cat((full[256 + count_min :], full[: count_max + 1]))
         else:
             hist = full[count_min : count_max + 1]
