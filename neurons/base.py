@@ -125,9 +125,33 @@ class MultiLevelNode(neuron.BaseNode):
 
     # --- plumbing -------------------------------------------------------------------------
     def _keep_output(self, out: torch.Tensor) -> None:
+        if out.dtype.itemsize < 4:
+            self._check_counts_representable(out.dtype)
         self._last_output = out
         self._last_output_version = out._version
         self._last_counts = None
+
+    def _check_counts_representable(self, dtype: torch.dtype) -> None:
+        """Refuse a 16-bit dtype in which ``step * k`` does not round back to ``k`` for every
+        count, since ``last_counts`` (and every spike statistic built on it) would be wrong.
+
+        E.g. bfloat16 keeps 8 significant bits: at step 0.1, counts 172 and 173 both become
+        17.25. The result is cached per (dtype, step, range).
+        """
+        key = (dtype, self.step, self.count_min, self.count_max)
+        if getattr(self, "_representable_key", None) == key:
+            return
+        k = torch.arange(self.count_min, self.count_max + 1, dtype=torch.float64)
+        back = torch.round((k * self.step).to(dtype) / self.step).double()
+        bad = k[back != k]
+        if bad.numel():
+            raise ValueError(
+                f"{self._get_name()}: in {dtype} the outputs step*k cannot hold every spike count "
+                f"k in [{self.count_min}, {self.count_max}] (step {self.step:.6g}; first "
+                f"unrecoverable count {int(bad[0])}); run this neuron in float32, or lower its "
+                f"bound ({self.bound_name})"
+            )
+        self._representable_key = key
 
     def reset(self) -> None:
         super().reset()

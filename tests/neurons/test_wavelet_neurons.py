@@ -291,3 +291,20 @@ def test_table_check_rejects_a_table_that_disagrees_with_the_closed_form():
     table.values[table.values == 1.0] = 1.1  # corrupt one output level
     with pytest.raises(RuntimeError, match="disagrees with the closed form"):
         node._check_table(table, torch.float32, torch.device("cpu"))
+
+
+def test_16bit_dtype_that_cannot_hold_every_count_is_refused():
+    # bfloat16 keeps 8 significant bits: at step 0.1 the counts 172 and 173 both give 17.25, so
+    # last_counts (and every spike statistic) would be wrong; the neuron says so instead.
+    from neurons import SpikingGELU, SpikingSiLU
+
+    x = torch.linspace(-3.0, 20.0, 997)
+    for node in (SpikingGELU(y_max=20.0), SpikingSiLU(x_max=20.0)):
+        with pytest.raises(ValueError, match="bfloat16.*float32"):
+            node(x.bfloat16())
+    small = SpikingGELU(y_max=4.0)
+    xb = torch.linspace(-3.0, 4.0, 997).bfloat16()
+    small(xb)
+    reference = SpikingGELU(y_max=4.0)
+    reference(xb.double())
+    assert torch.equal(small.last_counts.double(), reference.last_counts)
