@@ -13,7 +13,9 @@ Usage::
     python benchmarks/energy_overhead.py [--sizes 160x240 480x640] [--models superevent snn]
         [--rounds 5] [--threads 2] [--device cpu]
 
-Target (issue 3): energy.profile <= 1.25x the plain forward.
+Target (issue 3): energy.profile <= 1.25x the plain forward. On a shared machine run with
+``--threads 1`` as well: with 2 OpenMP threads on 2 busy cores a plain forward sometimes spins
+for seconds (OpenMP busy-waits for a descheduled thread), which no median of 3 rounds hides.
 """
 
 from __future__ import annotations
@@ -118,7 +120,8 @@ def main() -> None:
         sizes.append((h, w))
     print(
         f"torch {torch.__version__}, device {device}, threads {torch.get_num_threads()}, "
-        f"rounds {args.rounds}"
+        f"rounds {args.rounds}, load average {os.getloadavg()[0]:.2f} (ratios are medians of "
+        "side-by-side rounds; rerun if the load is high)"
     )
     header = (
         f"{'model':<11}{'size':>9}{'plain s':>9}{'ours s':>9}{'sj s':>9}"
@@ -138,6 +141,7 @@ def main() -> None:
                 f"{m['linear_gmac']:>8.3f}{m['linear_gsynops']:>8.3f}{m['energy_mj']:>8.3f}",
                 flush=True,
             )
+    print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

@@ -33,7 +33,16 @@ and ``c`` is the convention's per-element cost:
 The fan-out of a conv input element is ``(C_out/G)·Π_d f_d(i_d)`` with the 1-D fan-out
 ``f_d(i) = #{(o, k): o·s + k·dil − p = i, 0 ≤ o < H_out, 0 ≤ k < K}`` (transposed:
 ``#{k: 0 ≤ i·s + k·dil − p < H_out}``), so padding, stride and dilation are exact; the layer's
-synops are ``(C_out/G)·Σ_pos (Σ_{n,c} c(x))[pos]·F[pos]``, one reduction over the input.
+synops are ``(C_out/G)·Σ_pos (Σ_{n,c} c(x))[pos]·F[pos]``.
+
+How it is evaluated (all integer arithmetic, exact): each neuron output's histogram of counts
+is taken once (one ``bincount``, it also gives the firing statistics) and follows the operators
+that move every element a known number of times (:mod:`energy.spikes`). Where the consumer's
+input has a histogram, ``Σ c(n)`` and ``P_±`` are read from it: a Linear / matmul operand and a
+conv with a constant fan-out (1x1) cost no pass over the tensor, and a 2-D conv whose fan-out is
+constant but for a few border rows and columns (stride 1) reads only those
+(``F = (m_h − δ_h) ⊗ (m_w − δ_w)``, expanded). Otherwise one pass computes the per-element
+costs in 1- or 4-byte integers.
 Matmul ``[M,K]@[K,N]``: spike left operand ``Σ c(a)·N``, spike right operand ``Σ c(b)·M``; when
 both are spikes the cheaper side is billed. Biases cost one addition per output element (per
 token for ``[B, N, C]`` inputs), in ``bias_adds``.
