@@ -20,6 +20,8 @@ an SNN usable and it need not be a registered buffer.
 from __future__ import annotations
 
 import os
+import pickle
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -222,7 +224,17 @@ def load_checkpoint(
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint file not found: {path}")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():
+            # torch warns (and suggests weights_only=False) on files holding pickled code;
+            # the error below says what the user needs to know, in one line.
+            warnings.simplefilter("ignore")
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(
+            f"cannot read checkpoint {path}: it holds pickled objects other than tensors and "
+            "plain containers, which are never loaded (a checkpoint is untrusted input); "
+            "write checkpoints with neurofeat.checkpoint.save_checkpoint"
+        ) from exc
     except Exception as exc:
         reason = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
         raise CheckpointError(

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -98,7 +99,17 @@ def _parser() -> argparse.ArgumentParser:
         default="bitplane",
         help="how a k-level spike is billed (default bitplane)",
     )
-    e.add_argument("--memory", action="store_true", help="also count and bill memory traffic")
+    e.add_argument(
+        "--memory",
+        action="store_true",
+        help="also count memory traffic (weights, activations, spikes); billed only with --sram",
+    )
+    e.add_argument(
+        "--sram",
+        choices=("8KB", "32KB", "1MB"),
+        help="bill memory traffic as 64-bit SRAM reads of this size (Horowitz 2014: 10 / 20 / "
+        "100 pJ); implies --memory",
+    )
     e.add_argument("--compare", metavar="MODEL", choices=("snn", "ann", "superevent"))
     _add_output_options(e)
 
@@ -147,7 +158,24 @@ def _write_atomic(path: str, data: str | bytes) -> None:
     target = Path(path)
     if not target.parent.is_dir():
         raise UsageError(f"cannot write {path}: directory {target.parent} does not exist")
-    atomic_write_bytes(target, data.encode("utf-8") if isinstance(data, str) else data)
+    try:
+        atomic_write_bytes(target, data.encode("utf-8") if isinstance(data, str) else data)
+    except OSError as err:
+        raise UsageError(f"cannot write {path}: {err.strerror or err}") from None
+
+
+def _check_outputs(*paths: str | None) -> None:
+    """Refuse output paths that cannot be written, before any computation."""
+    for path in paths:
+        if not path:
+            continue
+        target = Path(path)
+        if target.is_dir():
+            raise UsageError(f"cannot write {path}: it is a directory; give a file name")
+        if not target.parent.is_dir():
+            raise UsageError(f"cannot write {path}: directory {target.parent} does not exist")
+        if not os.access(target.parent, os.W_OK):
+            raise UsageError(f"cannot write {path}: directory {target.parent} is not writable")
 
 
 def _emit(text: str, out: str | None) -> None:
@@ -184,8 +212,15 @@ def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: An
 def _profile(args: argparse.Namespace, prepared: Any, x: Any, preset: str) -> Any:
     import energy
 
+    costs = energy.get_costs(preset)
+    if args.sram:
+        costs = energy.with_sram(costs, args.sram)
     return energy.profile(
-        prepared.model, x, convention=args.convention, costs=preset, memory=args.memory
+        prepared.model,
+        x,
+        convention=args.convention,
+        costs=costs,
+        memory=args.memory or bool(args.sram),
     )
 
 
@@ -210,6 +245,7 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     import energy
     from neurofeat.workflows import energy_document
 
+    _check_outputs(args.out, args.plot)
     rec = _recording(args)
     res = args.resolution
     t_ref = rec.reference_times(1)[0]
@@ -297,6 +333,7 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
 
     if args.model != "snn":
         raise UsageError(f"--model {args.model} has no spiking neurons; use --model snn")
+    _check_outputs(args.out, args.plot)
     rec = _recording(args)
     res = args.resolution
     t_ref = rec.reference_times(1)[0]
@@ -312,23 +349,27 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
     elif args.format == "csv":
         _emit(table.to_csv(index=False), args.out)
     elif args.format == "markdown":
-        _emit(table.to_markdown(index=False) if _has_tabulate() else table.to_string(), args.out)
+        _emit(_markdown(table), args.out)
     else:
         source = f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
         _emit(_provenance(prepared, source) + "\n" + _table(table, table.columns), args.out)
 
 
-def _has_tabulate() -> bool:
-    try:
-        import tabulate  # noqa: F401
-    except ImportError:
-        return False
-    return True
+def _markdown(df: Any) -> str:
+    """A GitHub Markdown table (no tabulate dependency)."""
+
+    def cell(v: Any) -> str:
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines) + "\n"
 
 
 def _cmd_info(args: argparse.Namespace) -> None:
     from neurofeat.workflows import model_info
 
+    _check_outputs(args.out)
     rec = _recording(args) if args.model == "snn" and not args.weights else None
     prepared = _prepare(args, args.model, rec, args.resolution)
     info = model_info(prepared)
@@ -358,6 +399,10 @@ def _cmd_detect(args: argparse.Namespace) -> None:
     from neurofeat.crop import valid_crop_size
     from neurofeat.workflows import detect_and_match, draw_matches
 
+    _check_outputs(args.out)
+    suffix = Path(args.out).suffix.lower()
+    if suffix not in (".png", ".jpg", ".jpeg"):
+        raise UsageError(f"--out {args.out}: expected a .png, .jpg or .jpeg file name")
     rec = _recording(args, args.events)
     res = args.resolution or valid_crop_size(rec.height, rec.width)
     t_start, t_end = rec.t_range_us
@@ -381,10 +426,10 @@ def _cmd_detect(args: argparse.Namespace) -> None:
     prepared = _prepare(args, args.model, rec, res)
     matches = detect_and_match(prepared.model, s0, s1, top_k=args.top_k, t_ref_us=(t0, t1))
     image = draw_matches(s0, s1, matches)
-    ok, png = cv2.imencode(".png", image)
+    ok, encoded = cv2.imencode(suffix, image)
     if not ok:
-        raise UsageError(f"OpenCV could not encode {args.out} as PNG")
-    _write_atomic(args.out, png.tobytes())
+        raise UsageError(f"OpenCV could not encode {args.out}")
+    _write_atomic(args.out, encoded.tobytes())
     print(
         f"{prepared.name} ({prepared.weights}): {len(matches.xy0)} and {len(matches.xy1)} "
         f"keypoints at t={t0} and {t1} us, {len(matches.pairs)} mutual-NN matches; wrote {args.out}"
@@ -414,6 +459,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (FileNotFoundError, DatasetFormatError, ValueError) as err:
         message = " ".join(str(err).split())
         print(f"neurofeat {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    except OSError as err:  # e.g. a path that is a directory, a full disk, no permission
+        where = f" {err.filename}" if getattr(err, "filename", None) else ""
+        print(f"neurofeat {args.command}: error:{where} {err.strerror or err}", file=sys.stderr)
         return 2
     return 0
 

@@ -14,6 +14,8 @@ loaded whole. Timestamps stay int64 microseconds.
 
 from __future__ import annotations
 
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -122,12 +124,23 @@ class Recording:
 
     def surfaces(self, count: int, resolution: tuple[int, int] | None = None) -> torch.Tensor:
         """``[count, 10, h, w]`` float32 tensor of surfaces at :meth:`reference_times`."""
+        return self.surfaces_at(self.reference_times(count), resolution)
+
+    def calibration_surfaces(
+        self, count: int, resolution: tuple[int, int] | None = None
+    ) -> torch.Tensor:
+        """``count`` surfaces spread over the recording but none at its last event, the time the
+        commands profile and detect at, so that a report's input was not seen in calibration."""
+        return self.surfaces_at(self.reference_times(count + 1)[:-1], resolution)
+
+    def surfaces_at(
+        self, times_us: list[int], resolution: tuple[int, int] | None = None
+    ) -> torch.Tensor:
+        """``[len(times_us), 10, h, w]`` float32 tensor of the surfaces at ``times_us``."""
         if resolution is not None:
             check_size(*resolution, what="resolution")
             self._check_fits(resolution)
-        return torch.from_numpy(
-            np.stack([self.surface(t, resolution) for t in self.reference_times(count)])
-        )
+        return torch.from_numpy(np.stack([self.surface(t, resolution) for t in times_us]))
 
 
 def parse_resolution(text: str) -> tuple[int, int]:
@@ -141,6 +154,10 @@ def parse_resolution(text: str) -> tuple[int, int]:
 
 
 def _read_npz(path: Path) -> Recording:
+    if not zipfile.is_zipfile(path):
+        raise DatasetFormatError(
+            f"{path}: not a .npz recording (not a zip archive: truncated, or another format)"
+        )
     try:
         with np.load(path, allow_pickle=False) as data:
             missing = [k for k in NPZ_FIELDS if k not in data.files]
@@ -150,11 +167,18 @@ def _read_npz(path: Path) -> Recording:
                     f"holds {', '.join(NPZ_FIELDS)}"
                 )
             arrays = {k: data[k] for k in NPZ_FIELDS}
-    except (OSError, ValueError, EOFError) as err:
-        if isinstance(err, DatasetFormatError):
-            raise
-        raise DatasetFormatError(f"{path}: not a readable .npz recording ({err})") from err
-    height, width = int(arrays["height"]), int(arrays["width"])
+    except DatasetFormatError:
+        raise
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as err:
+        reason = (
+            "it holds pickled objects, which are never loaded"
+            if "pickled" in str(err)
+            else f"{type(err).__name__}: {str(err).splitlines()[0][:120] if str(err) else ''}"
+        )
+        raise DatasetFormatError(
+            f"{path}: not a readable .npz recording ({reason}); the file may be truncated"
+        ) from err
+    height, width = (_positive_scalar(path, arrays[k], k) for k in ("height", "width"))
     for name in ("t", "x", "y", "p"):
         if arrays[name].ndim != 1 or not np.issubdtype(arrays[name].dtype, np.integer):
             raise DatasetFormatError(
@@ -177,6 +201,14 @@ def _read_npz(path: Path) -> Recording:
         raise DatasetFormatError(f"{path}: field 'p' must hold only 0 and 1")
     chunk = EventChunk.from_arrays(t, arrays["x"], arrays["y"], arrays["p"])
     return Recording(chunk, height, width, str(path))
+
+
+def _positive_scalar(path: Path, value: np.ndarray, name: str) -> int:
+    if value.ndim != 0 or not np.issubdtype(value.dtype, np.integer) or int(value) <= 0:
+        raise DatasetFormatError(
+            f"{path}: field {name!r} must be a positive integer scalar, got {value!r}"
+        )
+    return int(value)
 
 
 def write_npz_recording(path: str | Path, events: EventChunk, height: int, width: int) -> Path:

@@ -81,7 +81,8 @@ def prepare_model(
     """Build ``name`` with checkpoint ``weights`` or seeded random weights.
 
     An ``"snn"`` without a checkpoint is the ``"ann"`` of the same seed converted and calibrated
-    on ``calibration_samples`` MCTS surfaces of ``recording`` at ``resolution``.
+    on ``calibration_samples`` MCTS surfaces of ``recording`` at ``resolution``, spread over the
+    recording before its last event (:meth:`Recording.calibration_surfaces`).
 
     Raises:
         ValueError: unknown name, a checkpoint of another architecture, or an SNN to calibrate
@@ -103,7 +104,7 @@ def prepare_model(
         return PreparedModel(name, build_model(name, seed=seed), provenance, None)
     if recording is None:
         raise ValueError("an SNN without a checkpoint needs a recording to calibrate on")
-    batches = [s[None] for s in recording.surfaces(calibration_samples, resolution)]
+    batches = [s[None] for s in recording.calibration_surfaces(calibration_samples, resolution)]
     model = build_model(
         "snn",
         seed=seed,
@@ -114,7 +115,8 @@ def prepare_model(
     )
     calibration = (
         f"{calibration_method} over {calibration_samples} MCTS surfaces of {recording.source} "
-        f"at {resolution[0]}x{resolution[1]}"
+        f"at {resolution[0]}x{resolution[1]}, before its last event (the profiled input is not "
+        "among them)"
     )
     return PreparedModel("snn", model, provenance, calibration)
 

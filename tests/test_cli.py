@@ -168,3 +168,68 @@ def test_bad_recording_file_names_the_file(tmp_path, capsys):
     assert code == 2
     assert "broken.npz" in err and "missing field" in err
     assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"garbage", "not a zip archive"),
+        (None, "not a zip archive"),  # the first 300 bytes of a real recording: truncated
+    ],
+)
+def test_damaged_recordings_are_refused_in_one_line(content, message, recording, tmp_path, capsys):
+    bad = tmp_path / "damaged.npz"
+    bad.write_bytes(recording.read_bytes()[:300] if content is None else content)
+    assert exit_code(["energy", "--events", str(bad), "--resolution", "80x120"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "damaged.npz" in err and message in err and len(err.splitlines()) == 1
+
+
+def test_recording_with_a_non_scalar_size_is_refused(tmp_path, capsys):
+    bad = tmp_path / "sized.npz"
+    z = np.zeros(3, np.int64)
+    np.savez(bad, t=np.arange(3), x=z, y=z, p=z, height=np.array([80]), width=np.int64(120))
+    assert exit_code(["energy", "--events", str(bad)]) == 2
+    assert "'height' must be a positive integer scalar" in capsys.readouterr().err
+
+
+def test_an_empty_ecd_events_file_is_refused(tmp_path, capsys):
+    (tmp_path / "events.txt").write_text("")
+    assert exit_code(["energy", "--events", str(tmp_path), "--resolution", "80x120"]) == 2
+    assert "holds no events" in capsys.readouterr().err
+
+
+def test_output_paths_are_checked_before_any_work(recording, tmp_path, capsys):
+    argv = ["energy", "--events", str(recording), "--resolution", "80x120"]
+    assert exit_code([*argv, "--out", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    assert exit_code([*argv, "--plot", str(tmp_path / "missing" / "p.png")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert exit_code(["detect", str(recording), "--out", str(tmp_path / "m.gif")]) == 2
+    assert ".png, .jpg or .jpeg" in capsys.readouterr().err
+
+
+def test_sram_bills_memory_traffic(recording, capsys):
+    argv = ["energy", "--model", "superevent", "--events", str(recording), "--resolution",
+            "80x120", "--format", "json"]  # fmt: skip
+    assert main(argv) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert main([*argv, "--sram", "32KB"]) == 0
+    billed = json.loads(capsys.readouterr().out)
+    memory_pj = billed["totals"]["energy_pj_by_category"]["memory"]
+    assert memory_pj > 0
+    assert billed["totals"]["energy_pj"] == pytest.approx(plain["totals"]["energy_pj"] + memory_pj)
+
+
+def test_detect_writes_jpeg_when_asked(recording, tmp_path, capsys):
+    out = tmp_path / "matches.jpg"
+    assert main(["detect", str(recording), "--out", str(out), "--model", "superevent"]) == 0
+    assert out.read_bytes()[:3] == b"\xff\xd8\xff"  # JPEG magic, not PNG bytes
+
+
+def test_firing_rates_markdown_is_a_table(recording, capsys):
+    argv = ["firing-rates", "--events", str(recording), "--resolution", "80x120"]
+    assert main([*argv, "--format", "markdown"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].startswith("| name |") and lines[1].startswith("|---|")
+    assert len(lines) >= 2 + 40

@@ -154,6 +154,8 @@ def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> I
             except (ValueError, pd.errors.ParserError):
                 raise DatasetFormatError(_first_malformed_line(path, EVENT_COLUMNS)) from None
             values = frame.to_numpy(dtype=np.float64, copy=False)
+            if len(values) == 0:  # an empty file or a chunk of comment lines only
+                continue
             bad = ~np.isfinite(values).all(axis=1)
             if bad.any():
                 raise DatasetFormatError(_first_malformed_line(path, EVENT_COLUMNS))
