@@ -70,6 +70,10 @@ _NUM_CELLS = 1 << 16
 _CHUNK = 1 << 16
 
 
+MIN_GAMMA = 1e-3
+"""Finest output step gamma of the signed neurons (the breakpoint scan is gamma / 100 fine)."""
+
+
 @dataclass(frozen=True)
 class CellTable:
     """Exact lookup table of a piecewise-constant activation for one (dtype, device).
@@ -221,6 +225,11 @@ class SignedWaveletNode(MultiLevelNode):
     def __init__(self, gamma: float, bound: float | None, step_mode: str) -> None:
         super().__init__(step_mode=step_mode)
         self.gamma = check_positive("gamma", gamma)
+        if self.gamma < MIN_GAMMA:
+            raise ValueError(
+                f"gamma={gamma} is below {MIN_GAMMA}, the finest output step the exact lookup "
+                "supports (the paper uses 0.1)"
+            )
         self._bound: float | None = None
         self._boundaries: torch.Tensor | None = None
         self._counts: torch.Tensor | None = None
@@ -258,7 +267,10 @@ class SignedWaveletNode(MultiLevelNode):
         self._tables = {}
         M = self._positive_range(value)
         x_hi = (M + 1) * self.gamma + 8.0
-        boundaries, counts = breakpoint_table(self.count_fn, self.scan_x_min, x_hi)
+        # The scan must resolve every breakpoint: 1e-3 for the paper's gamma = 0.1, finer for
+        # finer steps (the slopes of Z are below 1.2).
+        grid_step = min(1e-3, self.gamma / 100.0)
+        boundaries, counts = breakpoint_table(self.count_fn, self.scan_x_min, x_hi, grid_step)
         far = torch.cat(
             [
                 -torch.logspace(1, 8, 200, dtype=torch.float64) + self.scan_x_min + 10.0,
@@ -267,9 +279,10 @@ class SignedWaveletNode(MultiLevelNode):
         )
         expected = torch.where(far < 0, counts[0], counts[-1])
         if not torch.equal(self.count_fn(far), expected):
-            raise RuntimeError(
-                f"{self._get_name()}: the wavelet parameters give counts that are not constant "
-                f"outside [{self.scan_x_min}, {x_hi}]; refit them (python -m neurons.fitting)"
+            raise ValueError(
+                f"{self._get_name()}: at gamma={self.gamma} the spike counts still change beyond "
+                f"[{self.scan_x_min}, {x_hi}] (the expansion's tail crosses rounding thresholds "
+                "there), so no exact finite lookup exists; use a larger gamma (the paper uses 0.1)"
             )
         self._boundaries, self._counts = boundaries, counts
 

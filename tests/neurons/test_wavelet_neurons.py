@@ -308,3 +308,15 @@ def test_16bit_dtype_that_cannot_hold_every_count_is_refused():
     reference = SpikingGELU(y_max=4.0)
     reference(xb.double())
     assert torch.equal(small.last_counts.double(), reference.last_counts)
+
+
+def test_unsupported_fine_gamma_is_a_value_error_naming_gamma():
+    from neurons import SpikingGELU, SpikingSiLU
+
+    with pytest.raises(ValueError, match="gamma=0.0005"):
+        SpikingSiLU(gamma=0.0005)
+    # At gamma = 0.005 GELU's expansion tail, b0 + delta / (4|x|), still crosses rounding
+    # thresholds beyond x = -64: no exact finite lookup exists, and the error says so.
+    node = SpikingGELU(gamma=0.005)
+    with pytest.raises(ValueError, match="gamma=0.005"):
+        node.set_bound(2.0)
