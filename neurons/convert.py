@@ -22,9 +22,21 @@ def default_mapping(D: int = 32, gamma: float = 0.1) -> dict[type, Factory]:
     """ReLU -> ``MSFNode(D)``, GELU -> ``SpikingGELU(gamma)``, SiLU -> ``SpikingSiLU(gamma)``."""
     return {
         nn.ReLU: lambda m: MSFNode(D=D),
-        nn.GELU: lambda m: SpikingGELU(gamma=gamma),
+        nn.GELU: lambda m: _spiking_gelu(m, gamma),
         nn.SiLU: lambda m: SpikingSiLU(gamma=gamma),
     }
+
+
+def _spiking_gelu(module: nn.Module, gamma: float) -> SpikingGELU:
+    # SpikingGELU is fitted to the erf GELU; the tanh approximation differs by up to ~5e-4
+    # and would be calibrated against erf, so it is refused rather than swapped silently.
+    approximate = getattr(module, "approximate", "none")
+    if approximate != "none":
+        raise ValueError(
+            f"nn.GELU(approximate={approximate!r}) has no spiking counterpart: SpikingGELU "
+            "approximates the erf GELU; use nn.GELU() or map this site explicitly in `mapping`"
+        )
+    return SpikingGELU(gamma=gamma)
 
 
 def _lookup(name: str, module: nn.Module, mapping: Mapping[object, Factory | None]):
@@ -79,7 +91,10 @@ def convert(
                 f"{sites[id(module)]!r} and {name!r}; give each activation site its own module"
             )
         sites[id(module)] = name
-        replacement = factory(module)
+        try:
+            replacement = factory(module)
+        except ValueError as err:
+            raise ValueError(f"site {name!r}: {err}") from None
         if not isinstance(replacement, nn.Module):
             raise TypeError(
                 f"factory for site {name!r} returned {type(replacement).__name__}, not nn.Module"

@@ -179,3 +179,16 @@ def test_calibrate_dead_site_raises_value_error_naming_it():
         model[0].bias.fill_(-1.0)
     with pytest.raises(ValueError, match="site '1'.*never positive"):
         calibrate(convert(model), [torch.randn(4, 3)])
+
+
+def test_tanh_gelu_is_refused_with_the_site_name():
+    import torch.nn as nn
+
+    import neurons
+
+    model = nn.Sequential(nn.Linear(4, 4), nn.GELU(approximate="tanh"))
+    with pytest.raises(ValueError, match=r"site '1'.*approximate='tanh'"):
+        neurons.convert(model)
+    # An explicit mapping still converts it, on the user's word.
+    converted = neurons.convert(model, {"1": lambda m: neurons.SpikingGELU()})
+    assert isinstance(converted[1], neurons.SpikingGELU)
