@@ -306,6 +306,11 @@ class H5EventFile:
             raise DatasetFormatError(f"{self.path}: the file holds no events")
         first = int(self._t[0]) + self.t_offset_us
         last = int(self._t[self.num_events - 1]) + self.t_offset_us
+        if last < first:  # time lookups bisect, which needs non-decreasing timestamps
+            raise DatasetFormatError(
+                f"{self.path}: dataset {self.layout.t!r} is not sorted in time (first event at "
+                f"{first} us, last at {last} us)"
+            )
         return first, last
 
     def iter_windows(

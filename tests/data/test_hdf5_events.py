@@ -180,3 +180,15 @@ def test_truncated_file_is_reported(tmp_path):
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(DatasetFormatError, match="events.h5: not a readable HDF5 file"):
         DSECEvents(path)
+
+
+def test_time_reversed_file_is_refused_not_read_as_empty(tmp_path):
+    path = tmp_path / "events.h5"
+    with h5py.File(path, "w") as f:
+        f["t"] = np.arange(5000, 0, -1000, dtype=np.int64)
+        for name in ("x", "y"):
+            f[name] = np.zeros(5, np.uint16)
+        f["p"] = np.ones(5, np.uint8)
+    seq = EDSSequence(tmp_path)
+    with seq.open_events() as events, pytest.raises(DatasetFormatError, match="not sorted in time"):
+        _ = events.t_range_us
