@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass, field
 
@@ -44,7 +45,7 @@ class CalibrationRecord:
             self.percentiles.append(float(flat.kthvalue(k).values))
 
 
-class MultiLevelNode(neuron.BaseNode):
+class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
     r"""Base of MSF / spiking GELU / spiking SiLU: a SpikingJelly ``BaseNode`` whose output is
     ``step * counts`` with integer spike counts in ``[count_min, count_max]``.
 
@@ -75,17 +76,19 @@ class MultiLevelNode(neuron.BaseNode):
 
     # --- contract -------------------------------------------------------------------------
     @property
+    @abc.abstractmethod
     def step(self) -> float:
         """Quantisation step of the output (``output = step * counts``)."""
-        raise NotImplementedError
 
     @property
+    @abc.abstractmethod
     def count_min(self) -> int:
-        raise NotImplementedError
+        """Smallest spike count the neuron can emit."""
 
     @property
+    @abc.abstractmethod
     def count_max(self) -> int:
-        raise NotImplementedError
+        """Largest spike count the neuron can emit."""
 
     @property
     def signed(self) -> bool:
@@ -93,9 +96,9 @@ class MultiLevelNode(neuron.BaseNode):
         return self.count_min < 0
 
     @property
+    @abc.abstractmethod
     def bound(self) -> float | None:
         """The calibrated bound (``x_max`` or ``y_max``), ``None`` when not set."""
-        raise NotImplementedError
 
     def set_bound(self, value: float) -> None:
         """Set the calibrated bound (``x_max`` for MSF / SiLU, ``y_max`` for GELU)."""
@@ -105,9 +108,9 @@ class MultiLevelNode(neuron.BaseNode):
     def is_calibrated(self) -> bool:
         return self.bound is not None
 
+    @abc.abstractmethod
     def ann_activation(self, x: torch.Tensor) -> torch.Tensor:
         """The ANN activation this neuron replaces (used in calibration mode)."""
-        raise NotImplementedError
 
     @property
     def last_counts(self) -> torch.Tensor | None:

@@ -38,6 +38,7 @@ range times the exact derivative of the continuous ``Z``.
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -238,18 +239,21 @@ class SignedWaveletNode(MultiLevelNode):
             self._set_bound(bound)
 
     # subclasses: z_fn, dz_fn, count_fn, negative range ----------------------------------
+    @abc.abstractmethod
     def z_fn(self, x: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
+        """The continuous approximation Z (Eq. 4 / Eq. 10)."""
 
+    @abc.abstractmethod
     def dz_fn(self, x: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
+        """dZ/dx, for the straight-through backward."""
 
+    @abc.abstractmethod
     def count_fn(self, x: torch.Tensor) -> torch.Tensor:
         """Closed-form counts (Eq. 6 / Eq. 12) for the current bound."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def _positive_range(self, bound: float) -> int:
-        raise NotImplementedError
+        """The largest positive count M for ``bound`` (Eq. 7 / Eq. 13)."""
 
     # bounds and tables -------------------------------------------------------------------
     @property
