@@ -328,6 +328,12 @@ class OpCounter(TorchDispatchMode):
         self._handles: list[Any] = []
         self._neuron_input: Any = None
         self._weight_storages: set[int] | None = None
+        # Linear biases: aten splits a Linear on a non-contiguous input into mm + add(bias);
+        # that add is the layer's bias, billed as bias_adds on the matmul's row (see _bias_add).
+        self._linear_biases = {
+            id(m.bias) for m in model.modules() if isinstance(m, nn.Linear) and m.bias is not None
+        }
+        self._last_linear: tuple[str, _Row] | None = None
         self._preserving = spike_preserving_ops()
 
     # ------------------------------------------------------------------ module tracking
@@ -635,6 +641,8 @@ class OpCounter(TorchDispatchMode):
             result = out[0] if isinstance(out, (tuple, list)) else out
             if not isinstance(result, torch.Tensor):
                 return
+            if op == "add" and self._bias_add(args, result):
+                return
             n_out = result.numel()
             n_in = first.numel() if isinstance(first, torch.Tensor) else n_out
             in_info = self._lookup(first)
@@ -656,6 +664,18 @@ class OpCounter(TorchDispatchMode):
                 v["act_values"] += n_out
 
         return rule
+
+    def _bias_add(self, args: tuple, result: torch.Tensor) -> bool:
+        """Bill ``add(mm_out, linear.bias)`` as the bias of the matmul just run in this module."""
+        if len(args) < 2 or id(args[1]) not in self._linear_biases or self._last_linear is None:
+            return False
+        name, row = self._last_linear
+        if name != self._current:
+            return False
+        row.values["bias_adds"] += result.numel()
+        if self.memory:
+            row.values["weight_values"] += args[1].numel()
+        return True
 
     def _pool_rule(self, op: str, compare: bool) -> Callable[..., None]:
         def rule(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
@@ -830,6 +850,7 @@ class OpCounter(TorchDispatchMode):
         info_a, info_b = self._lookup(a), self._lookup(b)
         kind = f"{self._kind(info_a)} x {self._kind(info_b)}"
         row = self._row(op, "linear", kind, name)
+        self._last_linear = (name or self._current, row)
         v = row.values
         if info_a is None and info_b is None:
             v["macs"] += macs

@@ -401,3 +401,16 @@ def test_bitplane_equals_count_for_binary_spikes():
     assert a.layers["synops"].tolist() == b.layers["synops"].tolist()
     assert b.layers["shift_adds"].sum() == 0
     assert math.isclose(a.energy_pj, b.energy_pj)
+
+
+def test_linear_bias_on_a_non_contiguous_input_is_billed_as_bias_adds():
+    # aten runs a Linear on a non-contiguous [B, N, C] input as mm + add(bias); the add is the
+    # layer's bias (one addition per output element), not an elementwise op of its own.
+    layer = torch.nn.Sequential(torch.nn.Linear(16, 10))
+    x = torch.randn(2, 16, 7).transpose(1, 2)
+    report = energy.profile(layer, x)
+    contiguous = energy.profile(layer, x.contiguous())
+    assert set(report.layers["category"]) == {"linear"}
+    assert report.totals["bias_adds"] == 2 * 7 * 10 == contiguous.totals["bias_adds"]
+    assert report.totals["macs"] == contiguous.totals["macs"] == 2 * 7 * 16 * 10
+    assert report.energy_pj == contiguous.energy_pj
