@@ -33,6 +33,7 @@ from neurofeat.data import (
     H5EventFile,
 )
 from neurofeat.data.eds import detect_eds_layout
+from neurofeat.events import validate_events
 from neurofeat.mcts import DEFAULT_WINDOWS_MS, mcts
 
 __all__ = ["Recording", "load_recording", "parse_resolution"]
@@ -179,26 +180,17 @@ def _read_npz(path: Path) -> Recording:
             f"{path}: not a readable .npz recording ({reason}); the file may be truncated"
         ) from err
     height, width = (_positive_scalar(path, arrays[k], k) for k in ("height", "width"))
-    for name in ("t", "x", "y", "p"):
-        if arrays[name].ndim != 1 or not np.issubdtype(arrays[name].dtype, np.integer):
-            raise DatasetFormatError(
-                f"{path}: field {name!r} must be a 1-D integer array, got "
-                f"{arrays[name].dtype} with shape {arrays[name].shape}"
-            )
-    t = arrays["t"].astype(np.int64)
-    if t.size > 1 and np.any(np.diff(t) < 0):
-        i = int(np.argmax(np.diff(t) < 0)) + 1
-        raise DatasetFormatError(f"{path}: field 't' goes backwards at index {i}")
-    for name, size in (("x", width), ("y", height)):
-        v = arrays[name]
-        bad = (v < 0) | (v >= size)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise DatasetFormatError(
-                f"{path}: field {name!r}[{i}] = {int(v[i])} is outside the {height}x{width} sensor"
-            )
-    if not np.isin(arrays["p"], (0, 1)).all():
+    try:
+        # The checks every event input gets (dtype, lengths, sensor bounds, polarity, time order).
+        events = validate_events(
+            arrays["t"], arrays["x"], arrays["y"], arrays["p"],
+            height=height, width=width, time_unit="us",
+        )  # fmt: skip
+    except (TypeError, ValueError) as err:
+        raise DatasetFormatError(f"{path}: {err}") from None
+    if events.polarity_convention == "pm1":
         raise DatasetFormatError(f"{path}: field 'p' must hold only 0 and 1")
+    t = events.t
     chunk = EventChunk.from_arrays(t, arrays["x"], arrays["y"], arrays["p"])
     return Recording(chunk, height, width, str(path))
 
