@@ -155,9 +155,7 @@ def _parser() -> argparse.ArgumentParser:
 def _write_atomic(path: str, data: str | bytes) -> None:
     from neurofeat.atomic import atomic_write_bytes
 
-    target = Path(path)
-    if not target.parent.is_dir():
-        raise UsageError(f"cannot write {path}: directory {target.parent} does not exist")
+    target = Path(path)  # checked up front by _check_outputs
     try:
         atomic_write_bytes(target, data.encode("utf-8") if isinstance(data, str) else data)
     except OSError as err:
@@ -192,6 +190,17 @@ def _recording(args: argparse.Namespace, path: str | None = None) -> Any:
 
     path = path if path is not None else args.events
     return load_sample() if path is None else load_recording(path)
+
+
+def _profiled_input(args: argparse.Namespace) -> tuple[Any, Any, str]:
+    """The recording, the MCTS batch ``[1, 10, H, W]`` at its last event, and a description."""
+    import torch
+
+    rec = _recording(args)
+    res = args.resolution
+    t_ref = rec.reference_times(1)[0]
+    x = torch.from_numpy(rec.surface(t_ref, res))[None]
+    return rec, x, f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
 
 
 def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: Any) -> Any:
@@ -246,14 +255,8 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     from neurofeat.workflows import energy_document
 
     _check_outputs(args.out, args.plot)
-    rec = _recording(args)
+    rec, x, source = _profiled_input(args)
     res = args.resolution
-    t_ref = rec.reference_times(1)[0]
-    x = rec.surface(t_ref, res)
-    import torch
-
-    x = torch.from_numpy(x)[None]
-    source = f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
     try:
         energy.get_costs(args.preset)
     except (KeyError, ValueError) as err:
@@ -319,26 +322,19 @@ def _plot_energy(report: Any, other: Any, args: argparse.Namespace) -> None:
 def _save_figure(fig: Any, path: str) -> None:
     import energy
 
-    if not Path(path).parent.is_dir():
-        raise UsageError(f"cannot write {path}: directory {Path(path).parent} does not exist")
-    energy.save_figure(fig, path, dpi=120)
+    energy.save_figure(fig, path, dpi=120)  # path checked up front by _check_outputs
     print(f"wrote {path}", file=sys.stderr)
 
 
 def _cmd_firing_rates(args: argparse.Namespace) -> None:
-    import torch
-
     import energy
     from neurofeat.workflows import firing_rate_table
 
     if args.model != "snn":
         raise UsageError(f"--model {args.model} has no spiking neurons; use --model snn")
     _check_outputs(args.out, args.plot)
-    rec = _recording(args)
-    res = args.resolution
-    t_ref = rec.reference_times(1)[0]
-    x = torch.from_numpy(rec.surface(t_ref, res))[None]
-    prepared = _prepare(args, "snn", rec, res)
+    rec, x, source = _profiled_input(args)
+    prepared = _prepare(args, "snn", rec, args.resolution)
     report = energy.profile(prepared.model, x)
     table = firing_rate_table(report)
     if args.plot:
@@ -351,7 +347,6 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
     elif args.format == "markdown":
         _emit(_markdown(table), args.out)
     else:
-        source = f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
         _emit(_provenance(prepared, source) + "\n" + _table(table, table.columns), args.out)
 
 
