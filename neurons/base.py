@@ -136,9 +136,9 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
     def _keep_output(self, out: torch.Tensor) -> None:
         if out.dtype.itemsize < 4:
             self._check_counts_representable(out.dtype)
-        self._last_output = out
-        self._last_output_version = out._version
-        self._last_counts = None
+        # Written past nn.Module.__setattr__ (its checks for parameters, buffers, submodules
+        # and SpikingJelly's memories took ~5 us per forward, every forward).
+        self.__dict__.update(_last_output=out, _last_output_version=out._version, _last_counts=None)
 
     def _check_counts_representable(self, dtype: torch.dtype) -> None:
         """Refuse a 16-bit dtype in which ``step * k`` does not round back to ``k`` for every
@@ -164,8 +164,7 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
 
     def reset(self) -> None:
         super().reset()
-        self._last_output = None
-        self._last_counts = None
+        self.__dict__.update(_last_output=None, _last_counts=None)  # as in _keep_output
 
     def materialize_states(self, inputs, states, step_mode):  # noqa: D102
         # Keep a fresh float state as a float: the single-step (T = 1) path then costs nothing.

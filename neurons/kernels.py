@@ -6,8 +6,8 @@ them ``index_select`` gathers (each ~0.9 ns / element on this CPU, more than ``F
 so in eager PyTorch it costs 4-5x the ANN activation. This module evaluates the same function in
 one pass over the input: per element it finds the element's cell, compares the element with the
 cell's breakpoint and reads the output. (``torch.compile`` would fuse it too, but needs a C++
-toolchain and a compile per shape; numba compiles these loops per dtype once, cached on disk
-where numba can write, in memory otherwise.)
+toolchain and a compile per shape; numba compiles these loops once, cached on disk where numba
+can write, in memory otherwise: ~6 s the first time, ~0.4 s to load.)
 
 **Cells.** A cell is the set of inputs whose bit patterns share their top ``16 + s`` bits (sign,
 exponent, leading mantissa bits): an interval of inputs. ``s >= 0`` is the smallest value that puts
@@ -24,6 +24,15 @@ every ``x`` of the dtype. NaN gives NaN (every compare with it is false and its 
 below), ``+-inf`` give the limits, as in the torch path. The MSF, counts and histogram kernels
 do the float operations of their torch expressions in the same order and dtype.
 
+**Threads.** A pass over more than 32768 elements runs in a team of torch's own OpenMP thread
+pool (``GOMP_parallel`` of the runtime torch links, found through ``torch._C``), split as torch
+splits an elementwise op: at most ``torch.get_num_threads()`` threads, each a contiguous slice.
+Right after a torch op the pool's workers are still awake, so they start at once; Python helper
+threads, tried before, started too late to share the work. The kernels are called through one
+C callback (:mod:`neurons._numba`) with an argument block of addresses, so a pass costs a few
+microseconds of Python. Where torch runs another parallel backend, or its runtime has no GNU
+entry points, passes run on the calling thread.
+
 :func:`serves` says which tensors the kernels take (plain CPU float32/float64, outside
 ``torch.compile`` and ``torch.func``); everything else takes the torch path, as does every tensor
 when ``NEUROFEAT_KERNELS=torch`` (or ``0``/``off``/``false``/``no``) or numba cannot be imported.
@@ -31,13 +40,14 @@ when ``NEUROFEAT_KERNELS=torch`` (or ``0``/``off``/``false``/``no``) or numba ca
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import math
 import os
+import struct
 import threading
 import warnings
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -59,15 +69,10 @@ __all__ = [
 
 #: Bit width and signed-integer view of the dtypes the kernel handles.
 _LAYOUT = {torch.float32: (32, torch.int32), torch.float64: (64, torch.int64)}
-#: Unsigned numpy word of each dtype, for the bit patterns.
-_WORD = {torch.float32: np.uint32, torch.float64: np.uint64}
 _KEY_BITS = 16
 _MAX_CELLS = 1 << 21
-#: Elements per chunk of a multi-threaded pass, and the size below which one thread does all.
-#: Helpers take chunks only once they are running: right after a multi-threaded torch op (whose
-#: OpenMP workers keep spinning for a while) a helper thread can take ~0.2 ms to start, which
-#: cost more than it saved when the work was split into fixed slices.
-_CHUNK = 1 << 17
+#: Fewest elements per thread of a multi-threaded pass (torch's ``at::internal::GRAIN_SIZE``).
+_GRAIN = 32768
 
 
 _OFF = ("torch", "0", "off", "false", "no")
@@ -121,6 +126,22 @@ class KernelTable:
     @property
     def num_cells(self) -> int:
         return self.cells.size // 3
+
+    @property
+    def kernel(self) -> str:
+        """The kernel that evaluates the table."""
+        return "lookup_by_key" if self.blocks is None else "lookup"
+
+    @functools.cached_property
+    def words(self) -> tuple[int, ...]:
+        """The table's arguments of its kernel, as argument words (the arrays stay alive as
+        fields of this table)."""
+        low_bits = _LAYOUT[self.dtype][0] - _KEY_BITS
+        cells = (self.cells.ctypes.data, self.cells.size)
+        if self.blocks is None:
+            return (low_bits, 0, *cells)
+        sub = (low_bits - self.sub_bits, 0, (1 << self.sub_bits) - 1, 0)
+        return (low_bits, 0, *sub, self.blocks.ctypes.data, self.blocks.size, *cells)
 
 
 def _split(bits: torch.Tensor, width: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -229,10 +250,11 @@ def build_kernel_table(
 
 @functools.cache
 def _compiled():
-    """The numba kernels (compiled on first use, cached on disk by numba where it can write),
-    or ``None`` if numba cannot be imported (then the torch path serves, with a warning)."""
+    """The numba kernels (module :mod:`neurons._numba`, compiled on first use, cached on disk by
+    numba where it can write), or ``None`` if numba cannot be imported (then the torch path
+    serves, with a warning)."""
     try:
-        import numba
+        from . import _numba
     except ImportError as exc:  # a broken install: numba is a dependency
         warnings.warn(
             f"neurons: numba is not importable ({exc}); the neurons use the slower torch path",
@@ -240,126 +262,100 @@ def _compiled():
             stacklevel=3,
         )
         return None
-    try:
-        return _define(numba, cache=True)
-    except RuntimeError:  # numba found no writable cache location (read-only install, no HOME)
-        return _define(numba, cache=False)
+    return _numba
 
 
-def _define(numba, cache: bool):
-    # error_model="numpy": x / 0 gives inf or NaN as in torch, not ZeroDivisionError.
-    jit = functools.partial(
-        numba.njit, nogil=True, cache=cache, boundscheck=False, error_model="numpy"
-    )
+class _OpenMP(NamedTuple):
+    """The GNU OpenMP entry points of the runtime torch's CPU ops run in."""
 
-    # Unsigned arithmetic throughout (bits, shifts, indices): numba then emits no negative-index
-    # wrap-around, which made a signed version 2-3x slower.
-    # NaN needs no test: every compare with it is false, and its cells hold NaN below.
-    @jit
-    def lookup(x, bits, key_shift, sub_shift, sub_mask, blocks, cells, out):
-        one, three = bits.dtype.type(1), bits.dtype.type(3)
-        for i in range(x.shape[0]):
-            b = bits[i]
-            c = three * (blocks[b >> key_shift] + ((b >> sub_shift) & sub_mask))
-            out[i] = cells[c + one + (x[i] >= cells[c])]
-
-    @jit
-    def lookup_by_key(x, bits, key_shift, cells, out):
-        one, three = bits.dtype.type(1), bits.dtype.type(3)
-        for i in range(x.shape[0]):
-            c = three * (bits[i] >> key_shift)
-            out[i] = cells[c + one + (x[i] >= cells[c])]
-
-    # The float operations of neurons.functional.msf_reconstruct, in its order and dtype:
-    # x / step + 0.5, floor, clamp to [0, D] (NaN stays NaN), times step.
-    @jit
-    def msf(x, step, num_levels, out):
-        half, zero = x.dtype.type(0.5), x.dtype.type(0.0)
-        for i in range(x.shape[0]):
-            n = np.floor(x[i] / step + half)
-            if n < zero:
-                n = zero
-            elif n > num_levels:
-                n = num_levels
-            out[i] = n * step
-
-    # last_counts: torch.round(out / step), i.e. the same division and round-half-even.
-    @jit
-    def counts(x, step, out):
-        for i in range(x.shape[0]):
-            out[i] = np.rint(x[i] / step)
-
-    # Elements per level of integer-valued counts; NaN, out-of-range values go to `outside`.
-    @jit
-    def histogram(x, count_min, hist):
-        levels = hist.shape[0] - 1  # the last bin collects the outside elements
-        for i in range(x.shape[0]):
-            v = x[i]
-            k = levels
-            if v >= count_min and v < count_min + levels:  # False for NaN
-                k = np.int64(v - count_min)
-            hist[k] += 1
-
-    return _Kernels(lookup, lookup_by_key, msf, counts, histogram)
-
-
-class _Kernels(NamedTuple):
-    lookup: Callable
-    lookup_by_key: Callable
-    msf: Callable
-    counts: Callable
-    histogram: Callable
+    parallel: Callable  # GOMP_parallel(fn, data, num_threads, flags): run fn(data) in a team
+    thread_num: int  # address of omp_get_thread_num
+    num_threads: int  # address of omp_get_num_threads
 
 
 @functools.cache
-def _pool(workers: int) -> ThreadPoolExecutor:
-    """Helper threads for ``torch.get_num_threads() == workers + 1`` (one pool per setting)."""
-    return ThreadPoolExecutor(max_workers=workers, thread_name_prefix="neurofeat-kernel")
+def _openmp() -> _OpenMP | None:
+    """torch's OpenMP runtime, found through torch's own library (so the passes run in the thread
+    pool torch's ops use, whose workers are awake right after each op), or ``None`` when torch
+    runs another parallel backend or its runtime has no GNU entry points (then passes run on
+    one thread)."""
+    info = torch.__config__.parallel_info()
+    if "OpenMP" not in info.rpartition("ATen parallel backend:")[2]:
+        return None
+    try:
+        lib = ctypes.CDLL(torch._C.__file__)  # symbol lookup covers its dependencies
+        parallel = lib.GOMP_parallel
+        thread_num, num_threads = lib.omp_get_thread_num, lib.omp_get_num_threads
+    except (OSError, AttributeError):
+        return None
+    parallel.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
+    parallel.restype = None
+    address = ctypes.cast(thread_num, ctypes.c_void_p).value
+    return _OpenMP(parallel, address, ctypes.cast(num_threads, ctypes.c_void_p).value)
 
 
-class _Pass:
-    """One multi-threaded pass: chunks are claimed in order by whichever thread is free; the
-    caller works too and returns once every chunk is done (helpers that start late find none)."""
-
-    def __init__(self, kernel, inputs: tuple[np.ndarray, ...], args: tuple, out: np.ndarray):
-        self.kernel, self.inputs, self.args, self.out = kernel, inputs, args, out
-        n = out.shape[0]
-        self.edges = list(range(0, n, _CHUNK)) + [n]
-        self.todo = iter(range(len(self.edges) - 1))  # next() on it is atomic under the GIL
-        self.left = len(self.edges) - 1
-        self.lock = threading.Lock()
-        self.done = threading.Event()
-        self.error: BaseException | None = None
-
-    def work(self) -> None:
-        for k in self.todo:
-            lo, hi = self.edges[k], self.edges[k + 1]
-            try:
-                self.kernel(*(a[lo:hi] for a in self.inputs), *self.args, self.out[lo:hi])
-            except BaseException as exc:  # re-raised in the calling thread
-                self.error = exc
-            with self.lock:
-                self.left -= 1
-                if self.left == 0:
-                    self.done.set()
+def _threads(n: int) -> int:
+    """Threads for a pass over ``n`` elements: as torch splits an elementwise op (at most
+    ``torch.get_num_threads()``, at least ``_GRAIN`` elements each); 1 without OpenMP."""
+    if n <= _GRAIN or _openmp() is None:
+        return 1
+    return min(torch.get_num_threads(), -(-n // _GRAIN))
 
 
-def _run(kernel, inputs: tuple[np.ndarray, ...], args: tuple, out: np.ndarray) -> None:
-    """``kernel(*inputs, *args, out)``, over up to ``torch.get_num_threads()`` threads for large
-    inputs (the kernels release the GIL)."""
-    n = out.shape[0]
-    threads = min(torch.get_num_threads(), -(-n // _CHUNK))
-    if threads <= 1:
-        kernel(*inputs, *args, out)
-        return
-    job = _Pass(kernel, inputs, args, out)
-    pool = _pool(torch.get_num_threads() - 1)
-    for _ in range(threads - 1):
-        pool.submit(job.work)
-    job.work()
-    job.done.wait()
-    if job.error is not None:
-        raise job.error
+class _Block(threading.local):
+    """Each Python thread's argument block for the passes (reused, so a pass allocates none)."""
+
+    def __init__(self) -> None:
+        self.words = np.zeros(64, dtype=np.int64)
+        self.address = self.words.ctypes.data
+
+
+_block = _Block()
+
+
+def _pass(name: str, x: torch.Tensor, *words: int, threads: int | None = None) -> int:
+    """Run the kernel ``name`` over the elements of the dense tensor ``x`` (its first argument):
+    ``words`` are its other arguments, two words each (see :mod:`neurons._numba`). Large inputs
+    run in a team of torch's OpenMP pool, split as torch splits an elementwise op (``threads``
+    overrides the count); the GIL is released. Returns the team's size."""
+    kernels = _compiled()
+    omp = _openmp()
+    n = x.numel()
+    if threads is None:
+        threads = _threads(n)
+    header = (
+        kernels.HEADER + 2 + len(words),
+        0 if omp is None else omp.thread_num,
+        0 if omp is None else omp.num_threads,
+        kernels.KERNELS.index(name),
+        8 * x.element_size(),
+        1,
+    )
+    block = _block
+    block.words[: header[0]] = (*header, x.data_ptr(), n, *words)
+    address, call = kernels.pass_body()
+    if threads > 1:
+        omp.parallel(address, block.address, threads, 0)
+    else:
+        call(block.address)
+    return int(block.words[5])
+
+
+def _tensor_words(t: torch.Tensor) -> tuple[int, int]:
+    """A dense tensor as a kernel argument: (address of its memory block, elements)."""
+    return t.data_ptr(), t.numel()
+
+
+@functools.lru_cache(maxsize=1024)  # a neuron passes the same step every forward
+def _float_word(value: float, dtype: torch.dtype) -> int:
+    """A Python number as a kernel scalar of ``dtype``: the bit pattern of ``dtype(value)``
+    (rounded as torch casts it; beyond the dtype's range: inf)."""
+    code = "f" if dtype == torch.float32 else "d"
+    try:
+        packed = struct.pack(code, value)
+    except OverflowError:
+        packed = struct.pack(code, math.copysign(math.inf, value))
+    return int.from_bytes(packed, "little", signed=True)
 
 
 def dense_views(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -370,23 +366,27 @@ def dense_views(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
     (a ``.contiguous()`` here would copy the input and push every later op to NCHW). Other
     layouts (gaps, overlaps, negative strides) are copied to contiguous first.
     """
-    x, flat = _memory_view(x)
-    out = torch.empty_like(x)  # preserve_format: same strides as a dense x
-    return x, out, flat, out.as_strided((x.numel(),), (1,))
+    x, out = _dense_pair(x)
+    return x, out, x.as_strided((x.numel(),), (1,)), out.as_strided((x.numel(),), (1,))
 
 
-def _memory_view(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(``x`` detached, dense: itself or a contiguous copy; its 1-D view in memory order)."""
+def _dense(x: torch.Tensor) -> torch.Tensor:
+    """``x`` detached, dense: itself or a contiguous copy. Its elements then fill one block of
+    memory that starts at ``data_ptr()`` (all strides that matter are positive)."""
     x = x.detach()
-    if not _is_dense(x):
-        x = x.contiguous()
-    return x, x.as_strided((x.numel(),), (1,))
+    return x if _is_dense(x) else x.contiguous()
+
+
+def _dense_pair(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(``_dense(x)``, an empty output with its strides)."""
+    x = _dense(x)
+    return x, torch.empty_like(x)  # preserve_format: the same strides as a dense x
 
 
 def _is_dense(x: torch.Tensor) -> bool:
     """Whether ``x``'s elements fill one gap-free block of memory (strides of a permuted
     contiguous tensor; size-1 dimensions may have any stride)."""
-    if x.is_contiguous():
+    if x.is_contiguous() or x.is_contiguous(memory_format=torch.channels_last):
         return True
     dims = sorted((st, sz) for st, sz in zip(x.stride(), x.size(), strict=True) if sz != 1)
     expected = 1
@@ -401,28 +401,20 @@ def kernel_lookup(x: torch.Tensor, table: KernelTable) -> torch.Tensor:
     """Evaluate ``table`` at ``x`` (CPU, the table's dtype): ``[*] -> [*]``, in ``x``'s memory
     format when ``x`` is dense (else contiguous).
 
-    Large inputs are split over ``torch.get_num_threads()`` threads.
+    Large inputs are split over the threads of torch's OpenMP pool, as torch splits an
+    elementwise op.
     """
     if x.device.type != "cpu" or x.dtype != table.dtype:
         raise ValueError(
             f"kernel_lookup needs a CPU {table.dtype} tensor, got {x.dtype} on {x.device}"
         )
-    kernels = _compiled()
-    if kernels is None:
+    if _compiled() is None:
         raise RuntimeError("kernel_lookup needs numba, which cannot be imported")
-    x, out, flat, flat_out = dense_views(x)
-    if flat.numel() == 0:
+    x, out = _dense_pair(x)
+    if x.numel() == 0:
         return out
-    width, int_dtype = _LAYOUT[table.dtype]
-    word = _WORD[table.dtype]
-    low_bits = width - _KEY_BITS
-    inputs = (flat.numpy(), flat.view(int_dtype).numpy().view(word))
-    if table.blocks is None:
-        _run(kernels.lookup_by_key, inputs, (word(low_bits), table.cells), flat_out.numpy())
-    else:
-        sub = (word(low_bits - table.sub_bits), word((1 << table.sub_bits) - 1))
-        args = (word(low_bits), *sub, table.blocks, table.cells)
-        _run(kernels.lookup, inputs, args, flat_out.numpy())
+    words = _tensor_words(x)  # the bits: the same memory, read as unsigned words
+    _pass(table.kernel, x, *words, *table.words, *_tensor_words(out))
     return out
 
 
@@ -441,7 +433,7 @@ def msf_reconstruct_fused(x: torch.Tensor, step: float, num_levels: int) -> torc
             f"msf_reconstruct_fused needs a plain CPU float32/float64 tensor and a number step, "
             f"got {x.dtype} on {x.device} and {type(step).__name__}"
         )
-    return _scalar_pass(_compiled().msf, x, step, num_levels)
+    return _scalar_pass("msf", x, step, num_levels)
 
 
 def counts_from_output(out: torch.Tensor, step: float) -> torch.Tensor:
@@ -449,19 +441,18 @@ def counts_from_output(out: torch.Tensor, step: float) -> torch.Tensor:
     output); ``[*] -> [*]`` in ``out``'s memory format. Needs ``serves_step(out, step)``."""
     if not serves_step(out, step):
         raise ValueError("counts_from_output needs a plain CPU float32/float64 tensor and a number")
-    return _scalar_pass(_compiled().counts, out, step)
+    return _scalar_pass("counts", out, step)
 
 
-def _scalar_pass(kernel, x: torch.Tensor, *scalars: float) -> torch.Tensor:
-    """``kernel(x, *scalars, out)`` elementwise, the scalars in ``x``'s dtype (as torch casts a
-    Python number; one beyond the dtype's range is inf), the output in ``x``'s memory format."""
-    x, out, flat, flat_out = dense_views(x)
-    if flat.numel() == 0:
+def _scalar_pass(name: str, x: torch.Tensor, *scalars: float) -> torch.Tensor:
+    """The kernel ``name``, ``kernel(x, *scalars, out)``, elementwise: the scalars in ``x``'s
+    dtype (as torch casts a Python number; one beyond the dtype's range is inf), the output in
+    ``x``'s memory format."""
+    x, out = _dense_pair(x)
+    if x.numel() == 0:
         return out
-    ftype = np.float32 if x.dtype == torch.float32 else np.float64
-    with np.errstate(over="ignore"):
-        args = tuple(ftype(v) for v in scalars)
-    _run(kernel, (flat.numpy(),), args, flat_out.numpy())
+    words = [w for v in scalars for w in (_float_word(v, x.dtype), 0)]
+    _pass(name, x, *words, *_tensor_words(out))
     return out
 
 
@@ -471,8 +462,11 @@ def count_histogram_fused(counts: torch.Tensor, count_min: int, count_max: int):
     outside the range (NaN included). Needs ``serves(counts)``."""
     if not serves(counts):
         raise ValueError("count_histogram_fused needs a plain CPU float32/float64 tensor")
-    _, flat = _memory_view(counts)  # read only: no output tensor
-    hist = np.zeros(count_max - count_min + 2, dtype=np.int64)
-    _compiled().histogram(flat.numpy(), np.float64(count_min), hist)
-    full = torch.from_numpy(hist)
+    x = _dense(counts)  # read only: no output tensor
+    bins = count_max - count_min + 2  # the last one collects the outside elements
+    rows = _threads(x.numel())  # one per thread, summed
+    hist = torch.zeros(rows, bins, dtype=torch.int64)
+    low = _float_word(count_min, torch.float64)
+    _pass("histogram", x, low, 0, *_tensor_words(hist), bins, 0, threads=rows)
+    full = hist.sum(dim=0)
     return full[:-1], full[-1]

@@ -160,26 +160,61 @@ def test_fused_neurons_keep_a_dense_input_memory_format(make, monkeypatch):
         monkeypatch.delenv("NEUROFEAT_KERNELS")
 
 
-def test_a_failing_chunk_is_raised_in_the_calling_thread(two_threads):
-    import time
+def _every_kernel(x: torch.Tensor) -> list[torch.Tensor]:
+    """The outputs of every kernel on ``x``: both lookups, MSF, counts and the histogram."""
+    from neurons.kernels import count_histogram_fused, counts_from_output, msf_reconstruct_fused
 
-    import numpy as np
+    by_key, two_level = SpikingSiLU(x_max=3.0), SpikingGELU(y_max=300.0)
+    tables = [node._kernel_table(x.dtype) for node in (by_key, two_level)]
+    assert [t.kernel for t in tables] == ["lookup_by_key", "lookup"] or x.dtype != torch.float32
+    counts = counts_from_output(x, 0.25)
+    return [
+        *(kernel_lookup(x, t) for t in tables),
+        msf_reconstruct_fused(x, 0.125, 32),
+        counts,
+        *count_histogram_fused(counts, -20, 20),
+    ]
 
-    from neurons.kernels import _CHUNK, _run
 
-    def kernel(x, out):
-        if x[0] == 0:
-            time.sleep(0.2)  # the caller holds chunk 0, so a helper thread takes chunk 3
-        if x[0] == 3 * _CHUNK:
-            raise FloatingPointError("chunk 3")
-        out[:] = x * 2
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_passes_run_in_torch_openmp_pool_and_equal_one_thread(dtype, two_threads, monkeypatch):
+    import neurons.kernels as kernels
 
-    x = np.arange(5 * _CHUNK, dtype=np.float64)
-    out = np.zeros_like(x)
-    with pytest.raises(FloatingPointError, match="chunk 3"):
-        _run(kernel, (x,), (), out)
-    _run(lambda x, out: np.multiply(x, 2, out=out), (x,), (), out)
-    assert np.array_equal(out, x * 2)
+    if kernels._openmp() is None:
+        pytest.skip("torch runs without a GNU OpenMP runtime here: passes take one thread")
+    x = torch.randn(3 * kernels._GRAIN + 7, dtype=dtype) * 4  # a ragged split
+    out = torch.empty_like(x)  # alive while the kernels write it
+    words = (0, 0, 0, 0, *kernels._tensor_words(out))  # msf(x, step 0.0, 0 levels, out)
+    assert kernels._pass("msf", x, *words) == 2  # the team that ran it (written by thread 0)
+    parallel = _every_kernel(x)
+    monkeypatch.setattr(kernels, "_threads", lambda n: 1)
+    assert kernels._pass("msf", x, *words) == 1
+    for got, want in zip(parallel, _every_kernel(x), strict=True):
+        assert torch.equal(got.nan_to_num(7.0), want.nan_to_num(7.0))
+
+
+def test_passes_without_openmp_run_on_the_calling_thread(two_threads, monkeypatch):
+    import neurons.kernels as kernels
+
+    x = torch.randn(5 * kernels._GRAIN) * 4
+    want = _every_kernel(x)
+    monkeypatch.setattr(kernels, "_openmp", lambda: None)  # e.g. torch's native thread pool
+    assert kernels._threads(x.numel()) == 1
+    for got, ref in zip(_every_kernel(x), want, strict=True):
+        assert torch.equal(got, ref)
+
+
+def test_passes_from_several_python_threads_at_once(two_threads):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from neurons.functional import msf_reconstruct
+    from neurons.kernels import msf_reconstruct_fused
+
+    inputs = [torch.randn(200_000 + 1000 * k) * (k + 1) for k in range(8)]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        outs = list(pool.map(lambda x: msf_reconstruct_fused(x, 0.125, 32), inputs))
+    for x, out in zip(inputs, outs, strict=True):
+        assert torch.equal(out, msf_reconstruct(x, 0.125, 32))
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")  # torch.compile's own jit.script use

@@ -1,0 +1,212 @@
+"""The numba code of :mod:`neurons.kernels`, imported by it on first use (see its module doc).
+
+Module-level functions so that numba caches them on disk (it cannot cache closures); where no
+cache location is writable (a read-only install without a home) they compile in memory.
+
+**Kernels.** Each runs over 1-D C-contiguous arrays; the one-thread path calls them directly.
+
+**Passes.** :func:`pass_body` is a C callback that the calling thread runs alone, or every
+thread of a team of torch's OpenMP pool runs (``GOMP_parallel``). It reads an int64 argument
+block: ``[length, &omp_get_thread_num, &omp_get_num_threads, kernel id, width, team size]``
+(the two addresses 0 outside OpenMP; thread 0 writes the team's size), then two words per
+kernel argument: an array's address and length, or a scalar's bit pattern (a float's as the
+dtype's bits) and 0. Each thread takes the slice ``[n t / T, n (t + 1) / T)`` of the elementwise
+arrays (``T`` the team's actual size) and runs the kernel on it; the histogram kernel writes one
+row of its own per thread.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numba
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+__all__ = ["KERNELS", "HEADER", "pass_body"]
+
+# error_model="numpy": x / 0 gives inf or NaN as in torch, not ZeroDivisionError.
+_OPTIONS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
+
+
+def _jit(fn):
+    try:
+        return numba.njit(cache=True, **_OPTIONS)(fn)
+    except RuntimeError:  # no writable cache location
+        return numba.njit(cache=False, **_OPTIONS)(fn)
+
+
+# Unsigned arithmetic throughout (bits, shifts, indices): numba then emits no negative-index
+# wrap-around, which made a signed version 2-3x slower.
+# NaN needs no test: every compare with it is false, and its cells hold NaN below.
+@_jit
+def lookup(x, bits, key_shift, sub_shift, sub_mask, blocks, cells, out):
+    one, three = bits.dtype.type(1), bits.dtype.type(3)
+    for i in range(x.shape[0]):
+        b = bits[i]
+        c = three * (blocks[b >> key_shift] + ((b >> sub_shift) & sub_mask))
+        out[i] = cells[c + one + (x[i] >= cells[c])]
+
+
+@_jit
+def lookup_by_key(x, bits, key_shift, cells, out):
+    one, three = bits.dtype.type(1), bits.dtype.type(3)
+    for i in range(x.shape[0]):
+        c = three * (bits[i] >> key_shift)
+        out[i] = cells[c + one + (x[i] >= cells[c])]
+
+
+# The float operations of neurons.functional.msf_reconstruct, in its order and dtype:
+# x / step + 0.5, floor, clamp to [0, D] (NaN stays NaN), times step.
+@_jit
+def msf(x, step, num_levels, out):
+    half, zero = x.dtype.type(0.5), x.dtype.type(0.0)
+    for i in range(x.shape[0]):
+        n = np.floor(x[i] / step + half)
+        if n < zero:
+            n = zero
+        elif n > num_levels:
+            n = num_levels
+        out[i] = n * step
+
+
+# last_counts: torch.round(out / step), i.e. the same division and round-half-even.
+@_jit
+def counts(x, step, out):
+    for i in range(x.shape[0]):
+        out[i] = np.rint(x[i] / step)
+
+
+# Elements per level of integer-valued counts; NaN and out-of-range values go to the last bin.
+@_jit
+def histogram(x, count_min, hist):
+    levels = hist.shape[0] - 1
+    for i in range(x.shape[0]):
+        v = x[i]
+        k = levels
+        if v >= count_min and v < count_min + levels:  # False for NaN
+            k = np.int64(v - count_min)
+        hist[k] += 1
+
+
+#: The kernels by name; a kernel's id in a parallel pass is its position here.
+KERNELS = ("lookup", "lookup_by_key", "msf", "counts", "histogram")
+_LOOKUP, _LOOKUP_BY_KEY, _MSF, _COUNTS, _HISTOGRAM = range(len(KERNELS))
+#: Words of the argument block before the kernel's arguments.
+HEADER = 6
+
+
+@intrinsic
+def _pointer(typingctx, address, like):
+    """int64 address -> pointer to elements of ``like``'s type."""
+    sig = types.CPointer(like)(address, like)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
+@intrinsic
+def _call_int(typingctx, address):
+    """Call the C function ``int f(void)`` at ``address``."""
+
+    def codegen(context, builder, signature, args):
+        fn = ir.FunctionType(ir.IntType(32), [])
+        return builder.call(builder.inttoptr(args[0], fn.as_pointer()), [])
+
+    return types.int32(address), codegen
+
+
+@intrinsic
+def _scalar(typingctx, word, like):
+    """The scalar of ``like``'s type whose bit pattern is the low bits of the int64 ``word``."""
+
+    def codegen(context, builder, signature, args):
+        value = args[0]
+        if like.bitwidth < 64:
+            value = builder.trunc(value, ir.IntType(like.bitwidth))
+        if isinstance(like, types.Float):
+            value = builder.bitcast(value, context.get_value_type(like))
+        return value
+
+    return like(word, like), codegen
+
+
+@_jit
+def _team(a):
+    """(this thread's number, the team's size)."""
+    if a[1] == 0:  # one thread, no OpenMP
+        return np.int64(0), np.int64(1)
+    return np.int64(_call_int(a[1])), np.int64(_call_int(a[2]))
+
+
+@_jit
+def _array(a, k, like):
+    """The k-th kernel argument of block ``a``: an array of ``like``'s type."""
+    i = HEADER + 2 * k
+    return numba.carray(_pointer(a[i], like), a[i + 1])
+
+
+@_jit
+def _value(a, k, like):
+    """The k-th kernel argument of block ``a``: a scalar of ``like``'s type."""
+    return _scalar(a[HEADER + 2 * k], like)
+
+
+@_jit
+def _part(a, k, like):
+    """This thread's slice of the elementwise k-th argument."""
+    t, team = _team(a)
+    full = _array(a, k, like)
+    n = full.shape[0]
+    return full[n * t // team : n * (t + 1) // team]
+
+
+@_jit
+def _run(a, f, w):
+    """Run block ``a``'s kernel on this thread's part; ``f`` and ``w`` are a float and an
+    unsigned word of the input's width (they fix the element types)."""
+    kernel = a[3]
+    if kernel == _LOOKUP:
+        lookup(
+            _part(a, 0, f), _part(a, 1, w), _value(a, 2, w), _value(a, 3, w), _value(a, 4, w),
+            _array(a, 5, np.uint32(0)), _array(a, 6, f), _part(a, 7, f),
+        )  # fmt: skip
+    elif kernel == _LOOKUP_BY_KEY:
+        lookup_by_key(
+            _part(a, 0, f), _part(a, 1, w), _value(a, 2, w), _array(a, 3, f), _part(a, 4, f)
+        )
+    elif kernel == _MSF:
+        msf(_part(a, 0, f), _value(a, 1, f), _value(a, 2, f), _part(a, 3, f))
+    elif kernel == _COUNTS:
+        counts(_part(a, 0, f), _value(a, 1, f), _part(a, 2, f))
+    elif kernel == _HISTOGRAM:  # rows of `bins` counts, one per thread
+        t = _team(a)[0]
+        rows, bins = _array(a, 2, np.int64(0)), _value(a, 3, np.int64(0))
+        histogram(_part(a, 0, f), _value(a, 1, np.float64(0)), rows[t * bins : (t + 1) * bins])
+
+
+def _body(data):
+    a = numba.carray(data, numba.carray(data, 1, np.int64)[0], np.int64)
+    t, team = _team(a)
+    if t == 0:
+        a[5] = team
+    if a[4] == 32:
+        _run(a, np.float32(0), np.uint32(0))
+    else:
+        _run(a, np.float64(0), np.uint64(0))
+
+
+@functools.cache
+def pass_body() -> tuple[int, object]:
+    """The compiled callback ``void body(int64 *block)`` (compiled, or loaded from numba's
+    cache, on first use): (its address, a ctypes function calling it)."""
+    sig = types.void(types.voidptr)
+    try:
+        body = numba.cfunc(sig, cache=True, error_model="numpy")(_body)
+    except RuntimeError:  # no writable cache location
+        body = numba.cfunc(sig, cache=False, error_model="numpy")(_body)
+    return body.address, body.ctypes
