@@ -81,7 +81,8 @@ _OFF = ("torch", "0", "off", "false", "no")
 def kernels_enabled() -> bool:
     """Whether the fused kernels are used: numba imports and ``NEUROFEAT_KERNELS`` is not
     ``torch`` (or ``0`` / ``off`` / ``false`` / ``no``)."""
-    if os.environ.get("NEUROFEAT_KERNELS", "").strip().lower() in _OFF:
+    value = os.environ.get("NEUROFEAT_KERNELS")
+    if value is not None and value.strip().lower() in _OFF:
         return False
     return _compiled() is not None
 
@@ -92,7 +93,7 @@ def serves(x: torch.Tensor) -> bool:
     torch ops), kernels enabled. Everything else takes the torch path."""
     return (
         type(x) is torch.Tensor
-        and x.device.type == "cpu"
+        and x.is_cpu  # (x.device.type builds a device object: ~3x slower on the hot path)
         and x.dtype in _LAYOUT
         and x.layout == torch.strided
         and not x.is_neg()
@@ -302,12 +303,30 @@ def _threads(n: int) -> int:
     return min(torch.get_num_threads(), -(-n // _GRAIN))
 
 
+class _Runtime(NamedTuple):
+    """What every pass needs, looked up once."""
+
+    kernels: object  # the module neurons._numba
+    omp: _OpenMP | None
+    body: int  # address of the compiled callback
+    call: Callable  # calls it on the calling thread
+    ids: dict[str, int]  # kernel name -> id
+
+
+@functools.cache
+def _runtime() -> _Runtime:
+    kernels = _compiled()
+    address, call = kernels.pass_body()
+    ids = {name: k for k, name in enumerate(kernels.KERNELS)}
+    return _Runtime(kernels, _openmp(), address, call, ids)
+
+
 class _Block(threading.local):
     """Each Python thread's argument block for the passes (reused, so a pass allocates none)."""
 
     def __init__(self) -> None:
-        self.words = np.zeros(64, dtype=np.int64)
-        self.address = self.words.ctypes.data
+        self.words = (ctypes.c_int64 * 64)()
+        self.address = ctypes.addressof(self.words)
 
 
 _block = _Block()
@@ -318,27 +337,23 @@ def _pass(name: str, x: torch.Tensor, *words: int, threads: int | None = None) -
     ``words`` are its other arguments, two words each (see :mod:`neurons._numba`). Large inputs
     run in a team of torch's OpenMP pool, split as torch splits an elementwise op (``threads``
     overrides the count); the GIL is released. Returns the team's size."""
-    kernels = _compiled()
-    omp = _openmp()
+    rt = _runtime()
+    omp = rt.omp
     n = x.numel()
     if threads is None:
         threads = _threads(n)
-    header = (
-        kernels.HEADER + 2 + len(words),
-        0 if omp is None else omp.thread_num,
-        0 if omp is None else omp.num_threads,
-        kernels.KERNELS.index(name),
-        8 * x.element_size(),
-        1,
-    )
+    size = rt.kernels.HEADER + 2 + len(words)
+    header = (size, 0, 0) if omp is None else (size, omp.thread_num, omp.num_threads)
     block = _block
-    block.words[: header[0]] = (*header, x.data_ptr(), n, *words)
-    address, call = kernels.pass_body()
+    struct.pack_into(
+        f"{size}q", block.words, 0, *header, rt.ids[name], 8 * x.element_size(), 1,
+        x.data_ptr(), n, *words,
+    )  # fmt: skip
     if threads > 1:
-        omp.parallel(address, block.address, threads, 0)
+        omp.parallel(rt.body, block.address, threads, 0)
     else:
-        call(block.address)
-    return int(block.words[5])
+        rt.call(block.address)
+    return block.words[5]
 
 
 def _tensor_words(t: torch.Tensor) -> tuple[int, int]:
@@ -371,10 +386,10 @@ def dense_views(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
 
 
 def _dense(x: torch.Tensor) -> torch.Tensor:
-    """``x`` detached, dense: itself or a contiguous copy. Its elements then fill one block of
-    memory that starts at ``data_ptr()`` (all strides that matter are positive)."""
-    x = x.detach()
-    return x if _is_dense(x) else x.contiguous()
+    """``x`` if dense, else a contiguous copy: its elements then fill one block of memory that
+    starts at ``data_ptr()`` (all strides that matter are positive). The kernels read memory,
+    so no autograd graph is built either way."""
+    return x if _is_dense(x) else x.detach().contiguous()
 
 
 def _dense_pair(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -404,10 +404,24 @@ class SignedWaveletNode(MultiLevelNode):
         return (self._spike(inputs[0]),), states
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = super().forward(x)
+        table = self._direct_table(x)
+        out = kernel_lookup(x, table) if table is not None else super().forward(x)
         if not self.calibrating:
             self._keep_output(out)
         return out
+
+    def _direct_table(self, x: object) -> KernelTable | None:
+        """The kernel table when ``x`` can go straight to the fused kernel, else ``None``.
+
+        That is a calibrated single-step inference (no graph to build, no voltage sequence to
+        store) on a tensor the kernels serve: the node is memoryless, so SpikingJelly's step
+        plumbing (five more Python calls per forward) would pass ``x`` through unchanged.
+        """
+        if self.calibrating or self.step_mode != "s" or self.store_v_seq or self.bound is None:
+            return None
+        if not isinstance(x, torch.Tensor) or (x.requires_grad and torch.is_grad_enabled()):
+            return None
+        return self._kernel_table(x.dtype) if serves(x) else None
 
     def _apply(self, fn: Callable, *args, **kwargs):  # noqa: D102
         self._drop_tables()
