@@ -4,12 +4,15 @@ Usage::
 
     python benchmarks/fps.py                       # 160x240 and 480x640, 2 threads
     python benchmarks/fps.py --resolutions 160x240 --repeats 20 --threads 2
+    python benchmarks/fps.py --weights trained     # the shipped ANN and its SNN
 
 Every model runs in eval mode under ``torch.no_grad`` on the same sparse MCTS-like input (10 % of
 the values non-zero, uniform in [0, 1]). Timings are interleaved (one forward of each model per
 round, in rotating order) so that machine noise hits all models alike; the median over rounds is
 reported, with the minimum (the least disturbed run). The SNN is E-S2Feat converted with the
-module-specific strategy and calibrated on four such inputs at the first resolution. The last
+module-specific strategy and calibrated on four such inputs at the first resolution. With
+``--weights trained`` the ANN and SNN are those of ``neurofeat energy`` (the shipped trained ANN;
+the SNN calibrated on the shipped sample recording), SuperEvent keeps random weights. The last
 lines print the ratios SNN/ANN (target <= 1.10) and ANN/SuperEvent per resolution.
 """
 
@@ -57,6 +60,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=10, help="timed rounds per resolution")
     parser.add_argument("--warmup", type=int, default=2, help="untimed rounds per resolution")
     parser.add_argument("--threads", type=int, default=2, help="torch.set_num_threads")
+    parser.add_argument(
+        "--weights",
+        choices=["random", "trained"],
+        default="random",
+        help="seeded random weights, or the shipped trained ANN and its calibrated SNN",
+    )
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.warmup < 0 or args.threads < 1:
         parser.error("--repeats and --threads must be >= 1, --warmup >= 0")
@@ -64,15 +73,20 @@ def main(argv: list[str] | None = None) -> int:
 
     h0, w0 = args.resolutions[0]
     models = {"superevent": build_model("superevent"), "ann": build_model("ann")}
-    try:
+    if args.weights == "trained":
+        from neurofeat.sample import load_sample
+        from neurofeat.workflows import prepare_model
+
+        sample = load_sample()
+        for name in ("ann", "snn"):
+            models[name] = prepare_model(name, recording=sample, resolution=(h0, w0)).model
+    else:
         calib = [mcts_like(h0, w0, seed=100 + i) for i in range(4)]
         models["snn"] = build_model("snn", calibration_batches=calib)
-    except (ImportError, AttributeError) as exc:
-        print(f"snn: not measured, neurons.convert / calibrate unavailable ({exc})")
 
     print(
         f"torch {torch.__version__}, {args.threads} threads, {platform.processor() or 'cpu'}, "
-        f"{args.repeats} rounds (median), batch 1"
+        f"{args.repeats} rounds (median), batch 1, {args.weights} weights"
     )
     print(f"{'model':<11} {'resolution':>10} {'median ms':>10} {'min ms':>8} {'FPS':>8}")
     medians: dict[tuple[str, tuple[int, int]], float] = {}
