@@ -12,7 +12,8 @@ round, in rotating order) so that machine noise hits all models alike; the media
 reported, with the minimum (the least disturbed run). The SNN is E-S2Feat converted with the
 module-specific strategy and calibrated on four such inputs at the first resolution. With
 ``--weights trained`` the ANN and SNN are those of ``neurofeat energy`` (the shipped trained ANN;
-the SNN calibrated on the shipped sample recording), SuperEvent keeps random weights. The last
+the SNN calibrated on the shipped sample recording), SuperEvent keeps random weights, and the
+input is the MCTS that ``neurofeat energy`` profiles (the sample at its last event). The last
 lines print the ratios SNN/ANN (target <= 1.10) and ANN/SuperEvent per resolution.
 """
 
@@ -80,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         sample = load_sample()
         for name in ("ann", "snn"):
             models[name] = prepare_model(name, recording=sample, resolution=(h0, w0)).model
+        t_last = sample.reference_times(1)[0]
     else:
         calib = [mcts_like(h0, w0, seed=100 + i) for i in range(4)]
         models["snn"] = build_model("snn", calibration_batches=calib)
@@ -94,7 +96,10 @@ def main(argv: list[str] | None = None) -> int:
     names = list(models)
     with torch.no_grad():
         for h, w in args.resolutions:
-            x = mcts_like(h, w, seed=0)
+            if args.weights == "trained":
+                x = torch.from_numpy(sample.surface(t_last, (h, w)))[None]
+            else:
+                x = mcts_like(h, w, seed=0)
             times: dict[str, list[float]] = {n: [] for n in names}
             for r in range(args.warmup + args.repeats):
                 order = names[r % len(names) :] + names[: r % len(names)]
