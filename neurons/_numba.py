@@ -1,9 +1,11 @@
 """The numba code of :mod:`neurons.kernels`, imported by it on first use (see its module doc).
 
-Module-level functions so that numba caches them on disk (it cannot cache closures); where no
+Module-level functions, so that numba's on-disk cache finds them again (functions that reached
+other compiled functions through a closure missed the cache in every new process); where no
 cache location is writable (a read-only install without a home) they compile in memory.
 
-**Kernels.** Each runs over 1-D C-contiguous arrays; the one-thread path calls them directly.
+**Kernels.** Each runs over 1-D C-contiguous arrays, called from the pass callback below (on
+one thread too).
 
 **Passes.** :func:`pass_body` is a C callback that the calling thread runs alone, or every
 thread of a team of torch's OpenMP pool runs (``GOMP_parallel``). It reads an int64 argument
@@ -201,12 +203,12 @@ def _body(data):
 
 
 @functools.cache
-def pass_body() -> tuple[int, object]:
+def pass_body():
     """The compiled callback ``void body(int64 *block)`` (compiled, or loaded from numba's
-    cache, on first use): (its address, a ctypes function calling it)."""
+    cache, on first use), as numba's ``CFunc`` (``.address``, ``.ctypes``). Cached here, so the
+    compiled code stays referenced for the life of the process."""
     sig = types.void(types.voidptr)
     try:
-        body = numba.cfunc(sig, cache=True, error_model="numpy")(_body)
+        return numba.cfunc(sig, cache=True, error_model="numpy")(_body)
     except RuntimeError:  # no writable cache location
-        body = numba.cfunc(sig, cache=False, error_model="numpy")(_body)
-    return body.address, body.ctypes
+        return numba.cfunc(sig, cache=False, error_model="numpy")(_body)

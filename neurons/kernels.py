@@ -97,6 +97,7 @@ def serves(x: torch.Tensor) -> bool:
         and x.dtype in _LAYOUT
         and x.layout == torch.strided
         and not x.is_neg()
+        and not x._is_zerotensor()  # no storage: nothing to read
         and not torch.compiler.is_compiling()
         and not torch._C._functorch.is_functorch_wrapped_tensor(x)
         and kernels_enabled()
@@ -133,10 +134,33 @@ class KernelTable:
         """The kernel that evaluates the table."""
         return "lookup_by_key" if self.blocks is None else "lookup"
 
+    def __post_init__(self) -> None:
+        width = _LAYOUT[self.dtype][0] if self.dtype in _LAYOUT else None
+        cells_ok = width is not None and self.cells.dtype.itemsize * 8 == width
+        cells_ok = cells_ok and self.cells.dtype.kind == "f" and self.cells.ndim == 1
+        blocks_ok = self.blocks is None or (
+            self.blocks.dtype == np.uint32 and self.blocks.shape == (1 << _KEY_BITS,)
+        )
+        arrays = [a for a in (self.cells, self.blocks) if a is not None]
+        if not (cells_ok and blocks_ok and all(a.flags.c_contiguous for a in arrays)):
+            raise ValueError(
+                "KernelTable needs C-contiguous 1-D cells of its dtype and [65536] uint32 blocks "
+                f"(or None); got dtype {self.dtype}, cells {self.cells.dtype}{self.cells.shape}, "
+                f"blocks {None if self.blocks is None else (self.blocks.dtype, self.blocks.shape)}"
+            )
+        if self.blocks is None and self.cells.size != 3 << _KEY_BITS:
+            raise ValueError(f"a one-level KernelTable needs 3 * 65536 cells: {self.cells.size}")
+
+    def __getstate__(self) -> dict:
+        # Copies and pickles get arrays of their own: the cached addresses must not travel.
+        state = dict(self.__dict__)
+        state.pop("words", None)
+        return state
+
     @functools.cached_property
     def words(self) -> tuple[int, ...]:
-        """The table's arguments of its kernel, as argument words (the arrays stay alive as
-        fields of this table)."""
+        """The table's arguments of its kernel, as argument words (the addresses of this
+        table's own arrays: computed once per object, never copied)."""
         low_bits = _LAYOUT[self.dtype][0] - _KEY_BITS
         cells = (self.cells.ctypes.data, self.cells.size)
         if self.blocks is None:
@@ -307,7 +331,6 @@ class _Runtime(NamedTuple):
     """What every pass needs, looked up once."""
 
     kernels: object  # the module neurons._numba
-    omp: _OpenMP | None
     body: int  # address of the compiled callback
     call: Callable  # calls it on the calling thread
     ids: dict[str, int]  # kernel name -> id
@@ -316,9 +339,9 @@ class _Runtime(NamedTuple):
 @functools.cache
 def _runtime() -> _Runtime:
     kernels = _compiled()
-    address, call = kernels.pass_body()
+    body = kernels.pass_body()
     ids = {name: k for k, name in enumerate(kernels.KERNELS)}
-    return _Runtime(kernels, _openmp(), address, call, ids)
+    return _Runtime(kernels, body.address, body.ctypes, ids)
 
 
 class _Block(threading.local):
@@ -337,8 +360,7 @@ def _pass(name: str, x: torch.Tensor, *words: int, threads: int | None = None) -
     ``words`` are its other arguments, two words each (see :mod:`neurons._numba`). Large inputs
     run in a team of torch's OpenMP pool, split as torch splits an elementwise op (``threads``
     overrides the count); the GIL is released. Returns the team's size."""
-    rt = _runtime()
-    omp = rt.omp
+    rt, omp = _runtime(), _openmp()
     n = x.numel()
     if threads is None:
         threads = _threads(n)
@@ -361,7 +383,6 @@ def _tensor_words(t: torch.Tensor) -> tuple[int, int]:
     return t.data_ptr(), t.numel()
 
 
-@functools.lru_cache(maxsize=1024)  # a neuron passes the same step every forward
 def _float_word(value: float, dtype: torch.dtype) -> int:
     """A Python number as a kernel scalar of ``dtype``: the bit pattern of ``dtype(value)``
     (rounded as torch casts it; beyond the dtype's range: inf)."""
@@ -419,12 +440,17 @@ def kernel_lookup(x: torch.Tensor, table: KernelTable) -> torch.Tensor:
     Large inputs are split over the threads of torch's OpenMP pool, as torch splits an
     elementwise op.
     """
-    if x.device.type != "cpu" or x.dtype != table.dtype:
+    if not x.is_cpu or x.dtype != table.dtype or x.layout != torch.strided:
         raise ValueError(
-            f"kernel_lookup needs a CPU {table.dtype} tensor, got {x.dtype} on {x.device}"
+            f"kernel_lookup needs a strided CPU {table.dtype} tensor, got a {x.layout} "
+            f"{x.dtype} tensor on {x.device}"
         )
     if _compiled() is None:
         raise RuntimeError("kernel_lookup needs numba, which cannot be imported")
+    if x._is_zerotensor():  # no storage to read: materialise it
+        x = x.clone()
+    if x.is_neg():  # a lazily negated view: its memory holds -x
+        x = x.resolve_neg()
     x, out = _dense_pair(x)
     if x.numel() == 0:
         return out

@@ -75,7 +75,7 @@ def test_passes_split_over_threads_equal_the_torch_path(two_threads):
     from neurons.kernels import msf_reconstruct_fused
 
     node = SpikingSiLU(x_max=6.0)
-    x = torch.randn(1_000_003) * 4  # several chunks and a ragged tail
+    x = torch.randn(1_000_003) * 4  # a ragged split over the threads
     fused = kernel_lookup(x, node._kernel_table(torch.float32))
     assert torch.equal(fused, node._evaluate(x, node._table(x)))
     assert torch.equal(msf_reconstruct_fused(x, 0.125, 32), msf_reconstruct(x, 0.125, 32))
@@ -178,10 +178,14 @@ def _every_kernel(x: torch.Tensor) -> list[torch.Tensor]:
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_passes_run_in_torch_openmp_pool_and_equal_one_thread(dtype, two_threads, monkeypatch):
+    import os
+
     import neurons.kernels as kernels
 
     if kernels._openmp() is None:
         pytest.skip("torch runs without a GNU OpenMP runtime here: passes take one thread")
+    if {"OMP_THREAD_LIMIT", "OMP_DYNAMIC"} & set(os.environ):
+        pytest.skip("the OpenMP environment may shrink the team below the two threads asked")
     x = torch.randn(3 * kernels._GRAIN + 7, dtype=dtype) * 4  # a ragged split
     out = torch.empty_like(x)  # alive while the kernels write it
     words = (0, 0, 0, 0, *kernels._tensor_words(out))  # msf(x, step 0.0, 0 levels, out)
@@ -200,8 +204,115 @@ def test_passes_without_openmp_run_on_the_calling_thread(two_threads, monkeypatc
     want = _every_kernel(x)
     monkeypatch.setattr(kernels, "_openmp", lambda: None)  # e.g. torch's native thread pool
     assert kernels._threads(x.numel()) == 1
+    out = torch.empty_like(x)
+    assert kernels._pass("msf", x, 0, 0, 0, 0, *kernels._tensor_words(out)) == 1
     for got, ref in zip(_every_kernel(x), want, strict=True):
         assert torch.equal(got, ref)
+
+
+def test_copies_and_pickles_of_a_neuron_read_their_own_tables():
+    import copy
+    import gc
+    import io
+
+    node = SpikingSiLU(x_max=3.0)
+    x = torch.randn(100_000) * 3
+    want = node(x)  # builds the table and its argument words
+    clone = copy.deepcopy(node)
+    buffer = io.BytesIO()
+    torch.save(node, buffer)
+    del node
+    gc.collect()
+    _ = [torch.full((100_000,), 7.0) for _ in range(20)]  # reuse the freed memory
+    assert torch.equal(clone(x), want)
+    buffer.seek(0)
+    assert torch.equal(torch.load(buffer, weights_only=False)(x), want)
+
+
+def test_kernel_lookup_reads_negated_views_and_zero_tensors_by_value():
+    node = SpikingSiLU(x_max=3.0)
+    table = node._kernel_table(torch.float32)
+    negated = (torch.randn(50, dtype=torch.cfloat) * 3).conj().imag  # a lazily negated view
+    assert negated.is_neg()
+    assert torch.equal(kernel_lookup(negated, table), kernel_lookup(negated.clone(), table))
+    zeros = torch._efficientzerotensor(7)
+    assert torch.equal(kernel_lookup(zeros, table), kernel_lookup(torch.zeros(7), table))
+
+
+def test_kernel_table_refuses_arrays_the_kernels_would_misread():
+    import dataclasses
+
+    import numpy as np
+
+    from neurons.kernels import KernelTable
+
+    table = SpikingGELU(y_max=300.0)._kernel_table(torch.float32)
+    with pytest.raises(ValueError, match="cells"):
+        dataclasses.replace(table, cells=table.cells.astype(np.float64))
+    with pytest.raises(ValueError, match="blocks"):
+        dataclasses.replace(table, blocks=table.blocks.astype(np.int64))
+    with pytest.raises(ValueError, match="contiguous"):
+        KernelTable(torch.float32, 0, None, np.zeros(6 << 16, np.float32)[::2], table.breakpoints)
+
+
+def test_signed_zero_steps_are_not_confused():
+    from neurons.kernels import counts_from_output
+
+    x = torch.tensor([1.0, -2.0, 0.5])
+    for step in (0.0, -0.0, 0.0):
+        got, want = counts_from_output(x, step), torch.round(x / step)
+        assert torch.equal(got, want) and torch.equal(got.signbit(), want.signbit())
+
+
+@pytest.mark.parametrize("cls", [SpikingGELU, SpikingSiLU])
+def test_direct_forward_equals_spikingjelly_step_path(cls, monkeypatch):
+    node = cls(**{cls.bound_name: 3.0})
+    inputs = [
+        torch.randn(2, 8, 5, 6) * 3,
+        (torch.randn(2, 8, 5, 6) * 3).to(memory_format=torch.channels_last),
+        (torch.randn(8, 6) * 3).t(),
+        torch.randn(8, 6, dtype=torch.float64)[:, ::2],
+        torch.tensor(2.5),
+        torch.randn(0, 3),
+    ]
+    direct = []
+    for x in inputs:
+        assert node._direct_table(x) is not None
+        out = node(x)
+        direct.append((out, out.stride(), node.last_counts))
+    monkeypatch.setattr(type(node), "_direct_table", lambda self, x: None)
+    for x, (out, stride, counts) in zip(inputs, direct, strict=True):
+        node.reset()
+        ref = node(x)
+        assert torch.equal(out, ref) and stride == ref.stride()
+        assert torch.equal(counts, node.last_counts)
+
+
+def test_direct_forward_is_skipped_where_the_step_path_has_work():
+    node = SpikingSiLU(x_max=3.0)
+    x = torch.randn(4, 3)
+    assert node._direct_table(x) is not None
+    assert node._direct_table(x.requires_grad_()) is None  # a graph to build
+    with torch.no_grad():
+        assert node._direct_table(x) is not None
+    node.step_mode = "m"
+    assert node._direct_table(x) is None
+    node.step_mode = "s"
+    node.store_v_seq = True
+    assert node._direct_table(x) is None
+    assert SpikingSiLU()._direct_table(x) is None  # not calibrated: the step path raises
+
+
+def test_neurons_run_under_inference_mode():
+    from neurons import MSFNode
+
+    x = torch.randn(6, 5) * 2
+    for node in (SpikingGELU(y_max=3.0), SpikingSiLU(x_max=3.0), MSFNode(D=8, x_max=2.0)):
+        want = [(node(x), node.last_counts) for _ in range(2)]  # two steps (MSF: with state)
+        node.reset()
+        with torch.inference_mode():
+            for out, counts in want:
+                assert torch.equal(node(x), out) and torch.equal(node.last_counts, counts)
 
 
 def test_passes_from_several_python_threads_at_once(two_threads):
