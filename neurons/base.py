@@ -47,6 +47,13 @@ class CalibrationRecord:
             self.percentiles.append(float(flat.kthvalue(k).values))
 
 
+def tensor_version(t: torch.Tensor) -> int | None:
+    """``t._version`` (bumped by every in-place op), or ``None`` for an inference tensor
+    (made under ``torch.inference_mode``), which has no version counter: its in-place changes
+    cannot be detected."""
+    return None if t.is_inference() else t._version
+
+
 class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
     r"""Base of MSF / spiking GELU / spiking SiLU: a SpikingJelly ``BaseNode`` whose output is
     ``step * counts`` with integer spike counts in ``[count_min, count_max]``.
@@ -118,7 +125,7 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
     def last_counts(self) -> torch.Tensor | None:
         if self._last_counts is None and self._last_output is not None:
             out = self._last_output
-            if out._version != self._last_output_version:
+            if tensor_version(out) != self._last_output_version:
                 raise RuntimeError(
                     f"{self._get_name()}: its last output was modified in place after the forward "
                     "pass, so its spike counts can no longer be recovered; avoid in-place ops "
@@ -138,7 +145,9 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
             self._check_counts_representable(out.dtype)
         # Written past nn.Module.__setattr__ (its checks for parameters, buffers, submodules
         # and SpikingJelly's memories took ~5 us per forward, every forward).
-        self.__dict__.update(_last_output=out, _last_output_version=out._version, _last_counts=None)
+        self.__dict__.update(
+            _last_output=out, _last_output_version=tensor_version(out), _last_counts=None
+        )
 
     def _check_counts_representable(self, dtype: torch.dtype) -> None:
         """Refuse a 16-bit dtype in which ``step * k`` does not round back to ``k`` for every

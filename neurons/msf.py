@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from spikingjelly.activation_based import surrogate as sj_surrogate
 
-from .base import MultiLevelNode
+from .base import MultiLevelNode, tensor_version
 from .functional import check_num_levels, check_positive, msf_counts
 from .surrogate import msf_spike
 
@@ -155,7 +155,7 @@ class MSFNode(MultiLevelNode):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         v = self._memories["v"]
-        if isinstance(v, torch.Tensor) and v._version != self._v_version:
+        if isinstance(v, torch.Tensor) and tensor_version(v) != self._v_version:
             raise RuntimeError(
                 "MSFNode: its membrane state was modified in place since the last step (the "
                 "first step keeps a reference to its input); do not modify inputs in place "
@@ -165,7 +165,7 @@ class MSFNode(MultiLevelNode):
         if not self.calibrating:
             self._keep_output(out)
             v = self._memories["v"]
-            self._v_version = v._version if isinstance(v, torch.Tensor) else -1
+            self._v_version = tensor_version(v) if isinstance(v, torch.Tensor) else -1
         return out
 
     def detach(self) -> None:
@@ -173,7 +173,7 @@ class MSFNode(MultiLevelNode):
         v = self._memories["v"]
         if isinstance(v, torch.Tensor):
             self._memories["v"] = v.detach()
-            self._v_version = self._memories["v"]._version
+            self._v_version = tensor_version(self._memories["v"])
         self.v_seq = self.v_seq.detach() if isinstance(self.v_seq, torch.Tensor) else self.v_seq
 
     def reset(self) -> None:
