@@ -415,7 +415,9 @@ class SignedWaveletNode(MultiLevelNode):
 
         That is a calibrated single-step inference (no graph to build, no voltage sequence to
         store) on a tensor the kernels serve: the node is memoryless, so SpikingJelly's step
-        plumbing (five more Python calls per forward) would pass ``x`` through unchanged.
+        plumbing (five more Python calls per forward) would pass ``x`` through unchanged. A
+        subclass that overrides ``single_step_forward``, ``_spike`` or ``_lookup`` should
+        override this to return ``None``.
         """
         if self.calibrating or self.step_mode != "s" or self.store_v_seq or self.bound is None:
             return None
