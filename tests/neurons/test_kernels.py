@@ -213,20 +213,18 @@ def test_passes_without_openmp_run_on_the_calling_thread(two_threads, monkeypatc
 def test_copies_and_pickles_of_a_neuron_read_their_own_tables():
     import copy
     import gc
-    import io
+    import pickle
 
     node = SpikingSiLU(x_max=3.0)
     x = torch.randn(100_000) * 3
     want = node(x)  # builds the table and its argument words
     clone = copy.deepcopy(node)
-    buffer = io.BytesIO()
-    torch.save(node, buffer)
+    pickled = pickle.dumps(node)
     del node
     gc.collect()
     _ = [torch.full((100_000,), 7.0) for _ in range(20)]  # reuse the freed memory
     assert torch.equal(clone(x), want)
-    buffer.seek(0)
-    assert torch.equal(torch.load(buffer, weights_only=False)(x), want)
+    assert torch.equal(pickle.loads(pickled)(x), want)
 
 
 def test_kernel_lookup_reads_negated_views_and_zero_tensors_by_value():
