@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import torch
 from spikingjelly.activation_based import neuron
 
-from .kernels import counts_from_output, serves_step
+from .kernels import _counts_served, serves_step
 
 __all__ = ["MultiLevelNode", "NotCalibratedError", "CalibrationRecord"]
 
@@ -133,7 +133,7 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
                 )
             step = self.step
             if serves_step(out, step):  # one fused pass, bit for bit the torch expression
-                self._last_counts = counts_from_output(out, step)
+                self._last_counts = _counts_served(out, step)
             else:
                 self._last_counts = torch.round(out.detach() / step)
             self._last_output = None

@@ -451,6 +451,12 @@ def kernel_lookup(x: torch.Tensor, table: KernelTable) -> torch.Tensor:
         x = x.clone()
     if x.is_neg():  # a lazily negated view: its memory holds -x
         x = x.resolve_neg()
+    return _lookup_served(x, table)
+
+
+def _lookup_served(x: torch.Tensor, table: KernelTable) -> torch.Tensor:
+    """:func:`kernel_lookup` of an ``x`` that :func:`serves` took, in ``table``'s dtype, without
+    checking again (the neurons check once per forward; every call is costly on a cold cache)."""
     x, out = _dense_pair(x)
     if x.numel() == 0:
         return out
@@ -474,6 +480,11 @@ def msf_reconstruct_fused(x: torch.Tensor, step: float, num_levels: int) -> torc
             f"msf_reconstruct_fused needs a plain CPU float32/float64 tensor and a number step, "
             f"got {x.dtype} on {x.device} and {type(step).__name__}"
         )
+    return _msf_served(x, step, num_levels)
+
+
+def _msf_served(x: torch.Tensor, step: float, num_levels: int) -> torch.Tensor:
+    """:func:`msf_reconstruct_fused` where ``serves_step(x, step)`` was checked."""
     return _scalar_pass("msf", x, step, num_levels)
 
 
@@ -482,6 +493,11 @@ def counts_from_output(out: torch.Tensor, step: float) -> torch.Tensor:
     output); ``[*] -> [*]`` in ``out``'s memory format. Needs ``serves_step(out, step)``."""
     if not serves_step(out, step):
         raise ValueError("counts_from_output needs a plain CPU float32/float64 tensor and a number")
+    return _counts_served(out, step)
+
+
+def _counts_served(out: torch.Tensor, step: float) -> torch.Tensor:
+    """:func:`counts_from_output` where ``serves_step(out, step)`` was checked."""
     return _scalar_pass("counts", out, step)
 
 

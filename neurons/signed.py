@@ -52,6 +52,7 @@ from .base import MultiLevelNode
 from .functional import breakpoint_table, check_positive
 from .kernels import (
     KernelTable,
+    _lookup_served,
     build_kernel_table,
     dense_views,
     kernel_lookup,
@@ -370,11 +371,12 @@ class SignedWaveletNode(MultiLevelNode):
         return out.masked_fill_(torch.isnan(x), float("nan"))
 
     def _lookup(self, x: torch.Tensor) -> torch.Tensor:
-        if serves(x):
-            table = self._kernel_table(x.dtype)
-            if table is not None:
-                return kernel_lookup(x, table)
-        return self._evaluate(x, self._table(x))
+        table = self._served_table(x)
+        return _lookup_served(x, table) if table is not None else self._evaluate(x, self._table(x))
+
+    def _served_table(self, x: torch.Tensor) -> KernelTable | None:
+        """The fused kernel's table if it takes ``x`` (:func:`serves`), else ``None``."""
+        return self._kernel_table(x.dtype) if serves(x) else None
 
     def uses_kernel(self, dtype: torch.dtype = torch.float32) -> bool:
         """Whether CPU inputs of ``dtype`` take the fused numba kernel (:mod:`neurons.kernels`)."""
@@ -405,7 +407,7 @@ class SignedWaveletNode(MultiLevelNode):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         table = self._direct_table(x)
-        out = kernel_lookup(x, table) if table is not None else super().forward(x)
+        out = _lookup_served(x, table) if table is not None else super().forward(x)
         if not self.calibrating:
             self._keep_output(out)
         return out
@@ -423,7 +425,7 @@ class SignedWaveletNode(MultiLevelNode):
             return None
         if not isinstance(x, torch.Tensor) or (x.requires_grad and torch.is_grad_enabled()):
             return None
-        return self._kernel_table(x.dtype) if serves(x) else None
+        return self._served_table(x)
 
     def _apply(self, fn: Callable, *args, **kwargs):  # noqa: D102
         self._drop_tables()

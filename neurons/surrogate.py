@@ -20,7 +20,7 @@ import torch
 from spikingjelly.activation_based import surrogate as sj_surrogate
 
 from .functional import msf_reconstruct
-from .kernels import msf_reconstruct_fused, serves_step
+from .kernels import _msf_served, serves_step
 
 __all__ = ["msf_surrogate_grad", "MSFSpike", "msf_spike"]
 
@@ -80,5 +80,5 @@ def msf_spike(
 def _reconstruct(u: torch.Tensor, step: float, D: int) -> torch.Tensor:
     # One fused pass on CPU float32/float64 (bit for bit msf_reconstruct), else the torch ops.
     if serves_step(u, step):
-        return msf_reconstruct_fused(u, step, D)
+        return _msf_served(u, step, D)
     return msf_reconstruct(u, step, D)
