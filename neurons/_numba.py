@@ -13,8 +13,8 @@ block: ``[length, &omp_get_thread_num, &omp_get_num_threads, kernel id, width, t
 (the two addresses 0 outside OpenMP; thread 0 writes the team's size), then two words per
 kernel argument: an array's address and length, or a scalar's bit pattern (a float's as the
 dtype's bits) and 0. Each thread takes the slice ``[n t / T, n (t + 1) / T)`` of the elementwise
-arrays (``T`` the team's actual size) and runs the kernel on it; the histogram kernel writes one
-row of its own per thread.
+arrays (``T`` the team's actual size) and runs the kernel on it; the histogram kernels write one
+row of their own per thread.
 """
 
 from __future__ import annotations
@@ -93,9 +93,26 @@ def histogram(x, count_min, hist):
         hist[k] += 1
 
 
+# Elements per level of round(x / step), for values that are integer multiples of step: the
+# second-to-last bin collects counts outside the range (inf included), the last one the values
+# that are not step times an integer (NaN included), i.e. where round(x / step) * step != x.
+@_jit
+def grid_histogram(x, step, count_min, hist):
+    levels = hist.shape[0] - 2
+    for i in range(x.shape[0]):
+        v = x[i]
+        n = np.rint(v / step)
+        k = levels + 1
+        if n * step == v:  # False for NaN
+            k = levels
+            if n >= count_min and n < count_min + levels:
+                k = np.int64(n - count_min)
+        hist[k] += 1
+
+
 #: The kernels by name; a kernel's id in a parallel pass is its position here.
-KERNELS = ("lookup", "lookup_by_key", "msf", "counts", "histogram")
-_LOOKUP, _LOOKUP_BY_KEY, _MSF, _COUNTS, _HISTOGRAM = range(len(KERNELS))
+KERNELS = ("lookup", "lookup_by_key", "msf", "counts", "histogram", "grid_histogram")
+_LOOKUP, _LOOKUP_BY_KEY, _MSF, _COUNTS, _HISTOGRAM, _GRID_HISTOGRAM = range(len(KERNELS))
 #: Words of the argument block before the kernel's arguments.
 HEADER = 6
 
@@ -189,6 +206,13 @@ def _run(a, f, w):
         t = _team(a)[0]
         rows, bins = _array(a, 2, np.int64(0)), _value(a, 3, np.int64(0))
         histogram(_part(a, 0, f), _value(a, 1, np.float64(0)), rows[t * bins : (t + 1) * bins])
+    elif kernel == _GRID_HISTOGRAM:  # the same, with the step first
+        t = _team(a)[0]
+        rows, bins = _array(a, 3, np.int64(0)), _value(a, 4, np.int64(0))
+        grid_histogram(
+            _part(a, 0, f), _value(a, 1, f), _value(a, 2, np.float64(0)),
+            rows[t * bins : (t + 1) * bins],
+        )  # fmt: skip
 
 
 def _body(data):

@@ -63,6 +63,7 @@ __all__ = [
     "msf_reconstruct_fused",
     "counts_from_output",
     "count_histogram_fused",
+    "grid_histogram_fused",
     "dense_views",
     "serves",
 ]
@@ -527,3 +528,24 @@ def count_histogram_fused(counts: torch.Tensor, count_min: int, count_max: int):
     _pass("histogram", x, low, 0, *_tensor_words(hist), bins, 0, threads=rows)
     full = hist.sum(dim=0)
     return full[:-1], full[-1]
+
+
+def grid_histogram_fused(values: torch.Tensor, step: float, count_min: int, count_max: int):
+    """``(histogram, outside, off_grid)`` of the counts ``round(values / step)`` in one pass:
+    int64 ``[count_max - count_min + 1]`` elements per level, a 0-dim count of the elements
+    whose count lies outside the range, and one of the elements that are not ``step`` times an
+    integer (``round(v / step) * step != v`` in the values' dtype; NaN included). Needs
+    ``serves_step(values, step)``."""
+    if not serves_step(values, step):
+        raise ValueError(
+            "grid_histogram_fused needs a plain CPU float32/float64 tensor and a number step"
+        )
+    x = _dense(values)
+    bins = count_max - count_min + 3
+    rows = _threads(x.numel())
+    hist = torch.zeros(rows, bins, dtype=torch.int64)
+    low = _float_word(count_min, torch.float64)
+    step_word = _float_word(step, x.dtype)
+    _pass("grid_histogram", x, step_word, 0, low, 0, *_tensor_words(hist), bins, 0, threads=rows)
+    full = hist.sum(dim=0)
+    return full[:-2], full[-2], full[-1]
