@@ -19,8 +19,14 @@ from .costs import (
 )
 from .counting import CATEGORIES, COMPUTE_CATEGORIES, CONVENTIONS, OpCounter
 from .plots import plot_energy, plot_firing_rates, save_figure
-from .profiling import profile
-from .report import Comparison, EnergyReport, compare
+from .profiling import EnergyWarning, profile
+from .report import RECIPE_CITATIONS, RECIPES, Comparison, EnergyReport, compare, reconcile
+from .sources import (
+    SpikeSource,
+    register_spike_source,
+    registered_spike_sources,
+    unregister_spike_source,
+)
 from .spikes import SpikeInfo
 
 __all__ = [
@@ -30,19 +36,27 @@ __all__ = [
     "Comparison",
     "Costs",
     "EnergyReport",
+    "EnergyWarning",
     "FP16_45NM",
     "FP32_45NM",
     "INT32_45NM",
     "INT8_45NM",
     "OpCounter",
     "PRESETS",
+    "RECIPES",
+    "RECIPE_CITATIONS",
     "SRAM_64BIT_READ_PJ",
     "SpikeInfo",
+    "SpikeSource",
     "compare",
     "get_costs",
     "plot_energy",
     "plot_firing_rates",
     "profile",
+    "reconcile",
+    "register_spike_source",
+    "registered_spike_sources",
     "save_figure",
+    "unregister_spike_source",
     "with_sram",
 ]

@@ -76,7 +76,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import torch
-from spikingjelly.activation_based.neuron import BaseNode
 from torch import nn
 from torch.utils._python_dispatch import (
     TorchDispatchMode,
@@ -86,14 +85,15 @@ from torch.utils._python_dispatch import (
 )
 from torch.utils.weak import WeakIdKeyDictionary
 
+from .sources import SpikeSource, _register_foreign, find_spike_source
 from .spikes import (
     SpikeInfo,
-    count_histogram,
-    count_range_of,
     element_costs,
+    grid_histogram,
     level_tables,
     popcount_table,
     propagate,
+    scalar_value,
     spike_preserving_ops,
 )
 
@@ -125,7 +125,13 @@ COUNT_COLUMNS = (
     "weight_values",
     "act_values",
     "spike_bits",
+    "spike_macs",
+    "encoding_macs",
 )
+#: Float columns of the literature's recipes (see :mod:`energy.recipes`).
+RECIPE_FLOAT_COLUMNS = ("rate_acs",)
+#: Rules for the model inputs: which of them are spike tensors (see ``energy.profile``).
+SPIKE_INPUT_RULES = ("binary", "integer")
 ROOT = "(root)"
 
 # (macs, adds, muls, specials) per output element.
@@ -137,15 +143,20 @@ _ZERO = (0, 0, 0, 0)
 _ELEMENTWISE_PER_OUTPUT: dict[str, tuple[int, int, int, int]] = {
     **dict.fromkeys(
         "add sub rsub neg abs relu clamp clamp_min clamp_max maximum minimum fmax fmin where "
-        "gt ge lt le eq ne sign floor ceil round trunc hardtanh threshold".split(),
+        "gt ge lt le eq ne sign sgn floor ceil round trunc frac hardtanh threshold masked_fill "
+        "logical_not logical_and logical_or logical_xor bitwise_not bitwise_and bitwise_or "
+        "bitwise_xor isnan isinf isfinite nan_to_num heaviside copysign relu6".split(),
         _ADD,
     ),
-    **dict.fromkeys("mul div square leaky_relu".split(), _MUL),
+    **dict.fromkeys(
+        "mul div square leaky_relu _prelu_kernel floor_divide remainder fmod xlogy".split(), _MUL
+    ),
     **dict.fromkeys("addcmul addcdiv".split(), _MAC),
     "lerp": (1, 1, 0, 0),
     **dict.fromkeys(
         "exp exp2 expm1 log log2 log10 log1p sqrt rsqrt reciprocal sigmoid tanh erf erfc gelu "
-        "silu mish softplus elu selu celu hardswish hardsigmoid pow sin cos atan".split(),
+        "silu mish softplus elu selu celu hardswish hardsigmoid pow sin cos tan atan atan2 asin "
+        "acos sinh cosh asinh acosh atanh erfinv logit log_sigmoid_forward glu".split(),
         _SPECIAL,
     ),
     "upsample_linear1d": (1, 1, 0, 0),
@@ -156,7 +167,11 @@ _ELEMENTWISE_PER_OUTPUT: dict[str, tuple[int, int, int, int]] = {
 }
 # ((per input element), (per output element)) for reductions.
 _REDUCTIONS: dict[str, tuple[tuple[int, int, int, int], tuple[int, int, int, int]]] = {
-    **dict.fromkeys("sum amax amin max min cumsum logsumexp".split(), (_ADD, _ZERO)),
+    **dict.fromkeys(
+        "sum amax amin aminmax max min cumsum logsumexp argmax argmin any all "
+        "count_nonzero".split(),
+        (_ADD, _ZERO),
+    ),
     "mean": (_ADD, _MUL),
     "prod": (_MUL, _ZERO),
     "linalg_vector_norm": (_MAC, _SPECIAL),
@@ -167,7 +182,9 @@ _REDUCTIONS: dict[str, tuple[tuple[int, int, int, int], tuple[int, int, int, int
     "std_mean": ((1, 2, 0, 0), (0, 0, 1, 1)),
     "_adaptive_avg_pool2d": (_ADD, _MUL),
     "_adaptive_avg_pool3d": (_ADD, _MUL),
+    "adaptive_max_pool1d": (_ADD, _ZERO),
     "adaptive_max_pool2d": (_ADD, _ZERO),
+    "adaptive_max_pool3d": (_ADD, _ZERO),
 }
 _SOFTMAX = {"_softmax", "_log_softmax", "_safe_softmax"}
 _NORMS = {
@@ -186,6 +203,34 @@ _FUSED_ATTENTION = {
 _MAX_POOL = {"max_pool1d", "max_pool2d", "max_pool3d", "max_pool2d_with_indices"}
 _MAX_POOL |= {"max_pool3d_with_indices"}
 _AVG_POOL = {"avg_pool1d", "avg_pool2d", "avg_pool3d"}
+_ANY_OPERAND = frozenset((aten.where, aten.mul))
+#: Operators that cost nothing: data movement, views, copies, indexing, factories, random
+#: numbers, metadata and assertions. Any other operator without a rule is reported in
+#: ``unknown_ops``, never silently dropped.
+_FREE = frozenset(
+    (
+        "view _unsafe_view reshape _reshape_alias permute transpose t expand expand_as squeeze "
+        "unsqueeze flatten unflatten slice select narrow split split_with_sizes unbind chunk "
+        "unsafe_split unsafe_split_with_sizes unsafe_chunk "
+        "tensor_split clone contiguous _to_copy to _copy_from _copy_from_and_resize copy detach "
+        "alias as_strided lift lift_fresh lift_fresh_copy cat stack hstack vstack "
+        "upsample_nearest1d upsample_nearest2d upsample_nearest3d _upsample_nearest_exact1d "
+        "_upsample_nearest_exact2d _upsample_nearest_exact3d pixel_shuffle pixel_unshuffle "
+        "channel_shuffle native_channel_shuffle repeat repeat_interleave tile roll flip movedim "
+        "constant_pad_nd reflection_pad1d reflection_pad2d reflection_pad3d replication_pad1d "
+        "replication_pad2d replication_pad3d _pad_circular pad index index_select gather take "
+        "take_along_dim _unsafe_index index_put _index_put_impl index_copy index_fill scatter "
+        "masked_scatter select_scatter slice_scatter diagonal_scatter as_strided_scatter "
+        "unfold diagonal diag_embed tril triu embedding fill zero set resize resize_as empty "
+        "empty_like empty_strided new_empty new_empty_strided zeros zeros_like new_zeros ones "
+        "ones_like new_ones full full_like new_full arange linspace logspace eye scalar_tensor "
+        "_efficientzerotensor rand rand_like randn randn_like randint randint_like randperm "
+        "bernoulli uniform normal native_dropout dropout _local_scalar_dense item sym_size "
+        "sym_stride sym_numel sym_storage_offset is_nonzero _assert_async _assert_scalar "
+        "_functional_assert_async _assert_tensor_metadata record_stream _has_compatible_shallow_"
+        "copy_type"
+    ).split()
+)
 
 
 def conv_macs(
@@ -238,6 +283,11 @@ class _Row:
     values: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNT_COLUMNS, 0))
     synops_parts: list[torch.Tensor] = field(default_factory=list)
     shift_parts: list[torch.Tensor | int] = field(default_factory=list)
+    # Tensor-valued parts of other columns (mixed tensors' dense MACs, the spike operand's
+    # dense-equivalent MACs), resolved with the others in one sync.
+    macs_parts: list[torch.Tensor | int] = field(default_factory=list)
+    spike_mac_parts: list[torch.Tensor | int] = field(default_factory=list)
+    rate_parts: list[torch.Tensor | float] = field(default_factory=list)
 
 
 @dataclass
@@ -250,6 +300,32 @@ class _Firing:
 
 
 _Border = tuple[int, torch.Tensor | None, torch.Tensor | None]
+
+
+#: Most count levels a spike source may span (a wider observed range is analog output).
+_MAX_LEVELS = 1 << 16
+
+
+def _observed_range(output: torch.Tensor, step: float) -> tuple[int, int]:
+    """The count range seen in ``output`` (in steps), widened to include ``[0, 1]``."""
+    lo_t, hi_t = torch.aminmax(output.detach().float() if output.dtype == torch.bool else output)
+    lo_v, hi_v = float(lo_t) / step, float(hi_t) / step
+    if not (math.isfinite(lo_v) and math.isfinite(hi_v)):
+        return 0, _MAX_LEVELS + 1  # NaN / inf: refused as analog by the span
+    return min(0, math.floor(lo_v)), max(1, math.ceil(hi_v))
+
+
+def _counts_select(x: torch.Tensor, info: SpikeInfo, dim: int, index: torch.Tensor) -> torch.Tensor:
+    """The counts of ``x.index_select(dim, index)``, without the counts of the whole tensor."""
+    if info.counts is not None:
+        return info.counts.index_select(dim, index)
+    part = x.index_select(dim, index)
+    return part if info.step == 1 else torch.round(part / info.step)
+
+
+def _pad_levels(hist: torch.Tensor, count_min: int, lo: int, hi: int) -> torch.Tensor:
+    before = count_min - lo
+    return torch.nn.functional.pad(hist, (before, (hi - lo + 1) - before - hist.numel()))
 
 
 @dataclass
@@ -312,6 +388,7 @@ class OpCounter(TorchDispatchMode):
         super().__init__()
         if convention not in CONVENTIONS:
             raise ValueError(f"convention={convention!r}: expected one of {CONVENTIONS}")
+        _register_foreign()
         self.model = model
         self.convention = convention
         self.memory = bool(memory)
@@ -335,21 +412,91 @@ class OpCounter(TorchDispatchMode):
         }
         self._last_linear: tuple[str, _Row] | None = None
         self._preserving = spike_preserving_ops()
+        self._marked_storages: set[int] = set()  # storages holding a marked tensor (in-place)
+        self._written: dict[int, list[tuple[int, str]]] = {}  # per op: the arguments it writes
+        self._encoding_seen = False  # the first linear operator is the recipes' encoding layer
+        self._unknown: dict[tuple[str, str], int] = {}  # (module, aten op) -> calls, no rule
+        self._analog: dict[str, tuple[str, int, int]] = {}  # sources that emitted off-grid values
+        self._fastpath: bool | None = None
+        self._opaque: list[str] = []  # spike sources with weighted submodules of their own
+
+    # ------------------------------------------------------------------ results (other)
+    def unknown_ops(self) -> list[dict[str, Any]]:
+        """aten operators the counter has no rule for: ``op``, ``module``, ``calls``."""
+        return [
+            {"op": op, "module": module, "calls": calls}
+            for (module, op), calls in sorted(self._unknown.items(), key=lambda kv: kv[0][::-1])
+        ]
+
+    def opaque_sources(self) -> list[str]:
+        """Spike sources with weighted submodules (e.g. a recurrent linear) that ran inside
+        them: like every operator inside a neuron, theirs are not counted."""
+        return list(self._opaque)
+
+    def analog_sources(self) -> list[dict[str, Any]]:
+        """Spike sources whose output was off their grid (billed as dense)."""
+        return [
+            {"name": name, "module_type": kind, "off_grid": off, "elements": n}
+            for name, (kind, off, n) in self._analog.items()
+        ]
+
+    def mark_inputs(self, tensors: Sequence[Any], rule: str) -> list[int]:
+        """Mark the model inputs that satisfy ``rule`` as spike tensors (before the pass).
+
+        ``"binary"``: every value is 0 or 1; ``"integer"``: every value is an integer (the
+        range seen). Returns the positions of the floating-point inputs that did not qualify.
+        """
+        if rule not in SPIKE_INPUT_RULES:
+            raise ValueError(f"spike_inputs={rule!r}: expected None or one of {SPIKE_INPUT_RULES}")
+        refused = []
+        for position, t in enumerate(tensors):
+            if not isinstance(t, torch.Tensor) or not (
+                t.is_floating_point() or t.dtype == torch.bool
+            ):
+                continue
+            v = t.detach()
+            if v.numel() == 0:
+                continue
+            lo_t, hi_t = torch.aminmax(v.float() if v.dtype == torch.bool else v)
+            lo, hi = float(lo_t), float(hi_t)
+            ok = bool((torch.round(v) == v).all()) if v.is_floating_point() else True
+            if rule == "binary":
+                ok = ok and lo >= 0 and hi <= 1
+            if not ok or not (math.isfinite(lo) and math.isfinite(hi)):
+                refused.append(position)
+                continue
+            lo_i, hi_i = (0, 1) if rule == "binary" else (min(0, int(lo)), max(1, int(hi)))
+            hist, outside, _ = grid_histogram(v, 1.0, lo_i, hi_i)
+            self._mark(t, SpikeInfo(None, lo_i, hi_i, f"input {position}", hist))
+        return refused
 
     # ------------------------------------------------------------------ module tracking
     def __enter__(self) -> OpCounter:
         for name, module in self.model.named_modules():
             qualified = name or ROOT
-            is_neuron = isinstance(module, BaseNode)
-            self._handles.append(module.register_forward_pre_hook(self._pre_hook(qualified)))
-            post = self._post_hook(qualified, is_neuron)
+            source = find_spike_source(module)
+            if source is not None and any(
+                True for child in module.children() for _ in child.parameters()
+            ):
+                self._opaque.append(qualified)  # weights inside a neuron: not counted
+            pre = self._pre_hook(qualified, source is not None)
+            self._handles.append(module.register_forward_pre_hook(pre))
+            post = self._post_hook(qualified, source)
             self._handles.append(module.register_forward_hook(post, always_call=True))
+        # nn.MultiheadAttention / TransformerEncoderLayer take a fused fast path under no_grad
+        # (aten._native_multi_head_attention, _transformer_encoder_layer_fwd) that hides their
+        # linears and matmuls; the regular path computes the same values op by op.
+        self._fastpath = torch.backends.mha.get_fastpath_enabled()
+        torch.backends.mha.set_fastpath_enabled(False)
         return super().__enter__()
 
     def __exit__(self, *exc: Any) -> None:
         for handle in self._handles:
             handle.remove()
         self._handles.clear()
+        if self._fastpath is not None:
+            torch.backends.mha.set_fastpath_enabled(self._fastpath)
+            self._fastpath = None
         self._resume()  # a neuron whose post-hook never ran must not leave the mode off
         super().__exit__(*exc)
 
@@ -371,10 +518,10 @@ class OpCounter(TorchDispatchMode):
             self._suspended = False
             _push_mode(self)
 
-    def _pre_hook(self, name: str) -> Callable[..., None]:
+    def _pre_hook(self, name: str, is_neuron: bool) -> Callable[..., None]:
         def hook(module: nn.Module, inputs: Any) -> None:
             self._stack.append(name)
-            if isinstance(module, BaseNode):
+            if is_neuron:
                 if self._neuron_depth == 0:
                     self._neuron_input = inputs[0] if inputs else None
                     self._suspend()
@@ -382,7 +529,9 @@ class OpCounter(TorchDispatchMode):
 
         return hook
 
-    def _post_hook(self, name: str, is_neuron: bool) -> Callable[..., None]:
+    def _post_hook(self, name: str, source: SpikeSource | None) -> Callable[..., None]:
+        is_neuron = source is not None
+
         def hook(module: nn.Module, inputs: Any, output: Any) -> None:
             if self._stack and self._stack[-1] == name:
                 self._stack.pop()
@@ -391,9 +540,10 @@ class OpCounter(TorchDispatchMode):
                 # A neurons node in calibration mode is its ANN activation: its output is dense.
                 calibrating = bool(getattr(module, "calibrating", False))
                 try:
-                    if self._neuron_depth == 1:
-                        if isinstance(output, torch.Tensor) and not calibrating:
-                            self._record_neuron(name, module, output)
+                    if self._neuron_depth == 1 and not calibrating:
+                        spikes = source.spikes(output)
+                        if spikes is not None:
+                            self._record_neuron(name, module, spikes, source)
                 finally:
                     self._neuron_depth -= 1
                     if self._neuron_depth == 0:
@@ -480,7 +630,7 @@ class OpCounter(TorchDispatchMode):
         """
         if info.histogram is not None:
             return self._histogram_costs(info)[0]
-        counts = t if info.counts is None else info.counts
+        counts = info.counts_of(t)
         return self._element_costs(counts, info).sum(dtype=torch.int64)
 
     def _cost_map(
@@ -504,7 +654,7 @@ class OpCounter(TorchDispatchMode):
         if info.histogram is not None:
             planes = self._histogram_costs(info)[1]
         else:
-            counts = (t if info.counts is None else info.counts).detach()
+            counts = info.counts_of(t).detach()
             if counts.numel() == 0:
                 return 0
             lo, hi = torch.aminmax(counts)
@@ -522,11 +672,29 @@ class OpCounter(TorchDispatchMode):
         else:
             row.values["spike_bits"] += t.numel() * info.storage_bits
 
-    def _record_neuron(self, name: str, module: nn.Module, output: torch.Tensor) -> None:
-        counts = getattr(module, "last_counts", None)
-        if not isinstance(counts, torch.Tensor) or counts.shape != output.shape:
-            counts = output
-        lo, hi = count_range_of(module, counts)
+    def _mark(self, t: torch.Tensor, info: SpikeInfo) -> None:
+        self._marks[t] = info
+        self._has_marks = True
+        self._marked_storages.add(t.untyped_storage().data_ptr())
+
+    def _record_neuron(
+        self, name: str, module: nn.Module, output: torch.Tensor, source: SpikeSource
+    ) -> None:
+        """Bill the neuron update of a spike source and mark its output, if it is on its grid.
+
+        One pass over the output (:func:`energy.spikes.grid_histogram`) gives the histogram of
+        its counts ``round(output / step)`` (the firing statistics, and the costs of every
+        consumer that sees the whole tensor) and the number of values off the grid: an output
+        with any is analog, hence dense, whatever the module's class.
+        """
+        step = source.step_of(module)
+        declared = source.range_of(module)
+        if declared is not None:
+            lo, hi = declared
+        elif output.numel() and step is not None:
+            lo, hi = _observed_range(output, step)
+        else:
+            lo, hi = 0, 1
         inp = getattr(self, "_neuron_input", None)
         in_info = self._lookup(inp)
         row = self._row(type(module).__name__, "neuron", self._kind(in_info), name)
@@ -534,17 +702,32 @@ class OpCounter(TorchDispatchMode):
         if self.memory and isinstance(inp, torch.Tensor):
             self._act_memory(row, inp, in_info)
             row.values["spike_bits"] += output.numel() * max(1, (hi - lo).bit_length())
-        # One bincount: the firing statistics, and the costs of every consumer that sees the
-        # whole tensor (see energy.spikes). Out-of-range counts are reported by firing().
-        hist, outside = count_histogram(counts, lo, hi)
-        info = SpikeInfo(None if counts is output else counts, lo, hi, name, hist)
-        self._marks[output] = info
-        self._has_marks = True
+        if step is None or hi - lo > _MAX_LEVELS:
+            off_grid = output.numel()  # no grid, or counts beyond any neuron's: analog values
+        else:
+            hist, outside, off = grid_histogram(output, step, lo, hi)
+            off_grid = int(off)
+        if off_grid:  # analog values: a dense output (one sync per source call)
+            prev = self._analog.get(name)
+            seen = (prev[1], prev[2]) if prev else (0, 0)
+            self._analog[name] = (
+                type(module).__name__,
+                seen[0] + off_grid,
+                seen[1] + output.numel(),
+            )
+            return
+        self._mark(output, SpikeInfo(None, lo, hi, name, hist, step))
         prev = self._firing.get(name)
         if prev is None:
             self._firing[name] = _Firing(type(module).__name__, lo, hi, hist, outside)
-        else:
+        elif (prev.count_min, prev.count_max) == (lo, hi):
             prev.histogram = prev.histogram + hist
+            prev.outside = prev.outside + outside
+        else:  # an observed range that moved between calls: align both histograms
+            new_lo, new_hi = min(lo, prev.count_min), max(hi, prev.count_max)
+            prev.histogram = _pad_levels(prev.histogram, prev.count_min, new_lo, new_hi) + \
+                _pad_levels(hist, lo, new_lo, new_hi)  # fmt: skip
+            prev.count_min, prev.count_max = new_lo, new_hi
             prev.outside = prev.outside + outside
 
     # ------------------------------------------------------------------ dispatch
@@ -576,6 +759,8 @@ class OpCounter(TorchDispatchMode):
             return self._linear
         if name in _FUSED_ATTENTION:
             return self._attention
+        if name == "mkldnn_rnn_layer":
+            return self._rnn_layer
         if name in _NORMS:
             return self._norm
         if name in _SOFTMAX:
@@ -593,9 +778,18 @@ class OpCounter(TorchDispatchMode):
         elif base in _AVG_POOL:
             rules.append(self._pool_rule(base, compare=False))
         if mutates:
-            rules.append(self._unmark_mutated)
+            written = [
+                (i, arg.name)
+                for i, arg in enumerate(func._schema.arguments)
+                if arg.alias_info is not None and arg.alias_info.is_write
+            ]
+            if written:
+                self._written[id(func)] = written
+                rules.append(self._mutated)
         if not rules:
-            return None
+            if base in _FREE or name in _FREE:
+                return None
+            return self._unknown_rule(name)
         if len(rules) == 1:
             return rules[0]
 
@@ -606,27 +800,84 @@ class OpCounter(TorchDispatchMode):
         return combined
 
     # ------------------------------------------------------------------ rules
-    def _unmark_mutated(self, func: Any, args: tuple, kwargs: dict, out: Any) -> None:
-        # An in-place op changes values: the tensor is no longer the spike tensor it was.
-        target = args[0] if args else None
-        if self._has_marks and isinstance(target, torch.Tensor) and target in self._marks:
-            del self._marks[target]
+    def _unknown_rule(self, name: str) -> Callable[..., None]:
+        def rule(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+            key = (self._current, name)
+            self._unknown[key] = self._unknown.get(key, 0) + 1
+
+        return rule
+
+    def _mutated(self, func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+        """An in-place op changed values: every spike tensor that shares the written memory is
+        looked at again (a scalar rescaling of the whole tensor folds into its step; otherwise
+        its values must still be integer multiples of its step, which then give its counts)."""
+        if not self._has_marks:
+            return
+        for index, arg_name in self._written[id(func)]:
+            target = args[index] if index < len(args) else kwargs.get(arg_name)
+            if not isinstance(target, torch.Tensor):
+                continue
+            storage = target.untyped_storage().data_ptr()
+            if storage not in self._marked_storages:
+                continue
+            for t, info in list(self._marks.items()):
+                if t.untyped_storage().data_ptr() != storage:
+                    continue
+                new = self._after_mutation(func, args, t is target, t, info)
+                if new is None:
+                    del self._marks[t]
+                else:
+                    self._marks[t] = new
+
+    def _after_mutation(
+        self, func: Any, args: tuple, is_target: bool, t: torch.Tensor, info: SpikeInfo
+    ) -> SpikeInfo | None:
+        name = func._overloadpacket.__name__
+        if is_target and name in ("mul_", "div_") and len(args) > 1 and info.dense is None:
+            factor = scalar_value(args[1], self._lookup)
+            if factor is not None and factor != 0 and info.step is not None:
+                scale = abs(factor) if name == "mul_" else 1 / abs(factor)
+                scaled = info.with_(step=info.step * scale)
+                if factor > 0:
+                    return scaled
+                flipped = None if scaled.histogram is None else scaled.histogram.flip(0)
+                counts = None if scaled.counts is None else -scaled.counts
+                return SpikeInfo(counts, -info.count_max, -info.count_min, info.source, flipped,
+                                 scaled.step)  # fmt: skip
+        if info.step is None or info.dense is not None or t.numel() == 0:
+            return None
+        v = t.detach()
+        if not v.is_floating_point():
+            v = v.float()
+        counts = v if info.step == 1 else torch.round(v / info.step)
+        on = torch.round(v) == v if info.step == 1 else counts * info.step == v
+        if not bool(on.all()):
+            return None
+        lo_t, hi_t = torch.aminmax(counts)
+        lo = min(info.count_min, math.floor(float(lo_t)))
+        hi = max(info.count_max, math.ceil(float(hi_t)))
+        return SpikeInfo(None, lo, hi, info.source, None, info.step)
 
     def _preserve_rule(self, condition: Callable[..., bool] | None) -> Callable[..., None]:
         def rule(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
             if not self._has_marks or not args:
                 return
-            # Quick reject before the pytree walk: the first input (of cat/stack: the first
-            # tensor of the list) must be a spike tensor for the output to be one.
+            # Quick reject before the pytree walk: the first input (of cat/stack: any tensor of
+            # the list; of where and mul: any operand) must be a spike tensor for the output to
+            # be one.
             first = args[0]
-            if isinstance(first, (list, tuple)) and first:
-                first = first[0]
-            if isinstance(first, torch.Tensor) and first not in self._marks:
+            if isinstance(first, (list, tuple)):
+                if not any(isinstance(a, torch.Tensor) and a in self._marks for a in first):
+                    return
+            elif func._overloadpacket in _ANY_OPERAND:
+                if not any(isinstance(a, torch.Tensor) and a in self._marks for a in args):
+                    return
+            elif isinstance(first, torch.Tensor) and first not in self._marks:
                 return
             if condition is not None and not condition(args, kwargs):
                 return
             for tensor, info in propagate(func, args, kwargs, out, self._lookup):
-                self._marks[tensor] = info
+                self._mark(tensor, info)
 
         return rule
 
@@ -753,7 +1004,6 @@ class OpCounter(TorchDispatchMode):
         column sums; otherwise the per-position costs ``S`` weighted by the full map. The first
         two read the total from the histogram where it is known.
         """
-        counts = x if info.counts is None else info.counts
         if fan.constant is not None:
             return self._cost_total(x, info) * fan.constant
         border = fan.border
@@ -761,18 +1011,18 @@ class OpCounter(TorchDispatchMode):
             (m_h, rows, d_rows), (m_w, cols, d_cols) = border
             synops = self._cost_total(x, info) * (m_h * m_w)
             if rows is not None:
-                s_rows = self._cost_map(counts.index_select(2, rows), info, (0, 1))  # [r, W]
+                s_rows = self._cost_map(_counts_select(x, info, 2, rows), info, (0, 1))  # [r, W]
                 r_sums = s_rows.sum(1, dtype=torch.int64)
                 synops = synops - m_w * (d_rows * r_sums).sum()
                 if cols is not None:
                     corner = s_rows.index_select(1, cols).to(torch.int64)
                     synops = synops + (d_rows.unsqueeze(1) * corner * d_cols).sum()
             if cols is not None:
-                s_cols = self._cost_map(counts.index_select(3, cols), info, (0, 1))  # [H, c]
+                s_cols = self._cost_map(_counts_select(x, info, 3, cols), info, (0, 1))  # [H, c]
                 c_sums = s_cols.sum(0, dtype=torch.int64)
                 synops = synops - m_h * (d_cols * c_sums).sum()
             return synops
-        spatial = self._cost_map(counts, info, (0, 1))
+        spatial = self._cost_map(info.counts_of(x), info, (0, 1))
         return (spatial.to(torch.float64) * fan.map).sum()
 
     def _conv(self, func: Any, args: tuple, kwargs: dict, out: torch.Tensor) -> None:
@@ -784,9 +1034,12 @@ class OpCounter(TorchDispatchMode):
         info = self._lookup(x)
         row = self._row(op, "linear", self._kind(info))
         v = row.values
+        macs = conv_macs(x.shape, w.shape, out.shape, transposed)
         if info is None:
-            v["macs"] += conv_macs(x.shape, w.shape, out.shape, transposed)
+            v["macs"] += macs
+            self._encoding(v, macs)
         else:
+            self._encoding(v, 0)
             c_out_per_group = w.shape[1] if transposed else w.shape[0] // groups
             fan = self._fanout_map(
                 x.shape[2:],
@@ -800,12 +1053,69 @@ class OpCounter(TorchDispatchMode):
             )
             row.synops_parts.append(self._conv_synops(x, info, fan) * c_out_per_group)
             row.shift_parts.append(self._shift_adds(x, info, out.numel()))
+            dense_macs: torch.Tensor | int = 0
+            if info.dense is not None:
+                dense_macs = self._mixed_conv_macs(x, info.dense, fan, macs, c_out_per_group)
+                row.macs_parts.append(dense_macs)
+            self._recipe_parts(row, x, info, macs, dense_macs)
         if bias is not None:
             v["bias_adds"] += out.numel()
         if self.memory:
             v["weight_values"] += w.numel() + (bias.numel() if bias is not None else 0)
             self._act_memory(row, x, info)
             v["act_values"] += out.numel()
+
+    def _mixed_conv_macs(
+        self, x: torch.Tensor, dense: torch.Tensor, fan: _FanOut, macs: int, c_out_per_group: int
+    ) -> torch.Tensor:
+        """MACs of the dense elements of a mixed conv input (0-dim int64, no sync).
+
+        Where the dense part is whole channels (a concatenation along channels), they are the
+        dense MACs of those channels, padding taps included, as for a dense input:
+        ``macs · dense channels / C_in``. Otherwise each dense element costs its fan-out.
+        """
+        reduce = (0, *range(2, x.dim()))
+        whole = dense.amin(dim=reduce)  # 1 for a channel that is dense everywhere
+        channel_split = torch.equal(whole, dense.amax(dim=reduce)) if x.numel() else True
+        if channel_split:
+            per_channel = macs // x.shape[1]
+            return (whole.sum() * per_channel).round().to(torch.int64)
+        spatial = dense.sum(dim=(0, 1), dtype=torch.float64)
+        return ((spatial * fan.map).sum() * c_out_per_group).round().to(torch.int64)
+
+    def _encoding(self, values: dict[str, int], dense_macs: int) -> None:
+        """The first linear operator of the pass is the recipes' encoding layer."""
+        if not self._encoding_seen:
+            self._encoding_seen = True
+            values["encoding_macs"] += dense_macs
+
+    def _abs_total(self, t: torch.Tensor, info: SpikeInfo) -> torch.Tensor:
+        """``Σ_i |n_i|``: the spike count of a tensor (0-dim int64), for the rate recipe."""
+        if self.convention == "count":
+            return self._cost_total(t, info)
+        hist = info.histogram
+        if hist is not None:
+            key = ("abs-levels", info.count_min, info.count_max, hist.device)
+            levels = self._tables.get(key)
+            if levels is None:
+                levels = torch.arange(info.count_min, info.count_max + 1, device=hist.device).abs()
+                self._tables[key] = levels
+            return (hist * levels).sum()
+        return info.counts_of(t).detach().abs().sum(dtype=torch.float64).round().to(torch.int64)
+
+    def _recipe_parts(
+        self,
+        row: _Row,
+        t: torch.Tensor,
+        info: SpikeInfo,
+        macs: int,
+        dense_macs: torch.Tensor | int,
+    ) -> None:
+        """A spike operand's dense-equivalent MACs and ``fr · FLOPs`` (the rate recipe's ACs:
+        ``Σ|n| · macs / numel``, each element's mean fan-out times its count)."""
+        row.spike_mac_parts.append(macs - dense_macs)
+        if t.numel():
+            row.rate_parts.append(self._abs_total(t, info).double() * (macs / t.numel()))
 
     def _matmul(self, func: Any, args: tuple, kwargs: dict, out: torch.Tensor) -> None:
         name = func._overloadpacket.__name__
@@ -854,18 +1164,26 @@ class OpCounter(TorchDispatchMode):
         v = row.values
         if info_a is None and info_b is None:
             v["macs"] += macs
+            self._encoding(v, macs)
         else:
+            self._encoding(v, 0)
             options = []
             for t, info, fan in ((a, info_a, fan_a), (b, info_b, fan_b)):
-                if info is not None:
+                if info is not None and t is not None:
                     synops = self._cost_total(t, info) * fan
-                    options.append((synops, self._shift_adds(t, info, outputs)))
+                    options.append((synops, self._shift_adds(t, info, outputs), t, info, fan))
             if len(options) == 2:
                 # Both operands are spikes: the cheaper one is streamed as events (one sync).
-                (sa, ha), (sb, hb) = options
+                (sa, ha, *_), (sb, hb, *_) = options
                 options = [options[0] if bool(sa + ha <= sb + hb) else options[1]]
-            row.synops_parts.append(options[0][0])
-            row.shift_parts.append(options[0][1])
+            synops, shifts, t, info, fan = options[0]
+            row.synops_parts.append(synops)
+            row.shift_parts.append(shifts)
+            dense_macs: torch.Tensor | int = 0
+            if info.dense is not None:  # a mixed operand: its dense elements are MACs
+                dense_macs = info.dense.sum(dtype=torch.float64).round().to(torch.int64) * fan
+                row.macs_parts.append(dense_macs)
+            self._recipe_parts(row, t, info, macs, dense_macs)
         if bias_values is not None:
             v["bias_adds"] += outputs
         if self.memory:
@@ -899,6 +1217,42 @@ class OpCounter(TorchDispatchMode):
         self._linear_counts(
             "sdpa.av", None, v_, scores * d_v, d_v, s_q * rep, outputs, None, name, scores
         )
+
+    def _rnn_layer(self, func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+        """One layer and direction of a CPU ``nn.LSTM`` (oneDNN's fused kernel).
+
+        Per time step and sequence: the gates ``W_ih·x + W_hh·h`` (``numel(W_ih) +
+        numel(W_hh)`` MACs, two biases per gate unit), then per hidden unit 3 sigmoids and 2
+        tanh (specials), 3 multiplications and 1 addition (``c = f·c + i·g``, ``h = o·tanh(c)``).
+        """
+        x, w_ih, w_hh = args[0], args[1], args[2]
+        has_biases = bool(args[12])
+        hidden = int(args[10])
+        steps_batch = x.shape[0] * x.shape[1] if x.dim() == 3 else x.shape[0]
+        info = self._lookup(x)
+        row = self._row("lstm_layer", "linear", self._kind(info))
+        v = row.values
+        gates = w_ih.shape[0]
+        recurrent = steps_batch * w_hh.numel()
+        if info is None:
+            v["macs"] += steps_batch * w_ih.numel() + recurrent
+            self._encoding(v, steps_batch * w_ih.numel() + recurrent)
+        else:  # spike input: the input projection is synaptic, the recurrence stays dense
+            self._encoding(v, recurrent)
+            v["macs"] += recurrent
+            row.synops_parts.append(self._cost_total(x, info) * gates)
+            row.shift_parts.append(self._shift_adds(x, info, steps_batch * gates))
+            self._recipe_parts(row, x, info, steps_batch * w_ih.numel(), 0)
+        if has_biases:
+            v["bias_adds"] += 2 * steps_batch * gates
+        cells = self._row("lstm_cell", "elementwise", "dense")
+        cells.values["specials"] += 5 * steps_batch * hidden
+        cells.values["muls"] += 3 * steps_batch * hidden
+        cells.values["adds"] += steps_batch * hidden
+        if self.memory:
+            v["weight_values"] += w_ih.numel() + w_hh.numel() + (2 * gates if has_biases else 0)
+            self._act_memory(row, x, info)
+            v["act_values"] += 3 * steps_batch * hidden  # h, c and the output
 
     def _norm(self, func: Any, args: tuple, kwargs: dict, out: Any) -> None:
         name = func._overloadpacket.__name__
@@ -953,24 +1307,29 @@ class OpCounter(TorchDispatchMode):
         """One dict per (module, op, category, input kind); tensor counts resolved in one sync."""
         keys = list(self._rows)
         parts: list[torch.Tensor] = []
-        spans: list[tuple[int, int, int]] = []
+        spans: list[list[int]] = []
         for key in keys:
             row = self._rows[key]
-            start = len(parts)
-            parts.extend(torch.as_tensor(p).reshape(()).double() for p in row.synops_parts)
-            middle = len(parts)
-            parts.extend(torch.as_tensor(p).reshape(()).double() for p in row.shift_parts)
-            spans.append((start, middle, len(parts)))
+            bounds = [len(parts)]
+            for group in (row.synops_parts, row.shift_parts, row.macs_parts,
+                          row.spike_mac_parts, row.rate_parts):  # fmt: skip
+                parts.extend(torch.as_tensor(p).reshape(()).double() for p in group)
+                bounds.append(len(parts))
+            spans.append(bounds)
         values: list[float] = []
         if parts:
             device = parts[0].device
             values = torch.stack([p.to(device) for p in parts]).tolist()
         result = []
-        for key, (start, middle, stop) in zip(keys, spans, strict=True):
+        for key, bounds in zip(keys, spans, strict=True):
             name, op, category, kind = key
-            counts = dict(self._rows[key].values)
-            counts["synops"] += int(round(math.fsum(values[start:middle])))
-            counts["shift_adds"] += int(round(math.fsum(values[middle:stop])))
+            counts: dict[str, Any] = dict(self._rows[key].values)
+            sums = [math.fsum(values[lo:hi]) for lo, hi in zip(bounds, bounds[1:], strict=False)]
+            counts["synops"] += int(round(sums[0]))
+            counts["shift_adds"] += int(round(sums[1]))
+            counts["macs"] += int(round(sums[2]))
+            counts["spike_macs"] += int(round(sums[3]))
+            counts["rate_acs"] = sums[4]
             result.append(
                 {"name": name, "op": op, "category": category, "input_kind": kind, **counts}
             )

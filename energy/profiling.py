@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable
 from typing import Any
 
@@ -11,10 +12,15 @@ from torch import nn
 from torch.utils._pytree import tree_flatten
 
 from .costs import FP32_45NM, Costs, get_costs
-from .counting import CONVENTIONS, OpCounter
-from .report import EnergyReport, resolve_include
+from .counting import CONVENTIONS, SPIKE_INPUT_RULES, OpCounter
+from .report import EnergyReport, resolve_include, resolve_recipe
 
-__all__ = ["profile"]
+__all__ = ["EnergyWarning", "profile"]
+
+
+class EnergyWarning(UserWarning):
+    """Something in a profiled pass was not counted as asked: an operator without a rule, a
+    spike source with analog output, an input refused by ``spike_inputs``, nothing to count."""
 
 
 def profile(
@@ -27,6 +33,8 @@ def profile(
     kwargs: dict[str, Any] | None = None,
     eval_mode: bool = True,
     reset: bool = True,
+    recipe: str = "operator",
+    spike_inputs: str | None = None,
 ) -> EnergyReport:
     """Count every operation of one forward pass of ``model`` and bill its energy.
 
@@ -44,20 +52,33 @@ def profile(
             spikes cost the same under both.
         costs: a :class:`energy.Costs` or a preset name (``"fp32-45nm"`` ...).
         include: categories billed in the energy, any of ``linear, neuron, norm, softmax,
-            elementwise, memory``; ``None`` = all compute categories (+ memory if counted).
-            All counts are reported whatever is included.
+            elementwise, memory``; ``None`` = the recipe's default (``operator``: all compute
+            categories, + memory if counted; ``rate`` / ``all-ac``: ``linear``). All counts
+            are reported whatever is included.
         memory: also count memory traffic (weights, activations, spikes).
         kwargs: keyword inputs of ``model``.
         eval_mode: run in ``eval()`` mode (inference BatchNorm) and restore the previous
             train/eval flags afterwards.
         reset: reset every SpikingJelly memory module (neuron state) before the pass.
+        recipe: how linear operators are billed: ``"operator"`` (default: this library's exact
+            rules), ``"rate"`` (``E_MAC·FLOPs`` of dense operands + ``E_AC·fr·FLOPs`` of spike
+            operands, Kim et al. 2020 / Spikformer / SpikeYOLO) or ``"all-ac"`` (one AC per MAC
+            after the encoding layer). Every recipe's counts are in the report either way
+            (:func:`energy.reconcile`).
+        spike_inputs: ``None`` (default: the inputs are dense), ``"binary"`` (a floating or
+            bool input whose values are all 0 or 1 is a spike tensor, e.g. an event frame) or
+            ``"integer"`` (all integers: event counts). Inputs that do not qualify stay dense,
+            with an :class:`EnergyWarning`.
 
     Returns:
-        The :class:`EnergyReport`.
+        The :class:`EnergyReport`. Operators without a counting rule are listed in its
+        ``unknown_ops`` and named in one :class:`EnergyWarning`; spike sources with analog
+        output in ``analog_sources``.
 
     Raises:
         TypeError: ``model`` is not an ``nn.Module`` or ``kwargs`` is not a dict.
-        ValueError: unknown ``convention`` or ``include`` category.
+        ValueError: unknown ``convention``, ``recipe``, ``include`` category or
+            ``spike_inputs`` rule.
     """
     if not isinstance(model, nn.Module):
         raise TypeError(f"profile(model=...) expects a torch.nn.Module, got {type(model).__name__}")
@@ -65,8 +86,14 @@ def profile(
         raise ValueError(f"profile(convention={convention!r}): expected one of {CONVENTIONS}")
     if kwargs is not None and not isinstance(kwargs, dict):
         raise TypeError(f"profile(kwargs=...) expects a dict, got {type(kwargs).__name__}")
+    recipe = resolve_recipe(recipe)
+    if spike_inputs is not None and spike_inputs not in SPIKE_INPUT_RULES:
+        raise ValueError(
+            f"profile(spike_inputs={spike_inputs!r}): unknown spike rule; expected None or one "
+            f"of {SPIKE_INPUT_RULES}"
+        )
     cost_table = get_costs(costs)
-    chosen = resolve_include(include, memory)
+    chosen = resolve_include(include, memory, recipe)
 
     modes = {m: m.training for m in model.modules()}
     if eval_mode:
@@ -76,6 +103,10 @@ def profile(
             if isinstance(m, MemoryModule):
                 m.reset()
     counter = OpCounter(model, convention=convention, memory=memory)
+    flat, _ = tree_flatten((inputs, kwargs or {}))
+    refused: list[int] = []
+    if spike_inputs is not None:
+        refused = counter.mark_inputs(flat, spike_inputs)
     try:
         with torch.no_grad(), counter:
             model(*inputs, **(kwargs or {}))
@@ -83,9 +114,8 @@ def profile(
         if eval_mode:
             for m, training in modes.items():
                 m.training = training
-    flat, _ = tree_flatten((inputs, kwargs or {}))
     shapes = [list(t.shape) for t in flat if isinstance(t, torch.Tensor)]
-    return EnergyReport.from_counts(
+    report = EnergyReport.from_counts(
         counter.rows(),
         counter.firing(),
         convention=convention,
@@ -94,4 +124,59 @@ def profile(
         memory=memory,
         model=type(model).__name__,
         input_shapes=shapes,
+        recipe=recipe,
+        unknown_ops=counter.unknown_ops(),
+        analog_sources=counter.analog_sources(),
     )
+    _warn(report, refused, spike_inputs, counter.opaque_sources())
+    return report
+
+
+def _warn(report: EnergyReport, refused: list[int], rule: str | None, opaque: list[str]) -> None:
+    """One warning per kind of thing that was not counted as asked."""
+    name = report.model or "model"
+    if opaque:
+        warnings.warn(
+            f"energy.profile({name}): spike source(s) {opaque} hold weighted submodules (e.g. "
+            "a recurrent linear); operators inside a spike source are its neuron update, so "
+            "those synapses are not counted",
+            EnergyWarning,
+            stacklevel=3,
+        )
+    if report.unknown_ops:
+        ops: dict[str, int] = {}
+        for u in report.unknown_ops:
+            ops[u["op"]] = ops.get(u["op"], 0) + u["calls"]
+        listed = ", ".join(f"{op} ({calls} calls)" for op, calls in ops.items())
+        warnings.warn(
+            f"energy.profile({name}): {len(ops)} aten operator(s) have no counting rule and "
+            f"are in no count: {listed}; see report.unknown_ops for the modules that ran them",
+            EnergyWarning,
+            stacklevel=3,
+        )
+    if report.analog_sources:
+        listed = ", ".join(
+            f"{a['name']} ({a['module_type']}, {a['off_grid']} of {a['elements']} values)"
+            for a in report.analog_sources
+        )
+        warnings.warn(
+            f"energy.profile({name}): spike source(s) emitted values that are not integer "
+            f"multiples of their step, so their outputs are billed as dense: {listed}",
+            EnergyWarning,
+            stacklevel=3,
+        )
+    if refused:
+        warnings.warn(
+            f"energy.profile({name}, spike_inputs={rule!r}): input(s) {refused} do not satisfy "
+            "the rule and are billed as dense",
+            EnergyWarning,
+            stacklevel=3,
+        )
+    if not len(report.layers):
+        warnings.warn(
+            f"energy.profile({name}): the forward pass ran no operator that costs anything "
+            "(no arithmetic: only views, copies or indexing, or no operator at all), so every "
+            "count and the energy are 0",
+            EnergyWarning,
+            stacklevel=3,
+        )

@@ -1,10 +1,25 @@
 """Energy reports: per-layer operation counts, their energy, exports, and ANN-vs-SNN comparison.
 
-Energy of one row (one module, operator, category and input kind)::
+Energy of one row (one module, operator, category and input kind), under the default
+``operator`` recipe::
 
     E_compute = e_mac·macs + e_ac·(synops + shift_adds + bias_adds + adds) + e_mul·muls
                 + e_special·specials + e_neuron·neuron_updates     (if its category is included)
     E_memory  = e_sram·((weight_values + act_values)·bits + spike_bits) / 64  (if "memory" is)
+
+The literature's recipes bill the linear operators differently (see :data:`RECIPES`):
+
+- ``rate`` (Kim et al. 2020; Spikformer, SpikeYOLO): ``E = E_MAC·FLOPs_1 + E_AC·Σ_l fr_l·FLOPs_l``
+  with ``fr_l`` the mean spike count of layer l's input: a linear row costs ``e_mac·macs +
+  e_ac·rate_acs`` (``rate_acs = Σ|n|·FLOPs/numel`` over its spike operand; a dense operand,
+  the encoding layer's included, is billed as MACs).
+- ``all-ac``: every linear operator after the encoding (first) layer is one accumulation per
+  MAC, whatever its inputs: ``e_mac·encoding_macs + e_ac·(macs + spike_macs −
+  encoding_macs)``. In a model without spike sources (an ANN) it is ``e_mac·macs``, the dense
+  reference these papers compare against.
+
+Both bill only the ``linear`` category by default (their formulas have no other term) and no
+bias additions.
 
 Every energy figure in a report sits next to the counts that produced it, so that a figure
 such as "7.50 mJ" can be audited (REFERENCE §6: 7.50 mJ is 1.63 GMAC × 4.6 pJ).
@@ -24,13 +39,55 @@ import numpy as np
 import pandas as pd
 
 from .costs import Costs, get_costs
-from .counting import CATEGORIES, COMPUTE_CATEGORIES, CONVENTIONS, COUNT_COLUMNS
+from .counting import (
+    CATEGORIES,
+    COMPUTE_CATEGORIES,
+    CONVENTIONS,
+    COUNT_COLUMNS,
+    RECIPE_FLOAT_COLUMNS,
+)
 
-__all__ = ["Comparison", "EnergyReport", "compare", "resolve_include", "write_atomic"]
+__all__ = [
+    "Comparison",
+    "EnergyReport",
+    "RECIPES",
+    "compare",
+    "reconcile",
+    "resolve_include",
+    "resolve_recipe",
+    "write_atomic",
+]
 
 AC_COLUMNS = ("synops", "shift_adds", "bias_adds", "adds")
 FIRING_COLUMNS = ("mean_count", "mean_abs_count", "mean_count_per_level", "fired_fraction")
-FORMAT_VERSION = 1
+#: How linear operators are billed: this library's operator rules, or the literature's recipes.
+RECIPES = ("operator", "rate", "all-ac")
+#: Categories a recipe bills when ``include`` is not given (None: every counted category).
+RECIPE_INCLUDE: dict[str, tuple[str, ...] | None] = {
+    "operator": None,
+    "rate": ("linear",),
+    "all-ac": ("linear",),
+}
+#: Where each recipe comes from.
+RECIPE_CITATIONS: dict[str, str] = {
+    "operator": "this library's operator-level rules (energy.counting): MACs of dense operands, "
+    "exact synaptic operations of spike operands, and every other operator",
+    "rate": "S. Kim, S. Park, B. Na, S. Yoon, 'Spiking-YOLO: Spiking neural network for "
+    "energy-efficient object detection', AAAI 2020 (the E-S2Feat paper's reference); "
+    "Z. Zhou et al., 'Spikformer', ICLR 2023; X. Luo et al., 'Integer-valued training and "
+    "spike-driven inference spiking neural network (SpikeYOLO)', ECCV 2024",
+    "all-ac": "the reading of the operation-count method under which every operation after "
+    "the encoding layer is an accumulation (the E-S2Feat paper's 2.52 mJ)",
+}
+FORMAT_VERSION = 2
+_KEY_COLUMNS = ("name", "op", "category", "input_kind")
+
+
+def resolve_recipe(recipe: str) -> str:
+    """Validate a recipe name (ValueError naming the value and the choices)."""
+    if recipe not in RECIPES:
+        raise ValueError(f"recipe={recipe!r}: unknown recipe; expected one of {RECIPES}")
+    return recipe
 
 
 def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> Path:
@@ -53,13 +110,18 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> Path:
     return target
 
 
-def resolve_include(include: str | Iterable[str] | None, memory: bool) -> tuple[str, ...]:
+def resolve_include(
+    include: str | Iterable[str] | None, memory: bool, recipe: str = "operator"
+) -> tuple[str, ...]:
     """Validate the categories billed in energy.
 
-    ``None`` means all compute categories (``linear, neuron, norm, softmax, elementwise``) plus
-    ``memory`` when memory traffic was counted; ``"linear"`` alone reproduces the usual SNN-paper
-    recipe ``E = E_MAC·MACs + E_AC·SOPs``.
+    ``None`` means the recipe's default: for ``operator`` all compute categories (``linear,
+    neuron, norm, softmax, elementwise``) plus ``memory`` when memory traffic was counted; for
+    ``rate`` and ``all-ac`` ``linear`` alone. ``"linear"`` with the ``operator`` recipe is the
+    usual SNN-paper recipe ``E = E_MAC·MACs + E_AC·SOPs`` on exact synaptic operations.
     """
+    if include is None:
+        include = RECIPE_INCLUDE[resolve_recipe(recipe)]
     if include is None:
         chosen = COMPUTE_CATEGORIES + (("memory",) if memory else ())
     else:
@@ -77,10 +139,30 @@ def resolve_include(include: str | Iterable[str] | None, memory: bool) -> tuple[
     return tuple(c for c in CATEGORIES if c in chosen)
 
 
-def _energy_columns(layers: pd.DataFrame, costs: Costs, include: Sequence[str]) -> pd.DataFrame:
+def _linear_recipe_pj(
+    col: dict[str, np.ndarray], costs: Costs, recipe: str, spiking: bool
+) -> np.ndarray | None:
+    """Energy of every row as a linear row under ``recipe`` (None: the operator rules)."""
+    if recipe == "rate":
+        return costs.e_mac_pj * col["macs"] + costs.e_ac_pj * col["rate_acs"]
+    if recipe == "all-ac":
+        if not spiking:
+            return costs.e_mac_pj * col["macs"]
+        after = col["macs"] + col["spike_macs"] - col["encoding_macs"]
+        return costs.e_mac_pj * col["encoding_macs"] + costs.e_ac_pj * after
+    return None
+
+
+def _energy_columns(
+    layers: pd.DataFrame,
+    costs: Costs,
+    include: Sequence[str],
+    recipe: str = "operator",
+    spiking: bool = True,
+) -> pd.DataFrame:
     # numpy on whole columns: pandas' per-column arithmetic costs ~ms per report on SNNs with
     # hundreds of rows, a visible share of a profile; same formulas, same operation order.
-    col = {c: layers[c].to_numpy() for c in (*AC_COLUMNS, *COUNT_COLUMNS)}
+    col = {c: layers[c].to_numpy() for c in (*AC_COLUMNS, *COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS)}
     acs = sum(col[c] for c in AC_COLUMNS)
     compute = (
         costs.e_mac_pj * col["macs"]
@@ -89,6 +171,10 @@ def _energy_columns(layers: pd.DataFrame, costs: Costs, include: Sequence[str]) 
         + costs.e_special_pj * col["specials"]
         + costs.e_neuron_pj * col["neuron_updates"]
     )
+    category = layers["category"].to_numpy()
+    linear = _linear_recipe_pj(col, costs, recipe, spiking)
+    if linear is not None:
+        compute = np.where(category == "linear", linear, compute)
     mem_bits = (col["weight_values"] + col["act_values"]) * costs.bits + col["spike_bits"]
     memory = costs.e_sram_pj * mem_bits / 64.0
     billed = layers["category"].isin([c for c in include if c != "memory"]).to_numpy()
@@ -108,34 +194,54 @@ class EnergyReport:
 
     Attributes:
         layers: one row per (module ``name``, ``op``, ``category``, ``input_kind``) with the
-            counts (:data:`energy.counting.COUNT_COLUMNS`), firing statistics for neuron rows,
-            ``compute_pj``, ``memory_pj``, ``energy_pj`` and ``share`` of the total energy.
-        firing: one row per neuron module: count range, elements, ``mean_count``,
+            counts (:data:`energy.counting.COUNT_COLUMNS`, and ``rate_acs``), firing
+            statistics for neuron rows, ``compute_pj``, ``memory_pj``, ``energy_pj`` and
+            ``share`` of the total energy.
+        firing: one row per spike source: count range, elements, ``mean_count``,
             ``mean_abs_count``, ``mean_count_per_level`` (mean |count| / max(|count_min|,
             count_max)), ``fired_fraction`` (count != 0) and ``histogram`` (elements per level
             from ``count_min`` to ``count_max``).
         convention: ``"bitplane"`` or ``"count"``.
         costs: the cost table used.
-        include: categories billed in the energy.
+        include: categories billed in the energy (None: the recipe's default).
         memory: whether memory traffic was counted.
         model: class name of the profiled model.
         input_shapes: shapes of the tensor inputs.
+        recipe: how linear operators are billed, one of :data:`RECIPES`.
+        unknown_ops: aten operators the counter has no rule for (``op``, ``module``,
+            ``calls``): they are in no count, and a warning named them.
+        analog_sources: spike sources whose output was not on their grid (``name``,
+            ``module_type``, ``off_grid``, ``elements``), billed as dense.
     """
 
     layers: pd.DataFrame
     firing: pd.DataFrame
     convention: str
     costs: Costs
-    include: tuple[str, ...]
+    include: tuple[str, ...] | None
     memory: bool = False
     model: str = ""
     input_shapes: list[list[int]] = field(default_factory=list)
+    recipe: str = "operator"
+    unknown_ops: list[dict[str, Any]] = field(default_factory=list)
+    analog_sources: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.convention not in CONVENTIONS:
             raise ValueError(f"convention={self.convention!r}: expected one of {CONVENTIONS}")
-        self.include = resolve_include(self.include, self.memory)
-        self.layers = _energy_columns(self.layers, self.costs, self.include)
+        self.recipe = resolve_recipe(self.recipe)
+        self.include = resolve_include(self.include, self.memory, self.recipe)
+        for c in (*COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS):  # reports written before a column
+            if c not in self.layers.columns:
+                self.layers[c] = 0.0 if c in RECIPE_FLOAT_COLUMNS else 0
+        self.layers = _energy_columns(
+            self.layers, self.costs, self.include, self.recipe, self.spiking
+        )
+
+    @property
+    def spiking(self) -> bool:
+        """Whether the pass had a spike source that emitted spikes (the model is an SNN)."""
+        return len(self.firing) > 0
 
     # ----------------------------------------------------------------- construction
     @classmethod
@@ -146,10 +252,11 @@ class EnergyReport:
         **meta: Any,
     ) -> EnergyReport:
         """Build a report from :meth:`energy.counting.OpCounter.rows` and ``.firing``."""
-        keys = ("name", "op", "category", "input_kind")
-        data: dict[str, Any] = {k: [r[k] for r in rows] for k in keys}
+        data: dict[str, Any] = {k: [r[k] for r in rows] for k in _KEY_COLUMNS}
         for c in COUNT_COLUMNS:
             data[c] = np.array([r[c] for r in rows], dtype=np.int64)
+        for c in RECIPE_FLOAT_COLUMNS:
+            data[c] = np.array([r.get(c, 0.0) for r in rows], dtype=np.float64)
         stats = {f["name"]: f for f in firing}
         for c in FIRING_COLUMNS:
             data[c] = np.array(
@@ -170,19 +277,33 @@ class EnergyReport:
         return cls(layers=layers, firing=fire, **meta)
 
     def recost(
-        self, costs: Costs | str | None = None, include: str | Iterable[str] | None = None
+        self,
+        costs: Costs | str | None = None,
+        include: str | Iterable[str] | None = None,
+        recipe: str | None = None,
     ) -> EnergyReport:
-        """The same counts billed with other ``costs`` and/or ``include`` categories."""
+        """The same counts billed with other ``costs``, ``include`` categories or ``recipe``.
+
+        A new ``recipe`` without ``include`` bills that recipe's default categories; otherwise
+        an omitted argument keeps this report's.
+        """
+        if recipe is not None and include is None:
+            chosen: Any = None
+        else:
+            chosen = self.include if include is None else include
         return EnergyReport(
-            layers=self.layers[["name", "op", "category", "input_kind", *COUNT_COLUMNS,
+            layers=self.layers[[*_KEY_COLUMNS, *COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS,
                                 *FIRING_COLUMNS]],
             firing=self.firing.copy(),
             convention=self.convention,
             costs=self.costs if costs is None else get_costs(costs),
-            include=self.include if include is None else include,  # type: ignore[arg-type]
+            include=chosen,
             memory=self.memory,
             model=self.model,
             input_shapes=list(self.input_shapes),
+            recipe=self.recipe if recipe is None else recipe,
+            unknown_ops=list(self.unknown_ops),
+            analog_sources=list(self.analog_sources),
         )  # fmt: skip
 
     # ----------------------------------------------------------------- totals
@@ -200,6 +321,7 @@ class EnergyReport:
     def totals(self) -> dict[str, Any]:
         """Summed counts, energy per category and the total (pJ and mJ)."""
         t: dict[str, Any] = {c: int(self.layers[c].sum()) for c in COUNT_COLUMNS if c != "calls"}
+        t["rate_acs"] = float(self.layers["rate_acs"].sum())
         t["acs"] = int(sum(t[c] for c in AC_COLUMNS))
         by_cat = self.layers.groupby("category")["compute_pj"].sum()
         t["energy_pj_by_category"] = {
@@ -223,8 +345,8 @@ class EnergyReport:
         c = self.costs
         lines = [
             f"{self.model or 'model'} {self.input_shapes}: {t['energy_mj']:.4f} mJ "
-            f"({t['energy_pj']:.6g} pJ), convention={self.convention}, costs={c.name}, "
-            f"include={','.join(self.include)}",
+            f"({t['energy_pj']:.6g} pJ), recipe={self.recipe}, convention={self.convention}, "
+            f"costs={c.name}, include={','.join(self.include)}",
             f"  MACs {t['macs']:,} x {c.e_mac_pj} pJ; ACs {t['acs']:,} x {c.e_ac_pj} pJ "
             f"(synops {t['synops']:,}, shift-adds {t['shift_adds']:,}, bias adds "
             f"{t['bias_adds']:,}, other adds {t['adds']:,}); muls {t['muls']:,} x {c.e_mul_pj} pJ; "
@@ -236,10 +358,19 @@ class EnergyReport:
                 f"  memory: weights {t['weight_values']:,} + activations {t['act_values']:,} "
                 f"values x {c.bits} bit, spikes {t['spike_bits']:,} bit; {c.e_sram_pj} pJ / 64 bit"
             )
+        if self.recipe != "operator":
+            text = _RECIPE_TEXT[self.recipe]
+            lines.append(f"  linear operators billed by the {self.recipe!r} recipe: {text}")
         lines.append(
             "  by category (pJ): "
             + ", ".join(f"{k} {v:.6g}" for k, v in t["energy_pj_by_category"].items())
         )
+        if self.unknown_ops:
+            ops = sorted({u["op"] for u in self.unknown_ops})
+            lines.append(f"  NOT COUNTED: {len(ops)} operator(s) without a rule: {', '.join(ops)}")
+        if self.analog_sources:
+            names = ", ".join(a["name"] for a in self.analog_sources)
+            lines.append(f"  spike sources with analog (off-grid) output, billed as dense: {names}")
         return "\n".join(lines)
 
     def __str__(self) -> str:
@@ -254,6 +385,7 @@ class EnergyReport:
             "version": FORMAT_VERSION,
             "model": self.model,
             "input_shapes": self.input_shapes,
+            "recipe": self.recipe,
             "convention": self.convention,
             "include": list(self.include),
             "memory": self.memory,
@@ -261,6 +393,8 @@ class EnergyReport:
             "totals": self.totals,
             "layers": layers.to_dict(orient="records"),
             "firing": self.firing.to_dict(orient="records"),
+            "unknown_ops": list(self.unknown_ops),
+            "analog_sources": list(self.analog_sources),
         }
 
     def to_json(self, path: str | os.PathLike[str]) -> Path:
@@ -279,15 +413,21 @@ class EnergyReport:
             raise ValueError(f"energy report {str(p)!r} is not valid JSON: {e}") from None
         if not isinstance(data, dict) or data.get("format") != "neurofeat.energy.report":
             raise ValueError(f"{str(p)!r} is not a neurofeat energy report (field 'format')")
-        if data.get("version") != FORMAT_VERSION:
+        if data.get("version") not in (1, FORMAT_VERSION):
             raise ValueError(
-                f"{str(p)!r}: report version {data.get('version')!r}, expected {FORMAT_VERSION}"
+                f"{str(p)!r}: report version {data.get('version')!r}, expected 1 or "
+                f"{FORMAT_VERSION}"
             )
         layers = pd.DataFrame(data["layers"])
-        keep = ["name", "op", "category", "input_kind", *COUNT_COLUMNS, *FIRING_COLUMNS]
+        for c in (*COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS):  # version 1 had no recipe columns
+            if c not in layers.columns:
+                layers[c] = 0.0 if c in RECIPE_FLOAT_COLUMNS else 0
+        keep = [*_KEY_COLUMNS, *COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS, *FIRING_COLUMNS]
         layers = layers[keep] if len(layers) else pd.DataFrame(columns=keep)
         for c in COUNT_COLUMNS:
             layers[c] = layers[c].astype("int64")
+        for c in RECIPE_FLOAT_COLUMNS:
+            layers[c] = layers[c].astype(float)
         for c in FIRING_COLUMNS:
             layers[c] = layers[c].astype(float)
         return cls(
@@ -299,6 +439,9 @@ class EnergyReport:
             memory=bool(data["memory"]),
             model=data.get("model", ""),
             input_shapes=data.get("input_shapes", []),
+            recipe=data.get("recipe", "operator"),
+            unknown_ops=data.get("unknown_ops", []),
+            analog_sources=data.get("analog_sources", []),
         )
 
     def to_csv(self, path: str | os.PathLike[str]) -> Path:
@@ -333,6 +476,12 @@ class EnergyReport:
         if path is not None:
             write_atomic(path, text)
         return text
+
+
+_RECIPE_TEXT = {
+    "rate": "E_MAC x MACs of dense operands + E_AC x sum_l fr_l x FLOPs_l of spike operands",
+    "all-ac": "E_MAC x MACs of the encoding (first) layer + E_AC x every later MAC",
+}
 
 
 def _markdown_table(df: pd.DataFrame) -> str:
@@ -452,3 +601,51 @@ def compare(
     ta, tb = totals[f"energy_pj_{la}"], totals[f"energy_pj_{lb}"]
     totals["energy_ratio"] = tb / ta if ta > 0 else float("nan")
     return Comparison(table=table, labels=(la, lb), totals=totals, a=report_a, b=report_b)
+
+
+def _linear_ops(report: EnergyReport) -> tuple[float, float]:
+    """(operations billed at E_MAC, operations billed at E_AC) of the linear rows."""
+    lin = report.layers[report.layers["category"] == "linear"]
+    macs = float(lin["macs"].sum())
+    if report.recipe == "rate":
+        return macs, float(lin["rate_acs"].sum())
+    if report.recipe == "all-ac":
+        if not report.spiking:
+            return macs, 0.0
+        encoding = float(lin["encoding_macs"].sum())
+        return encoding, macs + float(lin["spike_macs"].sum()) - encoding
+    return macs, float(sum(lin[c].sum() for c in ("synops", "shift_adds", "bias_adds")))
+
+
+def reconcile(
+    report: EnergyReport,
+    other: EnergyReport | None = None,
+    labels: tuple[str, str] = ("model", "compare"),
+    include: str | Iterable[str] | None = None,
+) -> pd.DataFrame:
+    """The same pass billed by every recipe, one row each (and ``other`` beside it).
+
+    Columns: ``recipe``, ``include``, ``linear_mac_ops`` and ``linear_ac_ops`` (the linear
+    operations billed at E_MAC and at E_AC), ``energy_mj``; with ``other``, its
+    ``energy_mj_<label>`` and ``ratio`` = report / other (e.g. SNN / ANN) and ``saving`` =
+    other / report. ``include`` applies to every recipe; ``None`` gives each its default.
+    """
+    la, lb = labels
+    rows = []
+    for recipe in RECIPES:
+        r = report.recost(recipe=recipe, include=include)
+        mac_ops, ac_ops = _linear_ops(r)
+        row: dict[str, Any] = {
+            "recipe": recipe,
+            "include": ",".join(r.include),
+            "linear_mac_ops": mac_ops,
+            "linear_ac_ops": ac_ops,
+            f"energy_mj_{la}": r.energy_mj,
+        }
+        if other is not None:
+            o = other.recost(recipe=recipe, include=include)
+            row[f"energy_mj_{lb}"] = o.energy_mj
+            row["ratio"] = r.energy_pj / o.energy_pj if o.energy_pj else float("nan")
+            row["saving"] = o.energy_pj / r.energy_pj if r.energy_pj else float("nan")
+        rows.append(row)
+    return pd.DataFrame(rows)

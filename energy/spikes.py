@@ -1,37 +1,42 @@
-"""Spike tensors: known by origin, followed through spike-preserving operators.
+"""Spike tensors: known by origin and by value, followed through spike-preserving operators.
 
-A tensor is a spike tensor only because of where it comes from: it is the output of a
-:class:`spikingjelly.activation_based.neuron.BaseNode` (this includes every ``neurons`` neuron),
-or it was derived from one by an operator that moves, copies or selects elements without
-computing new values. Values are never inspected to decide: a dense tensor of 0/1 values is dense.
+A tensor is a spike tensor because of where it comes from *and* what it holds: it is the output
+of a spike source (a :class:`spikingjelly.activation_based.neuron.BaseNode`, which includes
+every ``neurons`` neuron, or a module type registered with :func:`energy.register_spike_source`,
+or a model input under ``spike_inputs=...``) whose values are all integer multiples of the
+source's step, or it was derived from one by an operator that moves, selects or compares
+elements, or rescales or shifts them onto the same grid. A source whose output is off its grid
+(an analog ``IFNode(surrogate_function=Sigmoid(spiking=False))``, a ``LIAFNode``) emits a dense
+tensor. A dense tensor of 0/1 values that did not come from a spike source is dense.
 
-Each spike tensor carries a :class:`SpikeInfo`: its integer counts (the count of every element, so
-that ``output = step · counts`` for ``neurons``' multi-level neurons, ``counts = output`` for
-SpikingJelly's binary ``IFNode``/``LIFNode`` and integer ``ILIFNode``) and its count range.
-Propagation applies the same aten operator to the counts tensor, so the counts stay aligned with
-the values element by element.
+Each spike tensor carries a :class:`SpikeInfo`: its count range, its ``step`` (``values = step ·
+counts``; the counts are then ``round(values / step)``, the values themselves when ``step`` is
+1) or an explicit counts tensor where no single step describes it (a concatenation of tensors
+with different steps, a mixed tensor). A *mixed* tensor (a concatenation or ``torch.where`` of
+spike and dense tensors) also carries the mask of its dense elements; its counts are 0 there.
 
 A spike tensor may also carry the exact histogram of its counts (elements per level). The source
 neuron's histogram is computed once (it gives the firing statistics), and it stays exact through
 operators that move every element a known number of times: a permutation of the elements
 (view, permute, copy, pixel shuffle, flip ...), concatenation (the histograms add), a uniform
-repetition (expand, repeat, nearest upsampling by integer factors: times the factor) and zero
-padding (zeros added). An operator that keeps only some elements (slicing, max pooling) drops
-it. Every cost that depends on the multiset of counts only (a Linear's synaptic operations, the
-bit planes a layer needs) is then read from the histogram instead of a pass over the tensor.
+repetition (expand, repeat, nearest upsampling by integer factors: times the factor), zero
+padding (zeros added), negation (mirrored) and scalar shifts (moved). An operator that keeps
+only some elements (slicing, max pooling, indexing) drops it. Every cost that depends on the
+multiset of counts only (a Linear's synaptic operations, the bit planes a layer needs) is then
+read from the histogram instead of a pass over the tensor.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import torch
 from torch.utils._pytree import tree_flatten, tree_map
 
-from neurons.kernels import count_histogram_fused, serves
+from neurons.kernels import count_histogram_fused, grid_histogram_fused, serves, serves_step
 
 __all__ = [
     "SpikeInfo",
@@ -54,15 +59,20 @@ class SpikeInfo:
     """What the counter knows about one spike tensor.
 
     Attributes:
-        counts: integer-valued counts, same shape as the spike tensor; ``None`` means the spike
-            tensor's own values are its counts (binary / integer SpikingJelly neurons), which
-            avoids keeping a second reference to it alive.
-        count_min: lowest count the source neuron can emit (< 0 for signed neurons).
-        count_max: highest count the source neuron can emit.
-        source: qualified name of the neuron module it came from.
+        counts: integer-valued counts, same shape as the spike tensor; ``None`` means the
+            counts are ``values / step`` (the values themselves when ``step`` is 1), which keeps
+            no second tensor alive and costs nothing to propagate.
+        count_min: lowest count the tensor can hold (< 0 for signed neurons).
+        count_max: highest count the tensor can hold.
+        source: qualified name of the spike source it came from.
         histogram: elements of this tensor per count level, ``histogram[i]`` = number of
             elements whose count is ``count_min + i`` (int64, ``count_max - count_min + 1``
             levels), or ``None`` where an operator selected a subset of the elements.
+        step: value of one count (``values = step · counts``, ``step > 0``), or ``None`` where
+            no single step describes the values (``counts`` is then given).
+        dense: for a mixed tensor, 1 where the element is a dense value and 0 where it is a
+            spike (same shape, the values' dtype; ``counts`` is given and 0 there); ``None``
+            when every element is a spike.
     """
 
     counts: torch.Tensor | None
@@ -70,6 +80,25 @@ class SpikeInfo:
     count_max: int
     source: str
     histogram: torch.Tensor | None = None
+    step: float | None = 1.0
+    dense: torch.Tensor | None = None
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def counts_of(self, values: torch.Tensor) -> torch.Tensor:
+        """The integer-valued counts of the spike tensor ``values`` (whose info this is)."""
+        if self.counts is not None:
+            return self.counts
+        if self.step == 1:
+            return values
+        cached = self._cache.get("counts")
+        if cached is None or cached[0] is not values:
+            counts = torch.round(values.detach() / self.step)
+            cached = self._cache["counts"] = (values, counts)
+        return cached[1]
+
+    def with_(self, **changes: Any) -> SpikeInfo:
+        """A copy with ``changes`` (a fresh counts cache)."""
+        return replace(self, **changes, _cache={})
 
     @property
     def level_max(self) -> int:
@@ -214,6 +243,33 @@ def count_histogram(
     return full[1 : levels + 1], full[0] + full[levels + 1]
 
 
+def grid_histogram(
+    values: torch.Tensor, step: float, count_min: int, count_max: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Histogram of the counts ``round(values / step)``, and whether the values are on the grid.
+
+    Returns:
+        ``(histogram, outside, off_grid)``: as :func:`count_histogram`, plus a 0-dim int64
+        count of the elements that are not ``step`` times an integer (``round(v / step) · step
+        != v`` in the values' dtype, NaN included). A spike source with ``off_grid > 0``
+        emitted analog values: its output is dense. One fused pass on CPU float32/float64.
+    """
+    if serves_step(values, step) and values.dtype.is_floating_point:
+        return grid_histogram_fused(values.detach(), step, count_min, count_max)
+    v = values.detach()
+    if not v.is_floating_point():
+        v = v.to(torch.float64 if v.dtype == torch.int64 else torch.float32)
+    if step == 1:
+        counts = v
+        off = torch.round(v) != v
+    else:
+        counts = torch.round(v / step)
+        off = counts * step != v
+    bounded = counts.nan_to_num(nan=count_max + 1.0).clamp(count_min - 1, count_max + 1)
+    hist, outside = count_histogram(bounded, count_min, count_max)
+    return hist, outside, off.sum()
+
+
 def count_range_of(module: torch.nn.Module, counts: torch.Tensor) -> tuple[int, int]:
     """The count range ``(count_min, count_max)`` a neuron module can emit.
 
@@ -241,79 +297,47 @@ def _constant_pad_is_zero(args: tuple[Any, ...], kwargs: dict[str, Any]) -> bool
     return value == 0
 
 
-def _scalar_factor(args: tuple[Any, ...], kwargs: dict[str, Any]) -> bool:
-    # Multiplying by a nonzero scalar keeps every count (the factor folds into the step), e.g. the
-    # q·scale of a decomposed scaled_dot_product_attention.
-    if len(args) < 2:
-        return False
-    other = args[1]
-    if isinstance(other, torch.Tensor):
-        return other.dim() == 0 and not other.is_complex()
-    return isinstance(other, (int, float)) and other != 0
+#: Operators that move, copy or select elements (their spike inputs' counts follow them).
+_MOVING = (
+    "view _unsafe_view reshape _reshape_alias permute transpose t expand squeeze unsqueeze "
+    "flatten unflatten slice select narrow split split_with_sizes unbind chunk clone contiguous "
+    "detach alias cat stack upsample_nearest1d upsample_nearest2d upsample_nearest3d "
+    "_upsample_nearest_exact1d _upsample_nearest_exact2d _upsample_nearest_exact3d "
+    "pixel_shuffle pixel_unshuffle max_pool1d max_pool2d max_pool3d max_pool2d_with_indices "
+    "max_pool3d_with_indices adaptive_max_pool1d adaptive_max_pool2d adaptive_max_pool3d "
+    "channel_shuffle native_channel_shuffle repeat roll flip movedim index index_select gather "
+    "take take_along_dim reflection_pad1d reflection_pad2d reflection_pad3d replication_pad1d "
+    "replication_pad2d replication_pad3d _unsafe_index unfold diagonal tril triu"
+).split()
+#: Operators whose output is a spike tensor under a condition on their operands, handled one by
+#: one in :func:`propagate`: rescaling, negation, products of spikes, shifts and fills by a
+#: value on the grid, selection between spike tensors, dtype conversions and comparisons.
+_VALUED = (
+    "mul div neg add sub rsub where masked_fill _to_copy gt ge lt le eq ne constant_pad_nd "
+    "clamp clamp_min clamp_max relu"
+).split()
+_COMPARISONS = frozenset("gt ge lt le eq ne".split())
+#: Operators whose inputs may be partly dense (the output is then a mixed tensor).
+_MIXING = frozenset(("cat", "stack", "where"))
 
 
 def spike_preserving_ops() -> dict[Any, Callable[[tuple[Any, ...], dict[str, Any]], bool] | None]:
-    """aten overload packets that keep spikes spikes, with an optional condition on the args.
+    """aten overload packets whose output can be a spike tensor, with an optional condition.
 
     Shape-only ops (view, reshape, permute, transpose, expand, squeeze/unsqueeze, flatten,
     slicing, select, split, unbind), copies (clone, contiguous, ``_to_copy``, detach), gathering
-    (cat, stack), constant padding with zeros, nearest upsampling, pixel (un)shuffle, max
-    pooling, and multiplication / division by a nonzero scalar.
+    (cat, stack), indexing (``index``, ``index_select``, ``gather``, ``take``), padding (zeros,
+    reflect, replicate), nearest upsampling, pixel (un)shuffle, max and adaptive max pooling,
+    ``where``, ``masked_fill``, comparisons with a scalar, negation, multiplication / division
+    by a nonzero scalar, the product of two spike tensors, and adding or subtracting a scalar
+    on the spike grid. :func:`propagate` decides from the operands whether the output is one.
     """
     ops: dict[Any, Callable[[tuple[Any, ...], dict[str, Any]], bool] | None] = {}
-    for name in (
-        "view",
-        "_unsafe_view",
-        "reshape",
-        "_reshape_alias",
-        "permute",
-        "transpose",
-        "t",
-        "expand",
-        "squeeze",
-        "unsqueeze",
-        "flatten",
-        "unflatten",
-        "slice",
-        "select",
-        "narrow",
-        "split",
-        "split_with_sizes",
-        "unbind",
-        "chunk",
-        "clone",
-        "contiguous",
-        "_to_copy",
-        "detach",
-        "alias",
-        "cat",
-        "stack",
-        "upsample_nearest1d",
-        "upsample_nearest2d",
-        "upsample_nearest3d",
-        "_upsample_nearest_exact1d",
-        "_upsample_nearest_exact2d",
-        "_upsample_nearest_exact3d",
-        "pixel_shuffle",
-        "pixel_unshuffle",
-        "max_pool1d",
-        "max_pool2d",
-        "max_pool3d",
-        "max_pool2d_with_indices",
-        "max_pool3d_with_indices",
-        "channel_shuffle",
-        "native_channel_shuffle",
-        "repeat",
-        "roll",
-        "flip",
-        "movedim",
-    ):
+    for name in (*_MOVING, *_VALUED):
         packet = getattr(aten, name, None)
         if packet is not None:
             ops[packet] = None
     ops[aten.constant_pad_nd] = _constant_pad_is_zero
-    ops[aten.mul] = _scalar_factor
-    ops[aten.div] = _scalar_factor
     return ops
 
 
@@ -402,81 +426,311 @@ def _propagated_histogram(
     return None
 
 
-def propagate(
-    func: Any,
-    args: tuple[Any, ...],
-    kwargs: dict[str, Any],
-    out: Any,
-    lookup: Callable[[torch.Tensor], SpikeInfo | None],
-) -> list[tuple[torch.Tensor, SpikeInfo]]:
-    """Apply a spike-preserving op to the counts (and histogram) of its spike inputs.
+Lookup = Callable[[Any], "SpikeInfo | None"]
+Marks = list[tuple[torch.Tensor, SpikeInfo]]
 
-    Every tensor argument must be a spike tensor (a cat of a spike tensor with a dense one is
-    dense). ``mul``/``div`` by a scalar are the exception: the factor rescales the values, not
-    the counts (its sign is applied, so counts keep the sign of the values; a zero factor gives a
-    dense zero tensor).
+
+def on_grid(value: float, step: float | None, dtype: torch.dtype) -> int | None:
+    """The count ``k`` with ``dtype(step · k) == dtype(value)``, or None if there is none.
+
+    A scalar that a spike tensor is shifted by, filled with or selected against keeps it a
+    spike tensor only if it lies on the tensor's grid of values.
+    """
+    if step is None or not math.isfinite(value):
+        return None
+    k = round(value / step)
+    if not dtype.is_floating_point:
+        return k if step == 1 and k == value else None
+    probe = torch.tensor([k * step, value], dtype=torch.float64).to(dtype)
+    return k if bool(probe[0] == probe[1]) else None
+
+
+def scalar_value(a: Any, lookup: Lookup) -> float | None:
+    """A Python number or an unmarked 0-dim real tensor as a float (else None)."""
+    if isinstance(a, bool):
+        return float(a)
+    if isinstance(a, (int, float)):
+        return float(a)
+    if isinstance(a, torch.Tensor) and a.dim() == 0 and not a.is_complex() and lookup(a) is None:
+        return float(a.item())  # one sync, rare
+    return None
+
+
+def _float_outputs(out: Any) -> list[torch.Tensor]:
+    flat, _ = tree_flatten(out)
+    return [o for o in flat if isinstance(o, torch.Tensor) and o.is_floating_point()]
+
+
+def propagate(func: Any, args: tuple[Any, ...], kwargs: dict[str, Any], out: Any,
+              lookup: Lookup) -> Marks:  # fmt: skip
+    """The spike tensors among ``out`` of a spike-preserving op, with their :class:`SpikeInfo`.
+
+    Moving ops (views, copies, gathering, indexing, padding, pooling) need every floating-point
+    tensor argument to be a spike tensor (integer and bool arguments are indices, masks and
+    conditions); ``cat``, ``stack`` and ``where`` also take dense tensors and give a mixed
+    tensor. The valued ops are decided by :func:`_valued`.
 
     Returns:
-        ``(output tensor, SpikeInfo)`` pairs to mark; empty if the output is not a spike tensor.
+        ``(output tensor, SpikeInfo)`` pairs to mark; empty if no output is a spike tensor.
     """
-    if func._overloadpacket in (aten.mul, aten.div):
-        return _propagate_scaling(args, out, lookup)
+    name = func._overloadpacket.__name__
+    if name in _VALUED_SET:
+        return _valued(name, func, args, kwargs, out, lookup)
+    return _moved(name, func, args, kwargs, out, lookup)
+
+
+def _moved(name: str, func: Any, args: tuple[Any, ...], kwargs: dict[str, Any], out: Any,
+           lookup: Lookup) -> Marks:  # fmt: skip
     flat_args, _ = tree_flatten((args, kwargs))
     infos: list[SpikeInfo] = []
     inputs: list[torch.Tensor] = []
+    dense_inputs = 0
     for a in flat_args:
-        if isinstance(a, torch.Tensor):
-            info = lookup(a)
-            if info is None:
+        if not isinstance(a, torch.Tensor) or not a.is_floating_point():
+            continue
+        info = lookup(a)
+        if info is None:
+            if name not in _MIXING:
                 return []
-            infos.append(info)
-            inputs.append(a)
+            dense_inputs += 1
+            continue
+        infos.append(info)
+        inputs.append(a)
     if not infos:
         return []
+    outs = _float_outputs(out)
     count_min = min(info.count_min for info in infos)
     count_max = max(info.count_max for info in infos)
     source = infos[0].source
-    out_flat, _ = tree_flatten(out)
-    outs = [o for o in out_flat if isinstance(o, torch.Tensor) and o.is_floating_point()]
-    name = func._overloadpacket.__name__
+    steps = {info.step for info in infos}
+    step = steps.pop() if len(steps) == 1 else None
     hist = _propagated_histogram(name, args, infos, inputs, outs, count_min, count_max)
-    if all(info.counts is None for info in infos):
-        return [(o, SpikeInfo(None, count_min, count_max, source, hist)) for o in outs]
+    simple = all(info.counts is None and info.dense is None for info in infos)
+    if simple and step is not None and not dense_inputs:
+        return [(o, SpikeInfo(None, count_min, count_max, source, hist, step)) for o in outs]
+    # Explicit counts (and, for a mixed result, the dense mask): the same op on them.
+    mixed = bool(dense_inputs) or any(info.dense is not None for info in infos)
 
-    def substitute(a: Any) -> Any:
-        if isinstance(a, torch.Tensor):
+    def counts_arg(a: Any) -> Any:
+        if isinstance(a, torch.Tensor) and a.is_floating_point():
             info = lookup(a)
-            if info is not None and info.counts is not None:
-                return info.counts
+            return torch.zeros_like(a) if info is None else info.counts_of(a)
         return a
 
-    new_args, new_kwargs = tree_map(substitute, (args, kwargs))
-    counts_flat, _ = tree_flatten(func(*new_args, **new_kwargs))
+    def mask_arg(a: Any) -> Any:
+        if isinstance(a, torch.Tensor) and a.is_floating_point():
+            info = lookup(a)
+            if info is None:
+                return torch.ones_like(a)
+            return torch.zeros_like(a) if info.dense is None else info.dense
+        return a
+
+    new_args, new_kwargs = tree_map(counts_arg, (args, kwargs))
+    counts_out = _float_outputs(func(*new_args, **new_kwargs))
+    masks_out: list[Any] = [None] * len(counts_out)
+    if mixed:
+        new_args, new_kwargs = tree_map(mask_arg, (args, kwargs))
+        masks_out = _float_outputs(func(*new_args, **new_kwargs))
     return [
-        (o, SpikeInfo(c, count_min, count_max, source, hist))
-        for o, c in zip(out_flat, counts_flat, strict=True)
-        if isinstance(o, torch.Tensor) and o.is_floating_point() and isinstance(c, torch.Tensor)
+        (o, SpikeInfo(c, count_min, count_max, source, hist, step, m))
+        for o, c, m in zip(outs, counts_out, masks_out, strict=True)
     ]
 
 
-def _propagate_scaling(
-    args: tuple[Any, ...], out: Any, lookup: Callable[[torch.Tensor], SpikeInfo | None]
-) -> list[tuple[torch.Tensor, SpikeInfo]]:
-    x, factor = args[0], args[1]
-    info = lookup(x) if isinstance(x, torch.Tensor) else None
-    if info is None or not isinstance(out, torch.Tensor):
+def _valued(name: str, func: Any, args: tuple[Any, ...], kwargs: dict[str, Any], out: Any,
+            lookup: Lookup) -> Marks:  # fmt: skip
+    """Ops that keep spikes spikes depending on their operands (see spike_preserving_ops)."""
+    if not isinstance(out, torch.Tensor):
         return []
-    if isinstance(factor, torch.Tensor):
-        if lookup(factor) is not None:
+    x = args[0] if args else None
+    info = lookup(x)
+    if name == "where":
+        return _where(func, args, kwargs, out, lookup)
+    if name in ("mul", "div"):
+        return _product(name, args, out, lookup)
+    if info is None or not isinstance(x, torch.Tensor):
+        return []
+    if name == "constant_pad_nd":
+        return _moved(name, func, args, kwargs, out, lookup)
+    if name == "_to_copy" and out.is_floating_point():  # the same numbers in another dtype
+        return [(out, info.with_())]
+    if name == "neg":
+        return [(out, _negated(info))]
+    if name == "_to_copy":
+        if out.dtype == torch.bool and info.dense is None:
+            return [(out, _binary(info))]
+        if info.step == 1 and info.counts is None and info.dense is None:  # integer dtype
+            return [(out, info.with_())]
+        return []
+    if info.dense is not None:
+        return []
+    if name in _COMPARISONS:
+        other = scalar_value(args[1], lookup) if len(args) > 1 else None
+        if other is None or not out.dtype == torch.bool:
             return []
-        factor = factor.item()  # 0-dim by the op's condition; one sync, rare
-    if factor == 0:
+        return [(out, SpikeInfo(None, 0, 1, info.source))]
+    if name in ("add", "sub", "rsub"):
+        return _shifted(name, args, kwargs, x, info, out, lookup)
+    if name in ("clamp", "clamp_min", "clamp_max", "relu"):
+        return _clamped(name, args, kwargs, x, info, out, lookup)
+    if name == "masked_fill":
+        value = scalar_value(args[2], lookup) if len(args) > 2 else None
+        k = None if value is None else on_grid(value, info.step, x.dtype)
+        if k is None:
+            return []
+        lo, hi = min(info.count_min, k), max(info.count_max, k)
+        if info.counts is None:
+            return [(out, SpikeInfo(None, lo, hi, info.source, None, info.step))]
+        counts = info.counts.masked_fill(args[1], k)
+        return [(out, SpikeInfo(counts, lo, hi, info.source, None, info.step))]
+    return []
+
+
+def _negated(info: SpikeInfo) -> SpikeInfo:
+    hist = None if info.histogram is None else info.histogram.flip(0)
+    counts = None if info.counts is None else -info.counts
+    return SpikeInfo(counts, -info.count_max, -info.count_min, info.source, hist, info.step,
+                     info.dense)  # fmt: skip
+
+
+def _binary(info: SpikeInfo) -> SpikeInfo:
+    """``x != 0`` as a binary spike tensor (a bool conversion): counts 0 stay 0, others are 1."""
+    hist = None
+    if info.histogram is not None and info.count_min <= 0 <= info.count_max:
+        zeros = info.histogram[-info.count_min]
+        hist = torch.stack((zeros, info.histogram.sum() - zeros))
+    return SpikeInfo(None, 0, 1, info.source, hist)
+
+
+def _shifted(name: str, args: tuple[Any, ...], kwargs: dict[str, Any], x: torch.Tensor,
+             info: SpikeInfo, out: torch.Tensor, lookup: Lookup) -> Marks:  # fmt: skip
+    """``x ± c`` and ``c − x`` for a scalar ``c`` on the grid: the counts shift by ``c/step``."""
+    other = scalar_value(args[1], lookup) if len(args) > 1 else None
+    alpha = args[2] if len(args) > 2 else kwargs.get("alpha", 1)
+    if other is None or not isinstance(alpha, (int, float)):
         return []
-    counts = x if info.counts is None else info.counts  # out's values are no longer counts
-    hist = info.histogram
-    if out.numel() != x.numel():  # a broadcast 0-dim factor cannot grow x, but be exact
-        hist = None
-    if factor > 0:
-        return [(out, SpikeInfo(counts, info.count_min, info.count_max, info.source, hist))]
-    flipped = None if hist is None else hist.flip(0)
-    return [(out, SpikeInfo(-counts, -info.count_max, -info.count_min, info.source, flipped))]
+    if name == "rsub":  # other - alpha * x
+        if alpha != 1:
+            return []
+        k = on_grid(other, info.step, x.dtype)
+        if k is None:
+            return []
+        hist = None if info.histogram is None else info.histogram.flip(0)
+        counts = None if info.counts is None else k - info.counts
+        return [(out, SpikeInfo(counts, k - info.count_max, k - info.count_min, info.source, hist,
+                                info.step))]  # fmt: skip
+    shift = other * alpha * (1 if name == "add" else -1)
+    k = on_grid(shift, info.step, x.dtype)
+    if k is None:
+        return []
+    counts = None if info.counts is None else info.counts + k
+    return [(out, SpikeInfo(counts, info.count_min + k, info.count_max + k, info.source,
+                            info.histogram, info.step))]  # fmt: skip
+
+
+def _clamped(name: str, args: tuple[Any, ...], kwargs: dict[str, Any], x: torch.Tensor,
+              info: SpikeInfo, out: torch.Tensor, lookup: Lookup) -> Marks:  # fmt: skip
+    """``clamp`` / ``relu`` with bounds on the grid: the counts are clamped to ``bound/step``."""
+    if name == "relu":
+        bounds: list[Any] = [0.0, None]
+    elif name == "clamp":
+        bounds = [args[1] if len(args) > 1 else kwargs.get("min"),
+                  args[2] if len(args) > 2 else kwargs.get("max")]  # fmt: skip
+    else:
+        bound = args[1] if len(args) > 1 else None
+        bounds = [bound, None] if name == "clamp_min" else [None, bound]
+    ks: list[int | None] = []
+    for b in bounds:
+        if b is None:
+            ks.append(None)
+            continue
+        value = scalar_value(b, lookup)
+        k = None if value is None else on_grid(value, info.step, x.dtype)
+        if k is None:
+            return []
+        ks.append(k)
+    lo_k, hi_k = ks
+    lo = info.count_min if lo_k is None else min(max(info.count_min, lo_k), info.count_max)
+    hi = info.count_max if hi_k is None else max(min(info.count_max, hi_k), info.count_min)
+    if lo_k is not None and hi_k is not None and lo_k > hi_k:
+        lo = hi = hi_k  # torch.clamp: max wins
+    if info.counts is None:
+        return [(out, SpikeInfo(None, lo, hi, info.source, None, info.step))]
+    counts = info.counts.clamp(lo_k, hi_k)
+    return [(out, SpikeInfo(counts, lo, hi, info.source, None, info.step))]
+
+
+def _product(name: str, args: tuple[Any, ...], out: torch.Tensor, lookup: Lookup) -> Marks:
+    """``x · c`` and ``x / c`` by a nonzero scalar (the factor folds into the step; a negative
+    one mirrors the counts), and the product of two spike tensors (the counts multiply)."""
+    if len(args) < 2:
+        return []
+    a, b = args[0], args[1]
+    info_a, info_b = lookup(a), lookup(b)
+    if info_a is not None and info_b is not None:
+        if name != "mul" or info_a.dense is not None or info_b.dense is not None:
+            return []
+        ends = [p * q for p in (info_a.count_min, info_a.count_max)
+                for q in (info_b.count_min, info_b.count_max)]  # fmt: skip
+        step = None if info_a.step is None or info_b.step is None else info_a.step * info_b.step
+        if info_a.counts is None and info_b.counts is None and step is not None:
+            counts = None
+        else:
+            counts = info_a.counts_of(a) * info_b.counts_of(b)
+        return [(out, SpikeInfo(counts, min(ends), max(ends), info_a.source, None, step))]
+    if info_a is None and name == "mul":  # c * x
+        a, b, info_a = b, a, info_b
+    if info_a is None or not isinstance(a, torch.Tensor):
+        return []
+    factor = scalar_value(b, lookup)
+    if factor is None or factor == 0 or out.numel() != a.numel():
+        return []
+    scale = abs(factor) if name == "mul" else 1 / abs(factor)
+    step = None if info_a.step is None else info_a.step * scale
+    scaled = info_a.with_(step=step)
+    return [(out, _negated(scaled) if factor < 0 else scaled)]
+
+
+def _where(func: Any, args: tuple[Any, ...], kwargs: dict[str, Any], out: torch.Tensor,
+           lookup: Lookup) -> Marks:  # fmt: skip
+    """``where(cond, a, b)``: a spike tensor where both sides are spike tensors or scalars on
+    their grid; a mixed tensor where one side is dense."""
+    if len(args) < 3 or not isinstance(args[0], torch.Tensor):
+        return []
+    cond, sides = args[0], list(args[1:3])
+    infos = [lookup(s) for s in sides]
+    spikes = [i for i in infos if i is not None]
+    if not spikes:
+        return []
+    steps = {i.step for i in spikes}
+    step = steps.pop() if len(steps) == 1 else None
+    constants: dict[int, int] = {}
+    for j, (s, i) in enumerate(zip(sides, infos, strict=True)):
+        if i is None:
+            value = scalar_value(s, lookup)
+            if value is not None:
+                k = on_grid(value, step, out.dtype)
+                if k is None:
+                    return []
+                constants[j] = k
+    if not constants:  # two spike tensors, or a spike and a dense tensor
+        return _moved("where", func, args, kwargs, out, lookup)
+    spike = spikes[0]
+    k = next(iter(constants.values()))
+    lo, hi = min(spike.count_min, k), max(spike.count_max, k)
+    if len(spikes) == 1 and spike.counts is None and spike.dense is None:
+        return [(out, SpikeInfo(None, lo, hi, spike.source, None, step))]
+    parts = [
+        constants[j] if j in constants else i.counts_of(s)  # type: ignore[union-attr]
+        for j, (s, i) in enumerate(zip(sides, infos, strict=True))
+    ]
+    counts = torch.where(cond, *parts)
+    dense = None
+    if spike.dense is not None:  # one side is a constant: no dense values there
+        zero = torch.zeros((), dtype=out.dtype)
+        masks = [zero if j in constants else spike.dense for j in range(2)]
+        dense = torch.where(cond, *masks)
+    return [(out, SpikeInfo(counts, lo, hi, spike.source, None, step, dense))]
+
+
+_VALUED_SET = frozenset(_VALUED)
