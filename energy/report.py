@@ -335,7 +335,8 @@ class EnergyReport:
 
     def by_layer(self) -> pd.DataFrame:
         """Counts and energy summed per module name (in order of first appearance)."""
-        cols = [*COUNT_COLUMNS, "compute_pj", "memory_pj", "energy_pj", "share"]
+        cols = [*COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS, "compute_pj", "memory_pj", "energy_pj",
+                "share"]  # fmt: skip
         grouped = self.layers.groupby("name", sort=False)[cols].sum().reset_index()
         return grouped
 

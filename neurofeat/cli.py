@@ -20,6 +20,10 @@ __all__ = ["main"]
 FORMATS = ("table", "json", "csv", "markdown")
 
 
+#: ``energy.RECIPES`` and ``all`` (spelled out: importing energy here would load torch for --help).
+RECIPE_CHOICES = ("operator", "rate", "all-ac", "all")
+
+
 class UsageError(Exception):
     """A bad argument or input file: printed as one line, exit code 2."""
 
@@ -116,6 +120,28 @@ def _parser() -> argparse.ArgumentParser:
         "100 pJ); implies --memory",
     )
     e.add_argument("--compare", metavar="MODEL", choices=("snn", "ann", "superevent"))
+    e.add_argument(
+        "--recipe",
+        choices=RECIPE_CHOICES,
+        default="operator",
+        help="how linear operators are billed: operator (exact rules, default), rate "
+        "(E_MAC x dense MACs + E_AC x firing rate x FLOPs), all-ac (one AC per MAC after the "
+        "encoding layer); all: one reconciliation row per recipe (see the README)",
+    )
+    e.add_argument(
+        "--include",
+        metavar="CATEGORIES",
+        help="comma-separated categories billed in the energy, of linear, neuron, norm, "
+        "softmax, elementwise, memory (default: every category for the operator recipe, "
+        "linear for rate and all-ac); e.g. the usual paper recipe: --include linear",
+    )
+    e.add_argument(
+        "--spike-inputs",
+        choices=("binary", "integer"),
+        help="treat the network input as spikes where every value is 0/1 (binary) or an "
+        "integer (integer); the MCTS surfaces are neither, so this is for --events inputs of "
+        "that kind; default: the input is dense",
+    )
     _add_output_options(e)
 
     f = sub.add_parser(
@@ -224,19 +250,52 @@ def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: An
     )
 
 
+def _include(args: argparse.Namespace) -> tuple[str, ...] | None:
+    """``--include`` as a tuple of categories (UsageError naming a bad one and the choices)."""
+    import energy
+
+    text = getattr(args, "include", None)
+    if text is None:
+        return None
+    chosen = tuple(c.strip() for c in text.split(",") if c.strip())
+    bad = [c for c in chosen if c not in energy.CATEGORIES]
+    if bad or not chosen:
+        raise UsageError(
+            f"--include {text!r}: unknown category {', '.join(map(repr, bad)) or '(none given)'}"
+            f"; expected a comma-separated list of {', '.join(energy.CATEGORIES)}"
+        )
+    if "memory" in chosen and not (args.memory or args.sram):
+        raise UsageError("--include memory needs --memory (and --sram to bill it)")
+    return chosen
+
+
 def _profile(args: argparse.Namespace, prepared: Any, x: Any, preset: str) -> Any:
+    import warnings
+
     import energy
 
     costs = energy.get_costs(preset)
     if args.sram:
         costs = energy.with_sram(costs, args.sram)
-    return energy.profile(
-        prepared.model,
-        x,
-        convention=args.convention,
-        costs=costs,
-        memory=args.memory or bool(args.sram),
-    )
+    recipe = getattr(args, "recipe", "operator")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", energy.EnergyWarning)
+        report = energy.profile(
+            prepared.model,
+            x,
+            convention=args.convention,
+            costs=costs,
+            memory=args.memory or bool(args.sram),
+            recipe="operator" if recipe == "all" else recipe,
+            include=_include(args),
+            spike_inputs=getattr(args, "spike_inputs", None),
+        )
+    for w in caught:  # one line each, as the errors are
+        if issubclass(w.category, energy.EnergyWarning):
+            print(f"neurofeat {args.command}: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return report
 
 
 def _provenance(prepared: Any, source: str) -> str:
@@ -261,6 +320,7 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     from neurofeat.workflows import energy_document
 
     _check_outputs(args.out, args.plot)
+    _include(args)  # a bad --include is refused before any work
     rec, x, source = _profiled_input(args)
     res = args.resolution
     try:
@@ -281,10 +341,22 @@ def _cmd_energy(args: argparse.Namespace) -> None:
             "totals": other[1].totals,
             "energy_ratio": (report.energy_pj / other[1].energy_pj) if other[1].energy_pj else None,
         }
+    if args.recipe == "all":
+        table = energy.reconcile(
+            report,
+            other[1] if other else None,
+            labels=(args.model, args.compare or "compare"),
+            include=_include(args),
+        )
+        doc["recipe"] = "all"
+        doc["reconciliation"] = table.to_dict("records")
     if args.plot:
         _plot_energy(report, other[1] if other else None, args)
     if args.format == "json":
         _emit(json.dumps(doc, indent=2) + "\n", args.out)
+        return
+    if args.recipe == "all":
+        _emit(_reconciliation_text(args, prepared, source, table, res), args.out)
         return
     layers = report.by_layer()
     if args.format == "csv":
@@ -314,6 +386,30 @@ def _cmd_energy(args: argparse.Namespace) -> None:
             f"{doc['compare']['weights']}"
         )
     _emit("\n".join(parts) + "\n", args.out)
+
+
+def _reconciliation_text(
+    args: argparse.Namespace, prepared: Any, source: str, table: Any, res: Any
+) -> str:
+    """``--recipe all``: one row per recipe, and the ratio to ``--compare``."""
+    if args.format == "csv":
+        return table.to_csv(index=False)
+    if args.format == "markdown":
+        from energy.report import _markdown_table
+
+        return _markdown_table(table) + "\n"
+    shown = table.copy()
+    for c in ("linear_mac_ops", "linear_ac_ops"):
+        shown[c] = shown[c].map(lambda v: f"{v:,.0f}")
+    lines = [
+        _provenance(prepared, source),
+        f"# {args.model} @ {res[0]}x{res[1]}, {args.preset}, {args.convention}: the same pass "
+        "billed by each recipe (ratio = "
+        + (f"{args.model}/{args.compare}, saving = {args.compare}/{args.model})" if args.compare
+           else "needs --compare)"),
+        shown.to_string(index=False, float_format=lambda v: f"{v:.4f}"),
+    ]  # fmt: skip
+    return "\n".join(lines) + "\n"
 
 
 def _plot_energy(report: Any, other: Any, args: argparse.Namespace) -> None:

@@ -214,6 +214,7 @@ def energy_document(
         "calibration": prepared.calibration,
         "input": source,
         "cost_preset": cost_preset,
+        "recipe": report.recipe,
         "convention": report.convention,
         "include": doc["include"],
         "costs": doc["costs"],
@@ -221,6 +222,8 @@ def energy_document(
         "layers": layers,
         "ops": doc["layers"],
         "firing": doc["firing"],
+        "unknown_ops": doc["unknown_ops"],
+        "analog_sources": doc["analog_sources"],
     }
 
 

@@ -246,3 +246,71 @@ def test_firing_rates_markdown_is_a_table(recording, capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0].startswith("| name |") and lines[1].startswith("|---|")
     assert len(lines) >= 2 + 40
+
+
+def test_energy_recipe_all_reconciles_every_recipe_with_the_compared_model(recording, capsys):
+    argv = ["energy", "--model", "snn", "--events", recording, "--resolution", "80x120",
+            "--recipe", "all", "--compare", "ann"]  # fmt: skip
+    code, out, err = run(capsys, *argv, "--format", "json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["recipe"] == "all"
+    rows = {r["recipe"]: r for r in doc["reconciliation"]}
+    assert list(rows) == ["operator", "rate", "all-ac"]
+    for r in rows.values():
+        assert r["ratio"] == pytest.approx(r["energy_mj_snn"] / r["energy_mj_ann"])
+    assert rows["operator"]["energy_mj_snn"] == pytest.approx(doc["totals"]["energy_mj"])
+    assert rows["rate"]["include"] == rows["all-ac"]["include"] == "linear"
+    code, out, err = run(capsys, *argv)
+    assert code == 0, err
+    lines = out.splitlines()
+    assert "billed by each recipe" in lines[3]
+    assert [line.split()[0] for line in lines[5:8]] == ["operator", "rate", "all-ac"]
+
+
+def test_energy_recipe_and_include_reach_the_json(recording, capsys):
+    code, out, err = run(
+        capsys, "energy", "--model", "ann", "--events", recording, "--resolution", "80x120",
+        "--recipe", "rate", "--format", "json",
+    )  # fmt: skip
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["recipe"] == "rate" and doc["include"] == ["linear"]
+    assert doc["unknown_ops"] == []
+    code, out, err = run(
+        capsys, "energy", "--model", "superevent", "--events", recording, "--resolution",
+        "80x120", "--include", "linear", "--format", "json",
+    )  # fmt: skip
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["include"] == ["linear"] and doc["recipe"] == "operator"
+    linear = [op for op in doc["ops"] if op["category"] == "linear"]
+    macs = sum(op["macs"] for op in linear)
+    bias_adds = sum(op["bias_adds"] for op in linear)
+    assert doc["totals"]["energy_pj"] == pytest.approx(4.6 * macs + 0.9 * bias_adds, rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--recipe", "spikformer"], "invalid choice: 'spikformer'"),
+        (["--include", "linear,flops"], "--include 'linear,flops': unknown category 'flops'"),
+        (["--spike-inputs", "ternary"], "invalid choice: 'ternary'"),
+    ],
+)
+def test_energy_bad_recipe_include_or_spike_rule_is_one_line_exit_2(
+    recording, capsys, extra, message
+):
+    argv = ["energy", "--model", "ann", "--events", recording, "--resolution", "80x120", *extra]
+    code = exit_code([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    assert code == 2
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert out == ""
+
+
+def test_cli_recipe_choices_are_the_library_recipes_and_all():
+    import energy
+    from neurofeat.cli import RECIPE_CHOICES
+
+    assert RECIPE_CHOICES == (*energy.RECIPES, "all")
