@@ -77,6 +77,10 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.nn.modules.module import (
+    register_module_forward_hook,
+    register_module_forward_pre_hook,
+)
 from torch.utils._python_dispatch import (
     TorchDispatchMode,
     _get_current_dispatch_mode,
@@ -84,6 +88,8 @@ from torch.utils._python_dispatch import (
     _push_mode,
 )
 from torch.utils.weak import WeakIdKeyDictionary
+
+from neurons.kernels import spike_cost_map
 
 from .sources import SpikeSource, _register_foreign, find_spike_source
 from .spikes import (
@@ -372,6 +378,12 @@ class _FanOut:
         return cls(fan_map, constant, border)
 
 
+#: Fan-out maps by conv geometry and device, shared by every profile (a network's geometries
+#: repeat from one pass to the next; building them took a visible share of a small pass).
+_FANOUTS: dict[tuple[Any, ...], _FanOut] = {}
+_FANOUT_CACHE_SIZE = 512
+
+
 class OpCounter(TorchDispatchMode):
     """Dispatch mode that counts every aten operator of a forward pass, per module.
 
@@ -382,9 +394,16 @@ class OpCounter(TorchDispatchMode):
         model: the network whose modules are tracked.
         convention: ``"bitplane"`` or ``"count"`` (see the module docstring).
         memory: also count memory traffic.
+        modules: ``list(model.modules())`` where the caller has it already.
     """
 
-    def __init__(self, model: nn.Module, convention: str = "bitplane", memory: bool = False):
+    def __init__(
+        self,
+        model: nn.Module,
+        convention: str = "bitplane",
+        memory: bool = False,
+        modules: list[nn.Module] | None = None,
+    ):
         super().__init__()
         if convention not in CONVENTIONS:
             raise ValueError(f"convention={convention!r}: expected one of {CONVENTIONS}")
@@ -399,7 +418,6 @@ class OpCounter(TorchDispatchMode):
         self._firing: dict[str, _Firing] = {}
         self._rules: dict[int, Callable[..., None] | None] = {}
         self._has_marks = False  # WeakIdKeyDictionary.__len__ is slow: test this flag instead
-        self._fanouts: dict[tuple[Any, ...], _FanOut] = {}
         self._tables: dict[tuple[Any, ...], Any] = {}
         self._suspended = False  # this mode is off the dispatch stack while a neuron runs
         self._handles: list[Any] = []
@@ -408,7 +426,9 @@ class OpCounter(TorchDispatchMode):
         # Linear biases: aten splits a Linear on a non-contiguous input into mm + add(bias);
         # that add is the layer's bias, billed as bias_adds on the matmul's row (see _bias_add).
         self._linear_biases = {
-            id(m.bias) for m in model.modules() if isinstance(m, nn.Linear) and m.bias is not None
+            id(m.bias)
+            for m in (model.modules() if modules is None else modules)
+            if isinstance(m, nn.Linear) and m.bias is not None
         }
         self._last_linear: tuple[str, _Row] | None = None
         self._preserving = spike_preserving_ops()
@@ -419,6 +439,7 @@ class OpCounter(TorchDispatchMode):
         self._analog: dict[str, tuple[str, int, int]] = {}  # sources that emitted off-grid values
         self._fastpath: bool | None = None
         self._opaque: list[str] = []  # spike sources with weighted submodules of their own
+        self._modules: dict[int, tuple[str, SpikeSource | None]] = {}
 
     # ------------------------------------------------------------------ results (other)
     def unknown_ops(self) -> list[dict[str, Any]]:
@@ -472,6 +493,10 @@ class OpCounter(TorchDispatchMode):
 
     # ------------------------------------------------------------------ module tracking
     def __enter__(self) -> OpCounter:
+        # One pair of global module hooks (not one pair per module: installing and removing
+        # hundreds of handles cost more than a small network's pass); modules of other models
+        # are ignored.
+        self._modules: dict[int, tuple[str, SpikeSource | None]] = {}
         for name, module in self.model.named_modules():
             qualified = name or ROOT
             source = find_spike_source(module)
@@ -479,10 +504,9 @@ class OpCounter(TorchDispatchMode):
                 True for child in module.children() for _ in child.parameters()
             ):
                 self._opaque.append(qualified)  # weights inside a neuron: not counted
-            pre = self._pre_hook(qualified, source is not None)
-            self._handles.append(module.register_forward_pre_hook(pre))
-            post = self._post_hook(qualified, source)
-            self._handles.append(module.register_forward_hook(post, always_call=True))
+            self._modules[id(module)] = (qualified, source)
+        self._handles.append(register_module_forward_pre_hook(self._pre_hook))
+        self._handles.append(register_module_forward_hook(self._post_hook, always_call=True))
         # nn.MultiheadAttention / TransformerEncoderLayer take a fused fast path under no_grad
         # (aten._native_multi_head_attention, _transformer_encoder_layer_fwd) that hides their
         # linears and matmuls; the regular path computes the same values op by op.
@@ -518,38 +542,38 @@ class OpCounter(TorchDispatchMode):
             self._suspended = False
             _push_mode(self)
 
-    def _pre_hook(self, name: str, is_neuron: bool) -> Callable[..., None]:
-        def hook(module: nn.Module, inputs: Any) -> None:
-            self._stack.append(name)
-            if is_neuron:
-                if self._neuron_depth == 0:
-                    self._neuron_input = inputs[0] if inputs else None
-                    self._suspend()
-                self._neuron_depth += 1
+    def _pre_hook(self, module: nn.Module, inputs: Any) -> None:
+        entry = self._modules.get(id(module))
+        if entry is None:
+            return
+        self._stack.append(entry[0])
+        if entry[1] is not None:
+            if self._neuron_depth == 0:
+                self._neuron_input = inputs[0] if inputs else None
+                self._suspend()
+            self._neuron_depth += 1
 
-        return hook
-
-    def _post_hook(self, name: str, source: SpikeSource | None) -> Callable[..., None]:
-        is_neuron = source is not None
-
-        def hook(module: nn.Module, inputs: Any, output: Any) -> None:
-            if self._stack and self._stack[-1] == name:
-                self._stack.pop()
-            if is_neuron:
-                # Record while still "inside" the neuron, so the bookkeeping ops are not billed.
-                # A neurons node in calibration mode is its ANN activation: its output is dense.
-                calibrating = bool(getattr(module, "calibrating", False))
-                try:
-                    if self._neuron_depth == 1 and not calibrating:
-                        spikes = source.spikes(output)
-                        if spikes is not None:
-                            self._record_neuron(name, module, spikes, source)
-                finally:
-                    self._neuron_depth -= 1
-                    if self._neuron_depth == 0:
-                        self._resume()
-
-        return hook
+    def _post_hook(self, module: nn.Module, inputs: Any, output: Any) -> None:
+        entry = self._modules.get(id(module))
+        if entry is None:
+            return
+        name, source = entry
+        if self._stack and self._stack[-1] == name:
+            self._stack.pop()
+        if source is None:
+            return
+        # Record while still "inside" the neuron, so the bookkeeping ops are not billed.
+        # A neurons node in calibration mode is its ANN activation: its output is dense.
+        calibrating = bool(getattr(module, "calibrating", False))
+        try:
+            if self._neuron_depth == 1 and not calibrating:
+                spikes = source.spikes(output)
+                if spikes is not None:
+                    self._record_neuron(name, module, spikes, source)
+        finally:
+            self._neuron_depth -= 1
+            if self._neuron_depth == 0:
+                self._resume()
 
     def _is_weight(self, t: torch.Tensor) -> bool:
         """Whether ``t`` is (a view of) one of the model's parameters or buffers."""
@@ -606,21 +630,36 @@ class OpCounter(TorchDispatchMode):
         top = info.level_max if self.convention == "count" else info.level_max.bit_length()
         return torch.int32 if terms * top < 2**31 else torch.int64
 
-    def _histogram_costs(self, info: SpikeInfo) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(Σ_i c(n_i), P_+ + P_-)`` of a tensor with a known histogram (0-dim int64 each).
+    def _histogram_costs(self, info: SpikeInfo) -> tuple[Any, Any]:
+        """``(Σ_i c(n_i), P_+ + P_-)`` of a tensor with a known histogram.
 
         ``Σ h·cost`` over the levels, and the bit planes of the largest positive and negative
-        levels present. Cached per histogram: views of a spike tensor share it.
+        levels present. Cached per histogram: views of a spike tensor share it. On CPU in
+        Python integers (a few levels: cheaper than a handful of tiny torch ops); elsewhere as
+        0-dim int64 tensors, so that no device sync happens per operator.
         """
         hist = info.histogram
         assert hist is not None
         key = ("histogram", id(hist), info.count_min)
         cached = self._tables.get(key)
         if cached is None or cached[0] is not hist:
-            cost, planes_pos, planes_neg = self._level_tables(info, hist.device)
-            present = hist > 0
-            planes = (planes_pos * present).max() + (planes_neg * present).max()
-            cached = self._tables[key] = (hist, (hist * cost).sum(), planes)
+            if hist.is_cpu:
+                counts = hist.tolist()
+                levels = range(info.count_min, info.count_min + len(counts))
+                if self.convention == "count":
+                    total = sum(h * abs(n) for h, n in zip(counts, levels, strict=True))
+                else:
+                    total = sum(h * abs(n).bit_count() for h, n in zip(counts, levels, strict=True))
+                present = [n for h, n in zip(counts, levels, strict=True) if h]
+                top = max(present, default=0)
+                bottom = min(present, default=0)
+                planes = max(top, 0).bit_length() + max(-bottom, 0).bit_length()
+                cached = self._tables[key] = (hist, total, planes)
+            else:
+                cost, planes_pos, planes_neg = self._level_tables(info, hist.device)
+                present = hist > 0
+                planes = (planes_pos * present).max() + (planes_neg * present).max()
+                cached = self._tables[key] = (hist, (hist * cost).sum(), planes)
         return cached[1], cached[2]
 
     def _cost_total(self, t: torch.Tensor, info: SpikeInfo) -> torch.Tensor:
@@ -653,6 +692,8 @@ class OpCounter(TorchDispatchMode):
             return 0
         if info.histogram is not None:
             planes = self._histogram_costs(info)[1]
+            if isinstance(planes, int):
+                return max(planes - 1, 0) * outputs
         else:
             counts = info.counts_of(t).detach()
             if counts.numel() == 0:
@@ -969,7 +1010,7 @@ class OpCounter(TorchDispatchMode):
             transposed,
             device,
         )
-        fan = self._fanouts.get(key)
+        fan = _FANOUTS.get(key)
         if fan is None:
 
             def per_dim(values: Sequence[int], d: int) -> int:
@@ -987,7 +1028,9 @@ class OpCounter(TorchDispatchMode):
                 )
                 for d in range(len(in_spatial))
             ]
-            fan = self._fanouts[key] = _FanOut.build(vectors, device)
+            if len(_FANOUTS) >= _FANOUT_CACHE_SIZE:
+                _FANOUTS.clear()
+            fan = _FANOUTS[key] = _FanOut.build(vectors, device)
         return fan
 
     def _conv_synops(self, x: torch.Tensor, info: SpikeInfo, fan: _FanOut) -> torch.Tensor:
@@ -1006,6 +1049,11 @@ class OpCounter(TorchDispatchMode):
         """
         if fan.constant is not None:
             return self._cost_total(x, info) * fan.constant
+        values, step = (x, info.step) if info.counts is None else (info.counts, 1.0)
+        if step is not None:  # CPU, 4-D: one fused pass over the values (neurons.kernels)
+            fused = spike_cost_map(values, step, info.level_max, self.convention == "bitplane")
+            if fused is not None:
+                return (fused.to(torch.float64) * fan.map).sum()
         border = fan.border
         if border is not None and info.histogram is not None:
             (m_h, rows, d_rows), (m_w, cols, d_cols) = border
@@ -1089,11 +1137,19 @@ class OpCounter(TorchDispatchMode):
             self._encoding_seen = True
             values["encoding_macs"] += dense_macs
 
-    def _abs_total(self, t: torch.Tensor, info: SpikeInfo) -> torch.Tensor:
+    def _abs_total(self, t: torch.Tensor, info: SpikeInfo) -> Any:
         """``Σ_i |n_i|``: the spike count of a tensor (0-dim int64), for the rate recipe."""
         if self.convention == "count":
             return self._cost_total(t, info)
         hist = info.histogram
+        if hist is not None and hist.is_cpu:
+            key = ("abs", id(hist), info.count_min)
+            cached = self._tables.get(key)
+            if cached is None or cached[0] is not hist:
+                levels = range(info.count_min, info.count_max + 1)
+                total = sum(h * abs(n) for h, n in zip(hist.tolist(), levels, strict=True))
+                cached = self._tables[key] = (hist, total)
+            return cached[1]
         if hist is not None:
             key = ("abs-levels", info.count_min, info.count_max, hist.device)
             levels = self._tables.get(key)
@@ -1115,7 +1171,11 @@ class OpCounter(TorchDispatchMode):
         ``Σ|n| · macs / numel``, each element's mean fan-out times its count)."""
         row.spike_mac_parts.append(macs - dense_macs)
         if t.numel():
-            row.rate_parts.append(self._abs_total(t, info).double() * (macs / t.numel()))
+            total = self._abs_total(t, info)
+            scale = macs / t.numel()
+            row.rate_parts.append(
+                total * scale if isinstance(total, int) else total.double() * scale
+            )
 
     def _matmul(self, func: Any, args: tuple, kwargs: dict, out: torch.Tensor) -> None:
         name = func._overloadpacket.__name__
@@ -1305,31 +1365,47 @@ class OpCounter(TorchDispatchMode):
     # ------------------------------------------------------------------ results
     def rows(self) -> list[dict[str, Any]]:
         """One dict per (module, op, category, input kind); tensor counts resolved in one sync."""
-        keys = list(self._rows)
-        parts: list[torch.Tensor] = []
-        spans: list[list[int]] = []
-        for key in keys:
-            row = self._rows[key]
-            bounds = [len(parts)]
-            for group in (row.synops_parts, row.shift_parts, row.macs_parts,
-                          row.spike_mac_parts, row.rate_parts):  # fmt: skip
-                parts.extend(torch.as_tensor(p).reshape(()).double() for p in group)
-                bounds.append(len(parts))
-            spans.append(bounds)
-        values: list[float] = []
-        if parts:
-            device = parts[0].device
-            values = torch.stack([p.to(device) for p in parts]).tolist()
+        groups = ("synops", "shift_adds", "macs", "spike_macs", "rate_acs")
+        tensors: list[torch.Tensor] = []
+        where: list[tuple[int, int]] = []  # (row, group) of each tensor part
+        numbers: list[list[list[float]]] = []
+        empty: list[list[float]] = [[], [], [], [], []]
+        for r, row in enumerate(self._rows.values()):
+            if not (row.synops_parts or row.shift_parts or row.macs_parts or row.spike_mac_parts
+                    or row.rate_parts):  # fmt: skip
+                numbers.append(empty)
+                continue
+            per_group: list[list[float]] = []
+            for g, parts in enumerate((row.synops_parts, row.shift_parts, row.macs_parts,
+                                       row.spike_mac_parts, row.rate_parts)):  # fmt: skip
+                plain: list[float] = []
+                for p in parts:
+                    if isinstance(p, torch.Tensor):
+                        tensors.append(p.reshape(()).double())
+                        where.append((r, g))
+                    else:
+                        plain.append(p)
+                per_group.append(plain)
+            numbers.append(per_group)
+        if tensors:
+            device = tensors[0].device
+            for (r, g), value in zip(
+                where, torch.stack([t.to(device) for t in tensors]).tolist(), strict=True
+            ):
+                numbers[r][g].append(value)
         result = []
-        for key, bounds in zip(keys, spans, strict=True):
-            name, op, category, kind = key
-            counts: dict[str, Any] = dict(self._rows[key].values)
-            sums = [math.fsum(values[lo:hi]) for lo, hi in zip(bounds, bounds[1:], strict=False)]
-            counts["synops"] += int(round(sums[0]))
-            counts["shift_adds"] += int(round(sums[1]))
-            counts["macs"] += int(round(sums[2]))
-            counts["spike_macs"] += int(round(sums[3]))
-            counts["rate_acs"] = sums[4]
+        for (name, op, category, kind), row, sums in zip(
+            self._rows, self._rows.values(), numbers, strict=True
+        ):
+            counts: dict[str, Any] = dict(row.values)
+            counts["rate_acs"] = 0.0
+            if sums is not empty:
+                for column, values in zip(groups, sums, strict=True):
+                    total = math.fsum(values)
+                    if column == "rate_acs":
+                        counts[column] = total
+                    else:
+                        counts[column] += int(round(total))
             result.append(
                 {"name": name, "op": op, "category": category, "input_kind": kind, **counts}
             )

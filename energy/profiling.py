@@ -95,14 +95,15 @@ def profile(
     cost_table = get_costs(costs)
     chosen = resolve_include(include, memory, recipe)
 
-    modes = {m: m.training for m in model.modules()}
-    if eval_mode:
-        model.eval()
+    modules = list(model.modules())
+    training = [m for m in modules if m.training] if eval_mode else []
+    for m in training:  # eval(): only the flags that change (a module's __setattr__ is slow)
+        m.training = False
     if reset:
-        for m in model.modules():
+        for m in modules:
             if isinstance(m, MemoryModule):
                 m.reset()
-    counter = OpCounter(model, convention=convention, memory=memory)
+    counter = OpCounter(model, convention=convention, memory=memory, modules=modules)
     flat, _ = tree_flatten((inputs, kwargs or {}))
     refused: list[int] = []
     if spike_inputs is not None:
@@ -111,9 +112,8 @@ def profile(
         with torch.no_grad(), counter:
             model(*inputs, **(kwargs or {}))
     finally:
-        if eval_mode:
-            for m, training in modes.items():
-                m.training = training
+        for m in training:
+            m.training = True
     shapes = [list(t.shape) for t in flat if isinstance(t, torch.Tensor)]
     report = EnergyReport.from_counts(
         counter.rows(),

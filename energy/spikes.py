@@ -36,7 +36,7 @@ from typing import Any
 import torch
 from torch.utils._pytree import tree_flatten, tree_map
 
-from neurons.kernels import count_histogram_fused, grid_histogram_fused, serves, serves_step
+from neurons.kernels import _grid_histogram_served, count_histogram_fused, serves, serves_step
 
 __all__ = [
     "SpikeInfo",
@@ -254,8 +254,8 @@ def grid_histogram(
         != v`` in the values' dtype, NaN included). A spike source with ``off_grid > 0``
         emitted analog values: its output is dense. One fused pass on CPU float32/float64.
     """
-    if serves_step(values, step) and values.dtype.is_floating_point:
-        return grid_histogram_fused(values.detach(), step, count_min, count_max)
+    if serves_step(values, step):  # CPU float32/float64: one fused pass (neurons.kernels)
+        return _grid_histogram_served(values, step, count_min, count_max)
     v = values.detach()
     if not v.is_floating_point():
         v = v.to(torch.float64 if v.dtype == torch.int64 else torch.float32)

@@ -96,18 +96,82 @@ def histogram(x, count_min, hist):
 # Elements per level of round(x / step), for values that are integer multiples of step: the
 # second-to-last bin collects counts outside the range (inf included), the last one the values
 # that are not step times an integer (NaN included), i.e. where round(x / step) * step != x.
+# In chunks: a branch-free pass computes each element's bin into a small buffer (LLVM
+# vectorises it), then the bins are counted into four histograms in turn (the caller adds
+# them), so that neighbours of the same level do not form one chain of dependent loads and
+# stores. x * (1 / step) + 1/2, floored, is the count exactly for any value on the grid with
+# |count| < 2**21 (relative error <= 3 ulp); the grid test is the neuron's own product.
 @_jit
 def grid_histogram(x, step, count_min, hist):
-    levels = hist.shape[0] - 2
-    for i in range(x.shape[0]):
-        v = x[i]
-        n = np.rint(v / step)
-        k = levels + 1
-        if n * step == v:  # False for NaN
-            k = levels
-            if n >= count_min and n < count_min + levels:
-                k = np.int64(n - count_min)
-        hist[k] += 1
+    bins = hist.shape[0] // 4
+    levels = bins - 2
+    low = x.dtype.type(count_min)
+    top = x.dtype.type(count_min + levels)
+    inv = x.dtype.type(1.0) / step
+    half = x.dtype.type(0.5)
+    outside, off_grid = np.int32(levels), np.int32(levels + 1)
+    chunk = 4096
+    buf = np.empty(chunk, np.int32)
+    n = x.shape[0]
+    for start in range(0, n, chunk):
+        m = min(chunk, n - start)
+        for j in range(m):
+            v = x[start + j]
+            q = np.floor(v * inv + half)
+            level = np.int32(q - low)
+            on_grid = q * step == v  # False for NaN
+            in_range = (q >= low) & (q < top)
+            buf[j] = (level if in_range else outside) if on_grid else off_grid
+        quad = m // 4 * 4
+        for j in range(0, quad, 4):
+            hist[buf[j]] += 1
+            hist[bins + buf[j + 1]] += 1
+            hist[2 * bins + buf[j + 2]] += 1
+            hist[3 * bins + buf[j + 3]] += 1
+        for j in range(quad, m):
+            hist[buf[j]] += 1
+
+
+# The energy counter's cost map of a 4-D spike tensor: for counts n = round(v / step) (v on the
+# grid), per spatial position (h, w) the sum over batch and channels of c(n) = min(|n|, level_max)
+# or its popcount (bit-plane convention; SWAR bit counting, which LLVM vectorises). ``x`` is the
+# tensor's memory (1-D, dense), ``sizes`` its dimensions in memory order (outermost first),
+# ``mult`` the position weight of each (W for h, 1 for w, 0 for batch and channels). Called
+# directly (one thread), not as a pass: these tensors feed one layer each.
+@_jit
+def _cost(v, inv, half, top, popcount):
+    n = np.int32(np.floor(v * inv + half))
+    mag = min(n if n >= 0 else -n, top)
+    if popcount:
+        mag = mag - ((mag >> 1) & 0x55555555)
+        mag = (mag & 0x33333333) + ((mag >> 2) & 0x33333333)
+        mag = (((mag + (mag >> 4)) & 0x0F0F0F0F) * 0x01010101) >> 24
+    return mag
+
+
+@_jit
+def cost_map(x, sizes, step, level_max, popcount, mult, out):
+    inv = x.dtype.type(1.0) / step
+    half = x.dtype.type(0.5)
+    top = np.int32(level_max)
+    m0, m1, m2, m3 = mult[0], mult[1], mult[2], mult[3]
+    inner = sizes[3]
+    offset = 0
+    for a in range(sizes[0]):
+        for b in range(sizes[1]):
+            for c in range(sizes[2]):
+                base = a * m0 + b * m1 + c * m2
+                run = x[offset : offset + inner]
+                offset += inner
+                if m3 == 0:  # the innermost dimension is batch or channels: one position
+                    total = np.int64(0)
+                    for d in range(inner):
+                        total += _cost(run[d], inv, half, top, popcount)
+                    out[base] += total
+                else:
+                    row = out[base : base + inner * m3 : m3]
+                    for d in range(inner):
+                        row[d] += _cost(run[d], inv, half, top, popcount)
 
 
 #: The kernels by name; a kernel's id in a parallel pass is its position here.
