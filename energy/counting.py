@@ -321,6 +321,16 @@ def _observed_range(output: torch.Tensor, step: float) -> tuple[int, int]:
     return min(0, math.floor(lo_v)), max(1, math.ceil(hi_v))
 
 
+def _largest(values: list[Any]) -> Any:
+    """max() of Python integers and 0-dim tensors (a tensor as soon as one is)."""
+    if all(isinstance(v, int) for v in values):
+        return max(values, default=0)
+    result = torch.as_tensor(values[0])
+    for v in values[1:]:
+        result = torch.maximum(result, torch.as_tensor(v, device=result.device))
+    return result
+
+
 def _counts_select(x: torch.Tensor, info: SpikeInfo, dim: int, index: torch.Tensor) -> torch.Tensor:
     """The counts of ``x.index_select(dim, index)``, without the counts of the whole tensor."""
     if info.counts is not None:
@@ -598,6 +608,12 @@ class OpCounter(TorchDispatchMode):
         return row
 
     def _lookup(self, t: Any) -> SpikeInfo | None:
+        """The tensor's info, a concatenation kept as parts made explicit."""
+        info = self._raw_lookup(t)
+        return info if info is None or info.parts is None else info.materialized(t)
+
+    def _raw_lookup(self, t: Any) -> SpikeInfo | None:
+        """The tensor's info as marked (linear consumers bill a concatenation's parts)."""
         if not self._has_marks or not isinstance(t, torch.Tensor):
             return None
         return self._marks.get(t)
@@ -680,31 +696,51 @@ class OpCounter(TorchDispatchMode):
         terms = math.prod(counts.shape[d] for d in dim)
         return per.sum(dim=dim, dtype=self._sum_dtype(info, terms))
 
+    def _plane_pair(self, t: torch.Tensor, info: SpikeInfo) -> tuple[Any, Any]:
+        """``(P_+, P_-)`` = ``(bit_length(max n^+), bit_length(max n^-))`` of a spike tensor:
+        Python integers from a CPU histogram (the levels present), else 0-dim tensors from its
+        min and max (no sync)."""
+        hist = info.histogram
+        if hist is not None and hist.is_cpu:
+            key = ("planes", id(hist), info.count_min)
+            cached = self._tables.get(key)
+            if cached is None or cached[0] is not hist:
+                levels = range(info.count_min, info.count_min + hist.numel())
+                present = [n for h, n in zip(hist.tolist(), levels, strict=True) if h]
+                top, bottom = max(present, default=0), min(present, default=0)
+                pair = (max(top, 0).bit_length(), max(-bottom, 0).bit_length())
+                cached = self._tables[key] = (hist, pair)
+            return cached[1]
+        counts = info.counts_of(t).detach()
+        if counts.numel() == 0:
+            return 0, 0
+        lo, hi = torch.aminmax(counts)
+        _, planes_pos, planes_neg = self._level_tables(info, counts.device)
+        top = info.count_max - info.count_min
+        # planes_* are indexed by level - count_min; max n^+ and max n^- lie in the range.
+        hi_index = (hi.clamp_min(0) - info.count_min).clamp(0, top).long()
+        lo_index = (lo.clamp_max(0) - info.count_min).clamp(0, top).long()
+        return planes_pos[hi_index], planes_neg[lo_index]
+
     def _shift_adds(self, t: torch.Tensor, info: SpikeInfo, outputs: int) -> torch.Tensor | int:
         """Plane-combining additions: ``(P_+ + P_- - 1)·outputs`` (0 under ``count``).
 
         ``P_± = bit_length(max n^±)`` over the whole tensor, as ``neurons.bitplane`` splits the
         positive and negative parts into the planes the data needs; read from the histogram
-        when it is known (the levels present), else from the tensor's min and max. A 0-dim
-        int64 tensor, so that no device sync happens per operator.
+        when it is known (the levels present), else from the tensor's min and max. A
+        concatenation kept as parts takes the largest of its spike parts' planes.
         """
         if self.convention != "bitplane":
             return 0
-        if info.histogram is not None:
-            planes = self._histogram_costs(info)[1]
-            if isinstance(planes, int):
-                return max(planes - 1, 0) * outputs
+        if info.parts is not None:
+            pairs = [self._plane_pair(p, i) for p, i in info.parts if i is not None]
+            pos = _largest([p for p, _ in pairs])
+            neg = _largest([n for _, n in pairs])
         else:
-            counts = info.counts_of(t).detach()
-            if counts.numel() == 0:
-                return 0
-            lo, hi = torch.aminmax(counts)
-            _, planes_pos, planes_neg = self._level_tables(info, counts.device)
-            top = info.count_max - info.count_min
-            # planes_* are indexed by level - count_min; max n^+ and max n^- lie in the range.
-            hi_index = (hi.clamp_min(0) - info.count_min).clamp(0, top).long()
-            lo_index = (lo.clamp_max(0) - info.count_min).clamp(0, top).long()
-            planes = planes_pos[hi_index] + planes_neg[lo_index]
+            pos, neg = self._plane_pair(t, info)
+        planes = pos + neg
+        if isinstance(planes, int):
+            return max(planes - 1, 0) * outputs
         return (planes - 1).clamp_min(0) * outputs
 
     def _act_memory(self, row: _Row, t: torch.Tensor, info: SpikeInfo | None) -> None:
@@ -885,7 +921,7 @@ class OpCounter(TorchDispatchMode):
                 counts = None if scaled.counts is None else -scaled.counts
                 return SpikeInfo(counts, -info.count_max, -info.count_min, info.source, flipped,
                                  scaled.step)  # fmt: skip
-        if info.step is None or info.dense is not None or t.numel() == 0:
+        if info.step is None or info.dense is not None or info.parts is not None or not t.numel():
             return None
         v = t.detach()
         if not v.is_floating_point():
@@ -917,7 +953,7 @@ class OpCounter(TorchDispatchMode):
                 return
             if condition is not None and not condition(args, kwargs):
                 return
-            for tensor, info in propagate(func, args, kwargs, out, self._lookup):
+            for tensor, info in propagate(func, args, kwargs, out, self._raw_lookup):
                 self._mark(tensor, info)
 
         return rule
@@ -1079,7 +1115,9 @@ class OpCounter(TorchDispatchMode):
         groups = int(args[8])
         dims = w.dim() - 2
         op = f"conv_transpose{dims}d" if transposed else f"conv{dims}d"
-        info = self._lookup(x)
+        info = self._raw_lookup(x)
+        if info is not None and info.parts is not None and info.part_dim != 1:
+            info = info.materialized(x)  # concatenated along a spatial dimension
         row = self._row(op, "linear", self._kind(info))
         v = row.values
         macs = conv_macs(x.shape, w.shape, out.shape, transposed)
@@ -1099,12 +1137,20 @@ class OpCounter(TorchDispatchMode):
                 transposed,
                 x.device,
             )
-            row.synops_parts.append(self._conv_synops(x, info, fan) * c_out_per_group)
-            row.shift_parts.append(self._shift_adds(x, info, out.numel()))
             dense_macs: torch.Tensor | int = 0
-            if info.dense is not None:
-                dense_macs = self._mixed_conv_macs(x, info.dense, fan, macs, c_out_per_group)
-                row.macs_parts.append(dense_macs)
+            if info.parts is not None:  # a concatenation along channels, part by part
+                spikes = [(p, i) for p, i in info.parts if i is not None]
+                synops = sum(self._conv_synops(p, i.materialized(p), fan) for p, i in spikes)
+                dense_channels = sum(p.shape[1] for p, i in info.parts if i is None)
+                dense_macs = macs // x.shape[1] * dense_channels  # padding taps included
+                v["macs"] += dense_macs
+            else:
+                synops = self._conv_synops(x, info, fan)
+                if info.dense is not None:
+                    dense_macs = self._mixed_conv_macs(x, info.dense, fan, macs, c_out_per_group)
+                    row.macs_parts.append(dense_macs)
+            row.synops_parts.append(synops * c_out_per_group)
+            row.shift_parts.append(self._shift_adds(x, info, out.numel()))
             self._recipe_parts(row, x, info, macs, dense_macs)
         if bias is not None:
             v["bias_adds"] += out.numel()
@@ -1217,7 +1263,7 @@ class OpCounter(TorchDispatchMode):
     ) -> None:
         """Bill ``a @ b`` (``a`` None: a dense operand of ``shape_only_values`` values that exists
         only inside a fused kernel)."""
-        info_a, info_b = self._lookup(a), self._lookup(b)
+        info_a, info_b = self._raw_lookup(a), self._raw_lookup(b)
         kind = f"{self._kind(info_a)} x {self._kind(info_b)}"
         row = self._row(op, "linear", kind, name)
         self._last_linear = (name or self._current, row)
@@ -1240,7 +1286,10 @@ class OpCounter(TorchDispatchMode):
             row.synops_parts.append(synops)
             row.shift_parts.append(shifts)
             dense_macs: torch.Tensor | int = 0
-            if info.dense is not None:  # a mixed operand: its dense elements are MACs
+            if info.parts is not None:  # a concatenation: its dense parts are MACs
+                dense_macs = info.dense_parts * fan
+                v["macs"] += dense_macs
+            elif info.dense is not None:  # a mixed operand: its dense elements are MACs
                 dense_macs = info.dense.sum(dtype=torch.float64).round().to(torch.int64) * fan
                 row.macs_parts.append(dense_macs)
             self._recipe_parts(row, t, info, macs, dense_macs)

@@ -73,6 +73,10 @@ class SpikeInfo:
         dense: for a mixed tensor, 1 where the element is a dense value and 0 where it is a
             spike (same shape, the values' dtype; ``counts`` is given and 0 there); ``None``
             when every element is a spike.
+        parts: a concatenation along ``part_dim`` kept as its inputs and their infos (None for
+            a dense input): linear consumers bill each part by its kind without building the
+            counts and mask of the whole, which :meth:`materialized` builds for other ops.
+        part_dim: the dimension of that concatenation.
     """
 
     counts: torch.Tensor | None
@@ -82,12 +86,50 @@ class SpikeInfo:
     histogram: torch.Tensor | None = None
     step: float | None = 1.0
     dense: torch.Tensor | None = None
+    parts: tuple[tuple[torch.Tensor, SpikeInfo | None], ...] | None = None
+    part_dim: int = 0
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def dense_parts(self) -> int:
+        """Elements of the dense parts of a concatenation kept as parts (0 otherwise)."""
+        if self.parts is None:
+            return 0
+        return sum(t.numel() for t, info in self.parts if info is None)
+
+    def materialized(self, values: torch.Tensor) -> SpikeInfo:
+        """This info with explicit counts and dense mask instead of ``parts`` (itself if it has
+        none): what every operator other than a linear consumer needs."""
+        if self.parts is None:
+            return self
+        cached = self._cache.get("materialized")
+        if cached is None or cached[0] is not values:
+            dim = self.part_dim
+            counts = torch.cat(
+                [torch.zeros_like(t) if i is None else i.counts_of(t) for t, i in self.parts], dim
+            )
+            dense = None
+            if any(i is None or i.dense is not None for _, i in self.parts):
+                dense = torch.cat(
+                    [
+                        torch.ones_like(t)
+                        if i is None
+                        else (torch.zeros_like(t) if i.dense is None else i.dense)
+                        for t, i in self.parts
+                    ],
+                    dim,
+                )
+            flat = SpikeInfo(counts, self.count_min, self.count_max, self.source, self.histogram,
+                             self.step, dense)  # fmt: skip
+            cached = self._cache["materialized"] = (values, flat)
+        return cached[1]
 
     def counts_of(self, values: torch.Tensor) -> torch.Tensor:
         """The integer-valued counts of the spike tensor ``values`` (whose info this is)."""
         if self.counts is not None:
             return self.counts
+        if self.parts is not None:
+            return self.materialized(values).counts_of(values)
         if self.step == 1:
             return values
         cached = self._cache.get("counts")
@@ -474,9 +516,48 @@ def propagate(func: Any, args: tuple[Any, ...], kwargs: dict[str, Any], out: Any
         ``(output tensor, SpikeInfo)`` pairs to mark; empty if no output is a spike tensor.
     """
     name = func._overloadpacket.__name__
+    raw = lookup
+
+    def lookup(t: Any) -> SpikeInfo | None:  # noqa: F811 - a concatenation kept as parts
+        info = raw(t)
+        return info if info is None or info.parts is None else info.materialized(t)
+
+    if name == "cat":
+        kept = _cat_parts(args, kwargs, out, raw)
+        if kept is not None:
+            return kept
     if name in _VALUED_SET:
         return _valued(name, func, args, kwargs, out, lookup)
     return _moved(name, func, args, kwargs, out, lookup)
+
+
+def _cat_parts(
+    args: tuple[Any, ...], kwargs: dict[str, Any], out: Any, lookup: Lookup
+) -> Marks | None:
+    """A concatenation with a dense input, or of inputs with different steps, kept as its
+    parts (None: the plain path applies)."""
+    tensors = args[0] if args else kwargs.get("tensors")
+    if not isinstance(out, torch.Tensor) or not isinstance(tensors, (list, tuple)):
+        return None
+    infos = [lookup(t) if isinstance(t, torch.Tensor) else None for t in tensors]
+    spikes = [i for i in infos if i is not None]
+    if not spikes or len(tensors) < 2 or not out.is_floating_point():
+        return None
+    steps = {i.step for i in spikes}
+    plain = all(i.counts is None and i.dense is None and i.parts is None for i in spikes)
+    if plain and len(spikes) == len(infos) and len(steps) == 1 and None not in steps:
+        return None  # a spike tensor of one step: the plain path keeps its histogram
+    dim = args[1] if len(args) > 1 else kwargs.get("dim", 0)
+    dim = int(dim) % out.dim()
+    hists = [i.histogram for i in spikes]
+    lo = min(i.count_min for i in spikes)
+    hi = max(i.count_max for i in spikes)
+    hist = None
+    if all(h is not None for h in hists):
+        hist = torch.stack([_align(i.histogram, i.count_min, lo, hi) for i in spikes]).sum(0)  # type: ignore[arg-type]
+    step = steps.pop() if len(steps) == 1 else None
+    parts = tuple(zip(tensors, infos, strict=True))
+    return [(out, SpikeInfo(None, lo, hi, spikes[0].source, hist, step, None, parts, dim))]
 
 
 def _moved(name: str, func: Any, args: tuple[Any, ...], kwargs: dict[str, Any], out: Any,
