@@ -43,7 +43,7 @@ __all__ = [
     "bit_length_table",
     "bitplane_count",
     "count_histogram",
-    "count_range_of",
+    "grid_histogram",
     "element_costs",
     "level_tables",
     "num_planes",
@@ -312,28 +312,6 @@ def grid_histogram(
     return hist, outside, off.sum()
 
 
-def count_range_of(module: torch.nn.Module, counts: torch.Tensor) -> tuple[int, int]:
-    """The count range ``(count_min, count_max)`` a neuron module can emit.
-
-    Order of evidence: the ``neurons`` contract (``count_min`` / ``count_max`` properties), then a
-    SpikingJelly multi-level surrogate (``surrogate_function.max_spike_count``, ILIFNode), then
-    the observed range of this call widened to include ``[0, 1]`` (binary IF/LIF neurons).
-    """
-    lo = getattr(module, "count_min", None)
-    hi = getattr(module, "count_max", None)
-    if isinstance(lo, int) and isinstance(hi, int):
-        return lo, hi
-    surrogate = getattr(module, "surrogate_function", None)
-    max_count = getattr(surrogate, "max_spike_count", None)
-    if isinstance(max_count, int):
-        return 0, max_count
-    if counts.numel() == 0:
-        return 0, 1
-    lo_t, hi_t = torch.aminmax(counts.detach())
-    lo_v, hi_v = int(lo_t.floor().item()), int(hi_t.ceil().item())
-    return min(0, lo_v), max(1, hi_v)
-
-
 def _constant_pad_is_zero(args: tuple[Any, ...], kwargs: dict[str, Any]) -> bool:
     value = args[2] if len(args) > 2 else kwargs.get("value", 0)
     return value == 0
@@ -544,7 +522,9 @@ def _cat_parts(
     if not spikes or len(tensors) < 2 or not out.is_floating_point():
         return None
     steps = {i.step for i in spikes}
-    plain = all(i.counts is None and i.dense is None and i.parts is None for i in spikes)
+    if any(i.dense is not None or i.parts is not None for i in spikes):
+        return None  # a part is itself mixed: the explicit form carries its mask
+    plain = all(i.counts is None for i in spikes)
     if plain and len(spikes) == len(infos) and len(steps) == 1 and None not in steps:
         return None  # a spike tensor of one step: the plain path keeps its histogram
     dim = args[1] if len(args) > 1 else kwargs.get("dim", 0)
