@@ -619,7 +619,10 @@ class OpCounter(TorchDispatchMode):
         return self._marks.get(t)
 
     def _kind(self, info: SpikeInfo | None) -> str:
-        return "dense" if info is None else info.label
+        if info is None:
+            return "dense"
+        mixed = info.dense is not None or (info.parts is not None and info.dense_parts > 0)
+        return f"{info.label}+dense" if mixed else info.label
 
     def _level_tables(self, info: SpikeInfo, device: torch.device) -> Any:
         """Cached :func:`energy.spikes.level_tables` for ``info``'s count range."""

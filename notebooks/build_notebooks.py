@@ -1086,10 +1086,13 @@ show(energy.plot_energy(reports["superevent"], top=12))
     code("""
 snn_layers = reports["snn"].layers
 snn_linear = snn_layers[snn_layers["category"] == "linear"]
-is_dense = snn_linear["input_kind"].str.startswith("dense")
-dense_share = snn_linear[is_dense]["energy_pj"].sum() / snn_linear["energy_pj"].sum()
-kinds = snn_linear.assign(kind=snn_linear["input_kind"].str.split("[").str[0])
-print("SNN linear ops by input kind (spike = fed by a spiking neuron):")
+mac_pj = snn_linear["macs"].sum() * reports["snn"].costs.e_mac_pj
+dense_share = mac_pj / snn_linear["energy_pj"].sum()
+kind = snn_linear["input_kind"].str.split("[").str[0]
+kind = kind.where(~snn_linear["input_kind"].str.contains(r"\\+dense"), "mixed")
+kinds = snn_linear.assign(kind=kind)
+print("SNN linear ops by input kind (spike = fed by a spiking neuron; mixed = spikes")
+print("concatenated with dense values, whose dense channels are MACs):")
 print(kinds.groupby("kind")[["macs", "synops", "shift_adds", "energy_pj"]].sum().to_string())
 print("\\nthe SNN's most expensive linear ops and what feeds them:")
 top_ops = snn_linear.sort_values("energy_pj", ascending=False).head(8)
@@ -1107,10 +1110,11 @@ display(
         f"The SNN costs {comparison.energy_ratio:.3f} of the ANN's energy at this size. "
         f"{dense_share:.1%} of its linear energy is still dense MACs, in the ops whose input is "
         f"not a spike tensor (input kind `dense`: convolutions such as the stem on the MCTS "
-        f"input, the downsampling convolutions after LayerNorm and the semantic fusion "
-        f"convolution on the attention-weighted descriptors; `dense x dense`: matrix products "
-        f"with a dense input, i.e. the qkv and MLP-in layers after LayerNorm and the attention "
-        f"products). Its most expensive op is `{top['name']}` ({top['op']}, "
+        f"input and the downsampling convolutions after LayerNorm; `dense x dense`: matrix "
+        f"products with a dense input, i.e. the qkv and MLP-in layers after LayerNorm and the "
+        f"attention products) and in the dense channels of mixed inputs (the semantic fusion "
+        f"convolution reads spikes concatenated with the dense attention-weighted "
+        f"descriptors). Its most expensive op is `{top['name']}` ({top['op']}, "
         f"{top['energy_pj'] * 1e-6:.1f} µJ, {int(top['macs']):,} MACs, input {top['input_kind']}). "
         f"The semantic branch alone costs {sem:.3f} mJ in the ANN. The heads are cheap in the SNN "
         f"because the FPN output site `{fpn_out['name']}` fired on only "
