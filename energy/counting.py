@@ -210,6 +210,9 @@ _MAX_POOL = {"max_pool1d", "max_pool2d", "max_pool3d", "max_pool2d_with_indices"
 _MAX_POOL |= {"max_pool3d_with_indices"}
 _AVG_POOL = {"avg_pool1d", "avg_pool2d", "avg_pool3d"}
 _ANY_OPERAND = frozenset((aten.where, aten.mul))
+_ACCUMULATING = frozenset(
+    ("index_add", "scatter_add", "scatter_reduce", "index_put", "_index_put_impl", "scatter")
+)
 #: Operators that cost nothing: data movement, views, copies, indexing, factories, random
 #: numbers, metadata and assertions. Any other operator without a rule is reported in
 #: ``unknown_ops``, never silently dropped.
@@ -318,7 +321,13 @@ def _observed_range(output: torch.Tensor, step: float) -> tuple[int, int]:
     lo_v, hi_v = float(lo_t) / step, float(hi_t) / step
     if not (math.isfinite(lo_v) and math.isfinite(hi_v)):
         return 0, _MAX_LEVELS + 1  # NaN / inf: refused as analog by the span
-    return min(0, math.floor(lo_v)), max(1, math.ceil(hi_v))
+
+    def level(value: float, outward: Callable[[float], int]) -> int:
+        # a value on the grid is step * k up to the float rounding of value / step
+        near = round(value)
+        return near if abs(value - near) < 1e-3 else outward(value)
+
+    return min(0, level(lo_v, math.floor)), max(1, level(hi_v, math.ceil))
 
 
 def _largest(values: list[Any]) -> Any:
@@ -444,7 +453,7 @@ class OpCounter(TorchDispatchMode):
         self._preserving = spike_preserving_ops()
         self._marked_storages: set[int] = set()  # storages holding a marked tensor (in-place)
         self._written: dict[int, list[tuple[int, str]]] = {}  # per op: the arguments it writes
-        self._encoding_seen = False  # the first linear operator is the recipes' encoding layer
+        self._encoding_row: _Row | None = None  # the recipes' encoding layer (first linear op)
         self._unknown: dict[tuple[str, str], int] = {}  # (module, aten op) -> calls, no rule
         self._analog: dict[str, tuple[str, int, int]] = {}  # sources that emitted off-grid values
         self._fastpath: bool | None = None
@@ -481,19 +490,18 @@ class OpCounter(TorchDispatchMode):
             raise ValueError(f"spike_inputs={rule!r}: expected None or one of {SPIKE_INPUT_RULES}")
         refused = []
         for position, t in enumerate(tensors):
-            if not isinstance(t, torch.Tensor) or not (
-                t.is_floating_point() or t.dtype == torch.bool
-            ):
+            if not isinstance(t, torch.Tensor) or t.is_complex():
                 continue
             v = t.detach()
             if v.numel() == 0:
                 continue
-            lo_t, hi_t = torch.aminmax(v.float() if v.dtype == torch.bool else v)
+            lo_t, hi_t = torch.aminmax(v if v.is_floating_point() else v.double())
             lo, hi = float(lo_t), float(hi_t)
             ok = bool((torch.round(v) == v).all()) if v.is_floating_point() else True
             if rule == "binary":
                 ok = ok and lo >= 0 and hi <= 1
-            if not ok or not (math.isfinite(lo) and math.isfinite(hi)):
+            finite = math.isfinite(lo) and math.isfinite(hi)
+            if not ok or not finite or hi - lo > _MAX_LEVELS:  # no grid, or counts no input has
                 refused.append(position)
                 continue
             lo_i, hi_i = (0, 1) if rule == "binary" else (min(0, int(lo)), max(1, int(hi)))
@@ -781,12 +789,16 @@ class OpCounter(TorchDispatchMode):
         row.values["neuron_updates"] += output.numel()
         if self.memory and isinstance(inp, torch.Tensor):
             self._act_memory(row, inp, in_info)
-            row.values["spike_bits"] += output.numel() * max(1, (hi - lo).bit_length())
         if step is None or hi - lo > _MAX_LEVELS:
             off_grid = output.numel()  # no grid, or counts beyond any neuron's: analog values
         else:
             hist, outside, off = grid_histogram(output, step, lo, hi)
             off_grid = int(off)
+        if self.memory:  # the output: spikes of (hi - lo) levels, or dense values
+            if off_grid:
+                row.values["act_values"] += output.numel()
+            else:
+                row.values["spike_bits"] += output.numel() * max(1, (hi - lo).bit_length())
         if off_grid:  # analog values: a dense output (one sync per source call)
             prev = self._analog.get(name)
             seen = (prev[1], prev[2]) if prev else (0, 0)
@@ -831,32 +843,39 @@ class OpCounter(TorchDispatchMode):
         name = packet.__name__
         base = name[:-1] if name.endswith("_") and not name.startswith("_") else name
         mutates = func._schema.is_mutable
-        if name in ("convolution", "_convolution"):
-            return self._conv
-        if name in ("mm", "addmm", "bmm", "baddbmm", "mv", "addmv", "dot"):
-            return self._matmul
-        if name == "linear":
-            return self._linear
-        if name in _FUSED_ATTENTION:
-            return self._attention
-        if name == "mkldnn_rnn_layer":
-            return self._rnn_layer
-        if name in _NORMS:
-            return self._norm
-        if name in _SOFTMAX:
-            return self._softmax
-        rules: list[Callable[..., None]] = []
+        cost: Callable[..., None] | None = None
+        if base in ("convolution", "_convolution"):
+            cost = self._conv
+        elif base in ("mm", "addmm", "bmm", "baddbmm", "mv", "addmv", "dot"):
+            cost = self._matmul  # in-place addmm_ / baddbmm_ / addmv_ too
+        elif base == "linear":
+            cost = self._linear
+        elif base in _FUSED_ATTENTION:
+            cost = self._attention
+        elif base == "mkldnn_rnn_layer":
+            cost = self._rnn_layer
+        elif base in _NORMS:
+            cost = self._norm
+        elif base in _SOFTMAX:
+            cost = self._softmax
+        if cost is not None and not mutates:
+            return cost
+        rules: list[Callable[..., None]] = [] if cost is None else [cost]
         if packet in self._preserving:
             rules.append(self._preserve_rule(self._preserving[packet]))
-        if base in _ELEMENTWISE_PER_OUTPUT:
-            rules.append(self._elementwise_rule(base, _ELEMENTWISE_PER_OUTPUT[base], None))
-        elif base in _REDUCTIONS:
-            per_in, per_out = _REDUCTIONS[base]
-            rules.append(self._elementwise_rule(base, per_out, per_in))
-        elif base in _MAX_POOL:
-            rules.append(self._pool_rule(base, compare=True))
-        elif base in _AVG_POOL:
-            rules.append(self._pool_rule(base, compare=False))
+        if cost is None:
+            if base in _ELEMENTWISE_PER_OUTPUT:
+                rules.append(self._elementwise_rule(base, _ELEMENTWISE_PER_OUTPUT[base], None))
+            elif base in _REDUCTIONS:
+                per_in, per_out = _REDUCTIONS[base]
+                rules.append(self._elementwise_rule(base, per_out, per_in))
+            elif base in _MAX_POOL:
+                rules.append(self._pool_rule(base, compare=True))
+            elif base in _AVG_POOL:
+                rules.append(self._pool_rule(base, compare=False))
+            elif base in _ACCUMULATING:
+                rules.append(self._accumulate_rule(base))
+        counted = bool(rules) or base in _FREE or name in _FREE
         if mutates:
             written = [
                 (i, arg.name)
@@ -866,10 +885,10 @@ class OpCounter(TorchDispatchMode):
             if written:
                 self._written[id(func)] = written
                 rules.append(self._mutated)
+        if not counted:  # no rule and not free: listed, never a silent zero
+            rules.append(self._unknown_rule(name))
         if not rules:
-            if base in _FREE or name in _FREE:
-                return None
-            return self._unknown_rule(name)
+            return None
         if len(rules) == 1:
             return rules[0]
 
@@ -878,6 +897,34 @@ class OpCounter(TorchDispatchMode):
                 rule(func, args, kwargs, out)
 
         return combined
+
+    def _accumulate_rule(self, op: str) -> Callable[..., None]:
+        """Scatter-style accumulation: one addition (a multiplication for ``prod``) per source
+        element of ``index_add``, ``scatter_add``, ``scatter_reduce``, ``index_put(...,
+        accumulate=True)`` and ``scatter(..., reduce=...)``; the plain writes are free."""
+
+        def rule(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
+            if op in ("index_put", "_index_put_impl"):
+                accumulate = args[3] if len(args) > 3 else kwargs.get("accumulate", False)
+                source = args[2] if len(args) > 2 else kwargs.get("values")
+                if not accumulate:
+                    return
+            elif op == "scatter":
+                reduce = args[4] if len(args) > 4 else kwargs.get("reduce")
+                if reduce is None:
+                    return
+                source = args[3] if isinstance(args[3], torch.Tensor) else args[2]
+            else:  # index_add, scatter_add, scatter_reduce: (self, dim, index, source, ...)
+                source = args[3] if len(args) > 3 else kwargs.get("source", kwargs.get("src"))
+                reduce = args[4] if op == "scatter_reduce" and len(args) > 4 else "sum"
+            n = source.numel() if isinstance(source, torch.Tensor) else 0
+            row = self._row(op, "elementwise", self._kind(self._lookup(source)))
+            if op == "scatter_reduce" and reduce == "prod":
+                row.values["muls"] += n
+            else:
+                row.values["adds"] += n
+
+        return rule
 
     # ------------------------------------------------------------------ rules
     def _unknown_rule(self, name: str) -> Callable[..., None]:
@@ -903,6 +950,8 @@ class OpCounter(TorchDispatchMode):
             for t, info in list(self._marks.items()):
                 if t.untyped_storage().data_ptr() != storage:
                     continue
+                if t is target and arg_name == "out":
+                    continue  # the op's result, marked (or not) by the op's own rule
                 new = self._after_mutation(func, args, t is target, t, info)
                 if new is None:
                     del self._marks[t]
@@ -929,14 +978,20 @@ class OpCounter(TorchDispatchMode):
         v = t.detach()
         if not v.is_floating_point():
             v = v.float()
-        counts = v if info.step == 1 else torch.round(v / info.step)
-        on = torch.round(v) == v if info.step == 1 else counts * info.step == v
-        if not bool(on.all()):
-            return None
-        lo_t, hi_t = torch.aminmax(counts)
-        lo = min(info.count_min, math.floor(float(lo_t)))
-        hi = max(info.count_max, math.ceil(float(hi_t)))
-        return SpikeInfo(None, lo, hi, info.source, None, info.step)
+        steps = [info.step]
+        if name in ("mul_", "div_") and len(args) > 1:  # a view of the scaled memory
+            factor = scalar_value(args[1], self._lookup)
+            if factor:
+                steps.insert(0, info.step * (abs(factor) if name == "mul_" else 1 / abs(factor)))
+        for step in steps:
+            counts = v if step == 1 else torch.round(v / step)
+            on = torch.round(v) == v if step == 1 else counts * step == v
+            if bool(on.all()):
+                lo_t, hi_t = torch.aminmax(counts)
+                lo = min(info.count_min, math.floor(float(lo_t)))
+                hi = max(info.count_max, math.ceil(float(hi_t)))
+                return SpikeInfo(None, lo, hi, info.source, None, step)
+        return None
 
     def _preserve_rule(self, condition: Callable[..., bool] | None) -> Callable[..., None]:
         def rule(func: Any, args: tuple, kwargs: dict, out: Any) -> None:
@@ -1126,9 +1181,9 @@ class OpCounter(TorchDispatchMode):
         macs = conv_macs(x.shape, w.shape, out.shape, transposed)
         if info is None:
             v["macs"] += macs
-            self._encoding(v, macs)
+            self._encoding(row, macs)
         else:
-            self._encoding(v, 0)
+            self._encoding(row, 0)
             c_out_per_group = w.shape[1] if transposed else w.shape[0] // groups
             fan = self._fanout_map(
                 x.shape[2:],
@@ -1180,11 +1235,13 @@ class OpCounter(TorchDispatchMode):
         spatial = dense.sum(dim=(0, 1), dtype=torch.float64)
         return ((spatial * fan.map).sum() * c_out_per_group).round().to(torch.int64)
 
-    def _encoding(self, values: dict[str, int], dense_macs: int) -> None:
-        """The first linear operator of the pass is the recipes' encoding layer."""
-        if not self._encoding_seen:
-            self._encoding_seen = True
-            values["encoding_macs"] += dense_macs
+    def _encoding(self, row: _Row, dense_macs: int) -> None:
+        """The first linear operator of the pass is the recipes' encoding layer: every call of
+        that module's operator (each time step of a multi-step pass) bills its dense MACs."""
+        if self._encoding_row is None:
+            self._encoding_row = row
+        if row is self._encoding_row:
+            row.values["encoding_macs"] += dense_macs
 
     def _abs_total(self, t: torch.Tensor, info: SpikeInfo) -> Any:
         """``Σ_i |n_i|``: the spike count of a tensor (0-dim int64), for the rate recipe."""
@@ -1227,7 +1284,7 @@ class OpCounter(TorchDispatchMode):
             )
 
     def _matmul(self, func: Any, args: tuple, kwargs: dict, out: torch.Tensor) -> None:
-        name = func._overloadpacket.__name__
+        name = func._overloadpacket.__name__.rstrip("_")  # addmm_ is addmm in place
         has_bias = name in ("addmm", "baddbmm", "addmv")
         a, b = (args[1], args[2]) if has_bias else (args[0], args[1])
         if name in ("mm", "addmm"):
@@ -1273,9 +1330,9 @@ class OpCounter(TorchDispatchMode):
         v = row.values
         if info_a is None and info_b is None:
             v["macs"] += macs
-            self._encoding(v, macs)
+            self._encoding(row, macs)
         else:
-            self._encoding(v, 0)
+            self._encoding(row, 0)
             options = []
             for t, info, fan in ((a, info_a, fan_a), (b, info_b, fan_b)):
                 if info is not None and t is not None:
@@ -1348,9 +1405,9 @@ class OpCounter(TorchDispatchMode):
         recurrent = steps_batch * w_hh.numel()
         if info is None:
             v["macs"] += steps_batch * w_ih.numel() + recurrent
-            self._encoding(v, steps_batch * w_ih.numel() + recurrent)
+            self._encoding(row, steps_batch * w_ih.numel() + recurrent)
         else:  # spike input: the input projection is synaptic, the recurrence stays dense
-            self._encoding(v, recurrent)
+            self._encoding(row, recurrent)
             v["macs"] += recurrent
             row.synops_parts.append(self._cost_total(x, info) * gates)
             row.shift_parts.append(self._shift_adds(x, info, steps_batch * gates))

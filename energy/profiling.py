@@ -172,7 +172,7 @@ def _warn(report: EnergyReport, refused: list[int], rule: str | None, opaque: li
             EnergyWarning,
             stacklevel=3,
         )
-    if not len(report.layers):
+    if not len(report.layers) and not report.unknown_ops:
         warnings.warn(
             f"energy.profile({name}): the forward pass ran no operator that costs anything "
             "(no arithmetic: only views, copies or indexing, or no operator at all), so every "

@@ -536,12 +536,20 @@ def _cat_parts(
     if all(h is not None for h in hists):
         hist = torch.stack([_align(i.histogram, i.count_min, lo, hi) for i in spikes]).sum(0)  # type: ignore[arg-type]
     step = steps.pop() if len(steps) == 1 else None
-    parts = tuple(zip(tensors, infos, strict=True))
-    return [(out, SpikeInfo(None, lo, hi, spikes[0].source, hist, step, None, parts, dim))]
+    # The parts are views of the output (its own memory: an input edited in place later must
+    # not change what the concatenation holds).
+    parts = []
+    offset = 0
+    for t, info in zip(tensors, infos, strict=True):
+        size = t.shape[dim] if t.dim() else 1
+        parts.append((out.narrow(dim, offset, size), info))
+        offset += size
+    return [(out, SpikeInfo(None, lo, hi, spikes[0].source, hist, step, None, tuple(parts), dim))]
 
 
 def _moved(name: str, func: Any, args: tuple[Any, ...], kwargs: dict[str, Any], out: Any,
            lookup: Lookup) -> Marks:  # fmt: skip
+    kwargs = {k: v for k, v in kwargs.items() if k != "out"}  # an out= buffer is the result
     flat_args, _ = tree_flatten((args, kwargs))
     infos: list[SpikeInfo] = []
     inputs: list[torch.Tensor] = []
@@ -620,8 +628,10 @@ def _valued(name: str, func: Any, args: tuple[Any, ...], kwargs: dict[str, Any],
     if name == "_to_copy":
         if out.dtype == torch.bool and info.dense is None:
             return [(out, _binary(info))]
-        if info.step == 1 and info.counts is None and info.dense is None:  # integer dtype
-            return [(out, info.with_())]
+        limits = torch.iinfo(out.dtype)
+        fits = limits.min <= info.count_min and info.count_max <= limits.max
+        if info.step == 1 and info.counts is None and info.dense is None and fits:
+            return [(out, info.with_())]  # an integer dtype that holds every count
         return []
     if info.dense is not None:
         return []
@@ -761,8 +771,16 @@ def _where(func: Any, args: tuple[Any, ...], kwargs: dict[str, Any], out: torch.
     cond, sides = args[0], list(args[1:3])
     infos = [lookup(s) for s in sides]
     spikes = [i for i in infos if i is not None]
-    if not spikes:
-        return []
+    if not spikes:  # where(s > 0, c, 0): an indicator of a spike condition, scaled by c
+        condition = lookup(cond)
+        values = [scalar_value(s, lookup) for s in sides]
+        if condition is None or None in values or 0.0 not in values:
+            return []
+        c = values[0] if values[1] == 0.0 else values[1]
+        if c == 0.0:
+            return [(out, SpikeInfo(None, 0, 1, condition.source, None, 1.0))]
+        lo, hi = (0, 1) if c > 0 else (-1, 0)
+        return [(out, SpikeInfo(None, lo, hi, condition.source, None, abs(c)))]
     steps = {i.step for i in spikes}
     step = steps.pop() if len(steps) == 1 else None
     constants: dict[int, int] = {}

@@ -145,7 +145,7 @@ def _cost(v, inv, half, top, popcount):
     if popcount:
         mag = mag - ((mag >> 1) & 0x55555555)
         mag = (mag & 0x33333333) + ((mag >> 2) & 0x33333333)
-        mag = (((mag + (mag >> 4)) & 0x0F0F0F0F) * 0x01010101) >> 24
+        mag = ((((mag + (mag >> 4)) & 0x0F0F0F0F) * 0x01010101) >> 24) & 0xFF
     return mag
 
 

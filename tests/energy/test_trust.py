@@ -325,3 +325,103 @@ def test_a_model_with_nothing_to_count_gives_zeros_and_says_why():
     with pytest.warns(energy.EnergyWarning, match="no operator that costs anything"):
         r = energy.profile(nn.Flatten(), torch.randn(2, 3, 4))
     assert r.energy_pj == 0 and r.totals["macs"] == 0
+
+
+# ------------------------------------------------------------ found by an independent review
+def test_bitplane_costs_of_counts_above_255_in_the_fused_conv_path():
+    conv = nn.Conv2d(2, 3, 3, padding=1, bias=False)
+    model = Then(integer_source(300), lambda m, s: m.conv(s), conv=conv)
+    counts = torch.randint(0, 301, (1, 2, 6, 7)).float()
+    counts[0, 0, 0, :3] = torch.tensor([256.0, 257.0, 300.0])
+    r = energy.profile(model, counts, convention="bitplane")
+    popcounts = torch.tensor([bin(int(k)).count("1") for k in counts.flatten()]).reshape(
+        counts.shape
+    )
+    assert counted(r)[1] == ones_conv_synops(conv, popcounts.float())
+
+
+def test_a_concatenation_keeps_its_counts_when_an_input_is_edited_afterwards():
+    def body(m, s, dense):
+        y = torch.cat([s[..., 1:], dense], dim=-1)
+        s.zero_()  # after the cat: the concatenation holds the old values
+        return m.fc(y)
+
+    fc = nn.Linear(5, 4)
+    counts = torch.randint(1, 4, (3, 4)).float()
+    model = Then(integer_source(3), body, fc=fc)
+    r = energy.profile(model, counts, torch.randn(3, 2), convention="count")
+    assert counted(r) == (3 * 2 * 4, int(counts[..., 1:].sum()) * 4)
+
+
+def test_in_place_matmul_and_scatter_accumulation_are_counted():
+    class InPlace(nn.Module):
+        def forward(self, a, b):
+            acc = torch.zeros(4, 6).addmm_(a, b)
+            return acc.index_add_(0, torch.tensor([0, 0, 1]), torch.ones(3, 6))
+
+    r = energy.profile(InPlace(), torch.randn(4, 5), torch.randn(5, 6))
+    assert counted(r)[0] == 4 * 5 * 6
+    ew = r.layers[r.layers["op"] == "index_add"]
+    assert ew["adds"].sum() == 3 * 6
+    assert r.unknown_ops == []
+
+
+def test_an_in_place_operator_without_a_rule_is_listed():
+    class Gamma(nn.Module):
+        def forward(self, x):
+            return x.clone().lgamma_()
+
+    with pytest.warns(energy.EnergyWarning, match="lgamma_"):
+        r = energy.profile(Gamma(), torch.rand(3) + 1)
+    assert [u["op"] for u in r.unknown_ops] == ["lgamma_"]
+
+
+def test_all_ac_bills_every_time_step_of_the_encoding_layer_as_macs():
+    class MultiStep(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.enc = nn.Conv2d(2, 4, 3, padding=1)
+            self.sn = neuron.IFNode()
+            self.fc = nn.Conv2d(4, 3, 1)
+
+        def forward(self, x):
+            return sum(self.fc(self.sn(self.enc(x[t]))) for t in range(x.shape[0]))
+
+    x = torch.rand(3, 1, 2, 5, 5) * 3
+    r = energy.profile(MultiStep(), x, recipe="all-ac")
+    enc_macs, fc_macs = 3 * 4 * 25 * 2 * 9, 3 * 3 * 25 * 4
+    assert r.energy_pj == pytest.approx(4.6 * enc_macs + 0.9 * fc_macs)
+
+
+def test_a_view_of_memory_scaled_in_place_keeps_its_spikes():
+    def body(m, s):
+        v = s.view(2, 8)
+        s.mul_(0.5)
+        return m.fc(v)
+
+    counts = torch.randint(0, 4, (4, 4)).float()
+    r = energy.profile(Then(integer_source(3), body, fc=nn.Linear(8, 3)), counts,
+                       convention="count")  # fmt: skip
+    assert counted(r) == (0, int(counts.sum()) * 3)
+
+
+def test_an_indicator_of_spikes_and_a_cat_into_an_out_buffer_stay_spikes():
+    def body(m, s):
+        indicator = torch.where(s > 1, 1.0, 0.0)
+        buf = torch.empty(3, 8)
+        torch.cat([s, s], 1, out=buf)
+        return m.fc(indicator), m.fc2(buf)
+
+    counts = torch.randint(0, 4, (3, 4)).float()
+    model = Then(integer_source(3), body, fc=nn.Linear(4, 2), fc2=nn.Linear(8, 2))
+    r = energy.profile(model, counts, convention="count").layers.set_index("name")
+    assert (r.loc["fc", "macs"], r.loc["fc", "synops"]) == (0, int((counts > 1).sum()) * 2)
+    assert (r.loc["fc2", "macs"], r.loc["fc2", "synops"]) == (0, 2 * int(counts.sum()) * 2)
+
+
+def test_an_integer_input_beyond_any_count_range_is_refused_not_allocated():
+    x = torch.zeros(1, 4)
+    x[0, 0] = 1e7
+    with pytest.warns(energy.EnergyWarning, match="do not satisfy"):
+        r = energy.profile(nn.Linear(4, 2), x, spike_inputs="integer")
+    assert counted(r) == (8, 0)
