@@ -14,37 +14,7 @@ from torch import nn
 
 import energy
 
-
-def integer_source(d: int) -> neuron.ILIFNode:
-    """SpikingJelly's integer neuron: on a fresh state, input k in 0..d emits exactly k."""
-    return neuron.ILIFNode(v_threshold=1.0, surrogate_function=surrogate.MultiLevelSpikeCount(d))
-
-
-class Then(nn.Module):
-    """``body(self, source(x), *rest)``: a spike source followed by arbitrary code."""
-
-    def __init__(self, source: nn.Module, body, **modules: nn.Module):
-        super().__init__()
-        self.source = source
-        self.body = body
-        for name, m in modules.items():
-            self.add_module(name, m)
-
-    def forward(self, x, *rest):
-        return self.body(self, self.source(x), *rest)
-
-
-def linear_rows(report: energy.EnergyReport):
-    return report.layers[report.layers["category"] == "linear"]
-
-
-def ones_conv_synops(conv: nn.Conv2d, counts: torch.Tensor) -> int:
-    """Exact synops, independently: the same conv on |counts| with all-ones weights, summed."""
-    w = torch.ones_like(conv.weight, dtype=torch.float64)
-    y = F.conv2d(
-        counts.abs().double(), w, None, conv.stride, conv.padding, conv.dilation, conv.groups
-    )
-    return int(y.sum().item())
+from .test_counting import Then, integer_source, linear_rows, ones_conv_synops
 
 
 def counted(report: energy.EnergyReport) -> tuple[int, int]:
