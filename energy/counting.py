@@ -94,11 +94,13 @@ from neurons.kernels import spike_cost_map
 from .sources import SpikeSource, _register_foreign, find_spike_source
 from .spikes import (
     SpikeInfo,
+    align_histogram,
     element_costs,
     grid_histogram,
     level_tables,
     popcount_table,
     propagate,
+    rescaled,
     scalar_value,
     spike_preserving_ops,
 )
@@ -134,7 +136,7 @@ COUNT_COLUMNS = (
     "spike_macs",
     "encoding_macs",
 )
-#: Float columns of the literature's recipes (see :mod:`energy.recipes`).
+#: Float columns of the literature's recipes (see :mod:`energy.report`).
 RECIPE_FLOAT_COLUMNS = ("rate_acs",)
 #: Rules for the model inputs: which of them are spike tensors (see ``energy.profile``).
 SPIKE_INPUT_RULES = ("binary", "integer")
@@ -348,11 +350,6 @@ def _counts_select(x: torch.Tensor, info: SpikeInfo, dim: int, index: torch.Tens
     return part if info.step == 1 else torch.round(part / info.step)
 
 
-def _pad_levels(hist: torch.Tensor, count_min: int, lo: int, hi: int) -> torch.Tensor:
-    before = count_min - lo
-    return torch.nn.functional.pad(hist, (before, (hi - lo + 1) - before - hist.numel()))
-
-
 @dataclass
 class _FanOut:
     """A conv's input fan-out ``F = f_0 ⊗ f_1 ⊗ …`` in the forms ``_conv_synops`` uses.
@@ -497,15 +494,17 @@ class OpCounter(TorchDispatchMode):
                 continue
             lo_t, hi_t = torch.aminmax(v if v.is_floating_point() else v.double())
             lo, hi = float(lo_t), float(hi_t)
-            ok = bool((torch.round(v) == v).all()) if v.is_floating_point() else True
-            if rule == "binary":
-                ok = ok and lo >= 0 and hi <= 1
-            finite = math.isfinite(lo) and math.isfinite(hi)
-            if not ok or not finite or hi - lo > _MAX_LEVELS:  # no grid, or counts no input has
+            fits = lo >= 0 and hi <= 1 if rule == "binary" else hi - lo <= _MAX_LEVELS
+            if not (math.isfinite(lo) and math.isfinite(hi) and fits):  # no input has these
                 refused.append(position)
                 continue
-            lo_i, hi_i = (0, 1) if rule == "binary" else (min(0, int(lo)), max(1, int(hi)))
-            hist, outside, _ = grid_histogram(v, 1.0, lo_i, hi_i)
+            lo_i, hi_i = (
+                (0, 1) if rule == "binary" else (min(0, math.floor(lo)), max(1, math.ceil(hi)))
+            )
+            hist, _, off_grid = grid_histogram(v, 1.0, lo_i, hi_i)  # off the grid: not integers
+            if int(off_grid):
+                refused.append(position)
+                continue
             self._mark(t, SpikeInfo(None, lo_i, hi_i, f"input {position}", hist))
         return refused
 
@@ -514,7 +513,7 @@ class OpCounter(TorchDispatchMode):
         # One pair of global module hooks (not one pair per module: installing and removing
         # hundreds of handles cost more than a small network's pass); modules of other models
         # are ignored.
-        self._modules: dict[int, tuple[str, SpikeSource | None]] = {}
+        self._modules = {}
         for name, module in self.model.named_modules():
             qualified = name or ROOT
             source = find_spike_source(module)
@@ -657,37 +656,38 @@ class OpCounter(TorchDispatchMode):
         top = info.level_max if self.convention == "count" else info.level_max.bit_length()
         return torch.int32 if terms * top < 2**31 else torch.int64
 
-    def _histogram_costs(self, info: SpikeInfo) -> tuple[Any, Any]:
-        """``(Σ_i c(n_i), P_+ + P_-)`` of a tensor with a known histogram.
-
-        ``Σ h·cost`` over the levels, and the bit planes of the largest positive and negative
-        levels present. Cached per histogram: views of a spike tensor share it. On CPU in
-        Python integers (a few levels: cheaper than a handful of tiny torch ops); elsewhere as
-        0-dim int64 tensors, so that no device sync happens per operator.
-        """
+    def _histogram_summary(self, info: SpikeInfo) -> tuple[int, int, int, int]:
+        """``(Σ h·|n|, Σ h·popcount(|n|), P_+, P_-)`` of a CPU histogram, in Python integers (a
+        few levels: cheaper than a handful of tiny torch ops). Cached per histogram: views of
+        a spike tensor share it."""
         hist = info.histogram
         assert hist is not None
-        key = ("histogram", id(hist), info.count_min)
+        key = ("summary", id(hist), info.count_min)
         cached = self._tables.get(key)
         if cached is None or cached[0] is not hist:
-            if hist.is_cpu:
-                counts = hist.tolist()
-                levels = range(info.count_min, info.count_min + len(counts))
-                if self.convention == "count":
-                    total = sum(h * abs(n) for h, n in zip(counts, levels, strict=True))
-                else:
-                    total = sum(h * abs(n).bit_count() for h, n in zip(counts, levels, strict=True))
-                present = [n for h, n in zip(counts, levels, strict=True) if h]
-                top = max(present, default=0)
-                bottom = min(present, default=0)
-                planes = max(top, 0).bit_length() + max(-bottom, 0).bit_length()
-                cached = self._tables[key] = (hist, total, planes)
-            else:
-                cost, planes_pos, planes_neg = self._level_tables(info, hist.device)
-                present = hist > 0
-                planes = (planes_pos * present).max() + (planes_neg * present).max()
-                cached = self._tables[key] = (hist, (hist * cost).sum(), planes)
-        return cached[1], cached[2]
+            counts = hist.tolist()
+            levels = range(info.count_min, info.count_min + len(counts))
+            pairs = [(h, n) for h, n in zip(counts, levels, strict=True) if h]
+            top = max((n for _, n in pairs), default=0)
+            bottom = min((n for _, n in pairs), default=0)
+            summary = (
+                sum(h * abs(n) for h, n in pairs),
+                sum(h * abs(n).bit_count() for h, n in pairs),
+                max(top, 0).bit_length(),
+                max(-bottom, 0).bit_length(),
+            )
+            cached = self._tables[key] = (hist, summary)
+        return cached[1]
+
+    def _histogram_costs(self, info: SpikeInfo) -> Any:
+        """``Σ_i c(n_i)`` of a tensor with a known histogram, ``Σ h·cost`` over the levels: a
+        Python integer on CPU, elsewhere a 0-dim int64 tensor (no device sync per operator)."""
+        hist = info.histogram
+        assert hist is not None
+        if hist.is_cpu:
+            return self._histogram_summary(info)[0 if self.convention == "count" else 1]
+        cost, _, _ = self._level_tables(info, hist.device)
+        return (hist * cost).sum()
 
     def _cost_total(self, t: torch.Tensor, info: SpikeInfo) -> torch.Tensor:
         """``Σ_i c(n_i)`` over the whole tensor: a 0-dim int64 tensor (no device sync).
@@ -695,7 +695,7 @@ class OpCounter(TorchDispatchMode):
         From the histogram when it is known (a dot product over the levels), else one pass.
         """
         if info.histogram is not None:
-            return self._histogram_costs(info)[0]
+            return self._histogram_costs(info)
         counts = info.counts_of(t)
         return self._element_costs(counts, info).sum(dtype=torch.int64)
 
@@ -709,19 +709,15 @@ class OpCounter(TorchDispatchMode):
 
     def _plane_pair(self, t: torch.Tensor, info: SpikeInfo) -> tuple[Any, Any]:
         """``(P_+, P_-)`` = ``(bit_length(max n^+), bit_length(max n^-))`` of a spike tensor:
-        Python integers from a CPU histogram (the levels present), else 0-dim tensors from its
-        min and max (no sync)."""
+        Python integers from a CPU histogram, else 0-dim tensors from the levels present in its
+        histogram or from its min and max (no sync)."""
         hist = info.histogram
         if hist is not None and hist.is_cpu:
-            key = ("planes", id(hist), info.count_min)
-            cached = self._tables.get(key)
-            if cached is None or cached[0] is not hist:
-                levels = range(info.count_min, info.count_min + hist.numel())
-                present = [n for h, n in zip(hist.tolist(), levels, strict=True) if h]
-                top, bottom = max(present, default=0), min(present, default=0)
-                pair = (max(top, 0).bit_length(), max(-bottom, 0).bit_length())
-                cached = self._tables[key] = (hist, pair)
-            return cached[1]
+            return self._histogram_summary(info)[2:]
+        if hist is not None:  # the levels present
+            _, planes_pos, planes_neg = self._level_tables(info, hist.device)
+            present = hist > 0
+            return (planes_pos * present).max(), (planes_neg * present).max()
         counts = info.counts_of(t).detach()
         if counts.numel() == 0:
             return 0, 0
@@ -817,8 +813,8 @@ class OpCounter(TorchDispatchMode):
             prev.outside = prev.outside + outside
         else:  # an observed range that moved between calls: align both histograms
             new_lo, new_hi = min(lo, prev.count_min), max(hi, prev.count_max)
-            prev.histogram = _pad_levels(prev.histogram, prev.count_min, new_lo, new_hi) + \
-                _pad_levels(hist, lo, new_lo, new_hi)  # fmt: skip
+            prev.histogram = align_histogram(prev.histogram, prev.count_min, new_lo, new_hi) + \
+                align_histogram(hist, lo, new_lo, new_hi)  # fmt: skip
             prev.count_min, prev.count_max = new_lo, new_hi
             prev.outside = prev.outside + outside
 
@@ -962,27 +958,22 @@ class OpCounter(TorchDispatchMode):
         self, func: Any, args: tuple, is_target: bool, t: torch.Tensor, info: SpikeInfo
     ) -> SpikeInfo | None:
         name = func._overloadpacket.__name__
-        if is_target and name in ("mul_", "div_") and len(args) > 1 and info.dense is None:
-            factor = scalar_value(args[1], self._lookup)
-            if factor is not None and factor != 0 and info.step is not None:
-                scale = abs(factor) if name == "mul_" else 1 / abs(factor)
-                scaled = info.with_(step=info.step * scale)
-                if factor > 0:
-                    return scaled
-                flipped = None if scaled.histogram is None else scaled.histogram.flip(0)
-                counts = None if scaled.counts is None else -scaled.counts
-                return SpikeInfo(counts, -info.count_max, -info.count_min, info.source, flipped,
-                                 scaled.step)  # fmt: skip
+        factor = None  # an in-place rescaling by a nonzero scalar: values · factor
+        if name in ("mul_", "div_") and len(args) > 1:
+            value = scalar_value(args[1], self._lookup)
+            if value:
+                factor = value if name == "mul_" else 1 / value
+        plain = info.dense is None and info.parts is None and info.step is not None
+        if is_target and factor is not None and plain:
+            return rescaled(info, factor)  # the whole tensor: no pass needed
         if info.step is None or info.dense is not None or info.parts is not None or not t.numel():
             return None
         v = t.detach()
         if not v.is_floating_point():
             v = v.float()
         steps = [info.step]
-        if name in ("mul_", "div_") and len(args) > 1:  # a view of the scaled memory
-            factor = scalar_value(args[1], self._lookup)
-            if factor:
-                steps.insert(0, info.step * (abs(factor) if name == "mul_" else 1 / abs(factor)))
+        if factor is not None:  # a view of the scaled memory: on the scaled grid first
+            steps.insert(0, info.step * abs(factor))
         for step in steps:
             counts = v if step == 1 else torch.round(v / step)
             on = torch.round(v) == v if step == 1 else counts * step == v
@@ -1249,13 +1240,7 @@ class OpCounter(TorchDispatchMode):
             return self._cost_total(t, info)
         hist = info.histogram
         if hist is not None and hist.is_cpu:
-            key = ("abs", id(hist), info.count_min)
-            cached = self._tables.get(key)
-            if cached is None or cached[0] is not hist:
-                levels = range(info.count_min, info.count_max + 1)
-                total = sum(h * abs(n) for h, n in zip(hist.tolist(), levels, strict=True))
-                cached = self._tables[key] = (hist, total)
-            return cached[1]
+            return self._histogram_summary(info)[0]
         if hist is not None:
             key = ("abs-levels", info.count_min, info.count_max, hist.device)
             levels = self._tables.get(key)

@@ -139,17 +139,18 @@ def resolve_include(
     return tuple(c for c in CATEGORIES if c in chosen)
 
 
-def _linear_recipe_pj(
-    col: dict[str, np.ndarray], costs: Costs, recipe: str, spiking: bool
-) -> np.ndarray | None:
-    """Energy of every row as a linear row under ``recipe`` (None: the operator rules)."""
+def _recipe_ops(
+    col: dict[str, np.ndarray], recipe: str, spiking: bool
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per row, the operations a literature recipe bills at E_MAC and at E_AC if the row is a
+    linear one (None for the ``operator`` recipe, whose rules bill every column)."""
     if recipe == "rate":
-        return costs.e_mac_pj * col["macs"] + costs.e_ac_pj * col["rate_acs"]
+        return col["macs"], col["rate_acs"]
     if recipe == "all-ac":
         if not spiking:
-            return costs.e_mac_pj * col["macs"]
+            return col["macs"], np.zeros_like(col["macs"])
         after = col["macs"] + col["spike_macs"] - col["encoding_macs"]
-        return costs.e_mac_pj * col["encoding_macs"] + costs.e_ac_pj * after
+        return col["encoding_macs"], after
     return None
 
 
@@ -172,8 +173,9 @@ def _energy_columns(
         + costs.e_neuron_pj * col["neuron_updates"]
     )
     category = layers["category"].to_numpy()
-    linear = _linear_recipe_pj(col, costs, recipe, spiking)
-    if linear is not None:
+    ops = _recipe_ops(col, recipe, spiking)
+    if ops is not None:
+        linear = costs.e_mac_pj * ops[0] + costs.e_ac_pj * ops[1]
         compute = np.where(category == "linear", linear, compute)
     mem_bits = (col["weight_values"] + col["act_values"]) * costs.bits + col["spike_bits"]
     memory = costs.e_sram_pj * mem_bits / 64.0
@@ -607,15 +609,13 @@ def compare(
 def _linear_ops(report: EnergyReport) -> tuple[float, float]:
     """(operations billed at E_MAC, operations billed at E_AC) of the linear rows."""
     lin = report.layers[report.layers["category"] == "linear"]
-    macs = float(lin["macs"].sum())
-    if report.recipe == "rate":
-        return macs, float(lin["rate_acs"].sum())
-    if report.recipe == "all-ac":
-        if not report.spiking:
-            return macs, 0.0
-        encoding = float(lin["encoding_macs"].sum())
-        return encoding, macs + float(lin["spike_macs"].sum()) - encoding
-    return macs, float(sum(lin[c].sum() for c in ("synops", "shift_adds", "bias_adds")))
+    col = {c: lin[c].to_numpy() for c in (*COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS)}
+    ops = _recipe_ops(col, report.recipe, report.spiking)
+    if ops is None:  # operator: MACs, and the accumulations of synapses and biases
+        return float(col["macs"].sum()), float(
+            sum(col[c].sum() for c in ("synops", "shift_adds", "bias_adds"))
+        )
+    return float(ops[0].sum()), float(ops[1].sum())
 
 
 def reconcile(

@@ -400,7 +400,7 @@ def _nearest_multiplicity(args: tuple[Any, ...], x: torch.Tensor, out: torch.Ten
     return math.prod(ratios)
 
 
-def _align(histogram: torch.Tensor, count_min: int, lo: int, hi: int) -> torch.Tensor:
+def align_histogram(histogram: torch.Tensor, count_min: int, lo: int, hi: int) -> torch.Tensor:
     """A histogram over ``count_min..`` re-indexed over the wider range ``lo..hi``."""
     before = count_min - lo
     after = (hi - lo + 1) - before - histogram.numel()
@@ -421,7 +421,7 @@ def _propagated_histogram(
         return None
     out = outs[0]
     if name in _GATHERING:
-        hists = [_align(i.histogram, i.count_min, count_min, count_max) for i in infos]  # type: ignore[arg-type]
+        hists = [align_histogram(i.histogram, i.count_min, count_min, count_max) for i in infos]  # type: ignore[arg-type]
         return torch.stack(hists).sum(0) if len(hists) > 1 else hists[0]
     if len(infos) != 1:
         return None
@@ -534,7 +534,9 @@ def _cat_parts(
     hi = max(i.count_max for i in spikes)
     hist = None
     if all(h is not None for h in hists):
-        hist = torch.stack([_align(i.histogram, i.count_min, lo, hi) for i in spikes]).sum(0)  # type: ignore[arg-type]
+        hist = torch.stack([align_histogram(i.histogram, i.count_min, lo, hi) for i in spikes]).sum(
+            0
+        )  # type: ignore[arg-type]
     step = steps.pop() if len(steps) == 1 else None
     # The parts are views of the output (its own memory: an input edited in place later must
     # not change what the concatenation holds).
@@ -756,10 +758,15 @@ def _product(name: str, args: tuple[Any, ...], out: torch.Tensor, lookup: Lookup
     factor = scalar_value(b, lookup)
     if factor is None or factor == 0 or out.numel() != a.numel():
         return []
-    scale = abs(factor) if name == "mul" else 1 / abs(factor)
-    step = None if info_a.step is None else info_a.step * scale
-    scaled = info_a.with_(step=step)
-    return [(out, _negated(scaled) if factor < 0 else scaled)]
+    return [(out, rescaled(info_a, factor if name == "mul" else 1 / factor))]
+
+
+def rescaled(info: SpikeInfo, factor: float) -> SpikeInfo:
+    """The info of ``values · factor`` (``factor != 0``): the factor's magnitude folds into the
+    step, its sign mirrors the counts."""
+    step = None if info.step is None else info.step * abs(factor)
+    scaled = info.with_(step=step)
+    return _negated(scaled) if factor < 0 else scaled
 
 
 def _where(func: Any, args: tuple[Any, ...], kwargs: dict[str, Any], out: torch.Tensor,
