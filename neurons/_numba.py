@@ -96,11 +96,24 @@ def histogram(x, count_min, hist):
 # Elements per level of round(x / step), for values that are integer multiples of step: the
 # second-to-last bin collects counts outside the range (inf included), the last one the values
 # that are not step times an integer (NaN included), i.e. where round(x / step) * step != x.
-# In chunks: a branch-free pass computes each element's bin into a small buffer (LLVM
-# vectorises it), then the bins are counted into four histograms in turn (the caller adds
-# them), so that neighbours of the same level do not form one chain of dependent loads and
-# stores. x * (1 / step) + 1/2, floored, is the count exactly for any value on the grid with
-# |count| < 2**21 (relative error <= 3 ulp); the grid test is the neuron's own product.
+# In chunks: a branch-free pass (its own function over a slice, with unsigned bins, so that
+# LLVM vectorises it) computes each element's bin into a small buffer, then the bins are
+# counted into four histograms in turn (the caller adds them), so that neighbours of the same
+# level do not form one chain of dependent loads and stores. x * (1 / step) + 1/2, floored, is
+# the count exactly for any value on the grid with |count| < 2**21 (relative error <= 3 ulp);
+# the grid test is the neuron's own product. (Signed bins and one loop over x[start + j] ran
+# 2.2x slower: the binning did not vectorise and every increment tested for a negative index.)
+@_jit
+def _grid_bins(x, inv, half, low, top, step, outside, off_grid, buf):
+    for j in range(x.shape[0]):
+        v = x[j]
+        q = np.floor(v * inv + half)
+        level = np.uint32(np.int32(q - low))
+        on_grid = q * step == v  # False for NaN
+        in_range = (q >= low) & (q < top)
+        buf[j] = (level if in_range else outside) if on_grid else off_grid
+
+
 @_jit
 def grid_histogram(x, step, count_min, hist):
     bins = hist.shape[0] // 4
@@ -109,27 +122,24 @@ def grid_histogram(x, step, count_min, hist):
     top = x.dtype.type(count_min + levels)
     inv = x.dtype.type(1.0) / step
     half = x.dtype.type(0.5)
-    outside, off_grid = np.int32(levels), np.int32(levels + 1)
+    outside, off_grid = np.uint32(levels), np.uint32(levels + 1)
+    h0, h1 = hist[:bins], hist[bins : 2 * bins]
+    h2, h3 = hist[2 * bins : 3 * bins], hist[3 * bins :]
+    one, two, three, four = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
     chunk = 4096
-    buf = np.empty(chunk, np.int32)
+    buf = np.empty(chunk, np.uint32)
     n = x.shape[0]
     for start in range(0, n, chunk):
         m = min(chunk, n - start)
-        for j in range(m):
-            v = x[start + j]
-            q = np.floor(v * inv + half)
-            level = np.int32(q - low)
-            on_grid = q * step == v  # False for NaN
-            in_range = (q >= low) & (q < top)
-            buf[j] = (level if in_range else outside) if on_grid else off_grid
-        quad = m // 4 * 4
-        for j in range(0, quad, 4):
-            hist[buf[j]] += 1
-            hist[bins + buf[j + 1]] += 1
-            hist[2 * bins + buf[j + 2]] += 1
-            hist[3 * bins + buf[j + 3]] += 1
-        for j in range(quad, m):
-            hist[buf[j]] += 1
+        _grid_bins(x[start : start + m], inv, half, low, top, step, outside, off_grid, buf)
+        quad = np.uint64(m // 4 * 4)
+        for j in range(np.uint64(0), quad, four):
+            h0[buf[j]] += 1
+            h1[buf[j + one]] += 1
+            h2[buf[j + two]] += 1
+            h3[buf[j + three]] += 1
+        for j in range(quad, np.uint64(m)):
+            h0[buf[j]] += 1
 
 
 # The energy counter's cost map of a 4-D spike tensor: for counts n = round(v / step) (v on the
