@@ -6,7 +6,9 @@
   ``height``, ``width``), the format of the shipped sample (:mod:`neurofeat.sample`);
 * an ECD sequence folder, or its ``events.txt`` (``t x y p``, seconds; 180x240);
 * an EDS sequence folder, or its ``events.h5`` (480x640);
-* a DSEC or TUM-VIE event file (``*.h5``; their layouts are detected).
+* a DSEC or TUM-VIE event file (``*.h5``; their layouts are detected);
+* a camera-native file: Prophesee ``.raw`` (EVT 2.0 / 2.1 / 3.0) and ``.dat``, ``.aedat4``,
+  Event Stream ``.es``, CSV (:mod:`neurofeat.data.camera`, the ``camera`` extra).
 
 Only the events in ``[t_start_us, t_end_us)`` are read, streaming, so a multi-GB file is never
 loaded whole. Timestamps stay int64 microseconds.
@@ -32,6 +34,7 @@ from neurofeat.data import (
     EventChunk,
     H5EventFile,
 )
+from neurofeat.data.camera import CAMERA_FORMATS, CameraFile, camera_format
 from neurofeat.data.eds import detect_eds_layout
 from neurofeat.events import validate_events
 from neurofeat.mcts import DEFAULT_WINDOWS_MS, mcts
@@ -262,7 +265,8 @@ def load_recording(
     """Read the events in ``[t_start_us, t_end_us)`` of a recording (see the module docstring).
 
     ``sensor_size`` (height, width) overrides a dataset's sensor size (ECD 180x240, EDS and DSEC
-    480x640, TUM-VIE 720x1280); ``.npz`` recordings store their own.
+    480x640, TUM-VIE 720x1280); ``.npz`` recordings store their own; camera files take it from
+    their header and need it where they have none (CSV, a RAW file of an unknown sensor).
 
     Raises:
         FileNotFoundError: the path does not exist.
@@ -297,7 +301,13 @@ def load_recording(
         return Recording(chunk, seq.height, seq.width, str(path))
     if suffix in (".h5", ".hdf5"):
         return _read_h5(path, t_start_us, t_end_us, sensor_size)
+    if camera_format(path) is not None:
+        camera = CameraFile(path, sensor_hw=sensor_size)
+        chunk = camera.read_events(t_start_us, t_end_us)
+        return Recording(chunk, *camera.sensor_hw, str(path))
     raise DatasetFormatError(
         f"{path}: unknown recording format {suffix!r}; expected .npz, an ECD events.txt or "
-        "folder, an EDS events.h5 or folder, or a DSEC / TUM-VIE .h5 file"
+        "folder, an EDS events.h5 or folder, a DSEC / TUM-VIE .h5 file, or a camera file ("
+        + ", ".join(CAMERA_FORMATS)
+        + ")"
     )

@@ -1,0 +1,173 @@
+"""Camera-native event files (neurofeat.data.camera): the shared real recordings, files written
+in each format by faery's encoders, and broken files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+faery = pytest.importorskip("faery", reason="the camera extra (faery) is not installed")
+
+from neurofeat.data import DatasetFormatError  # noqa: E402
+from neurofeat.data.camera import CameraFile, camera_format  # noqa: E402
+from neurofeat.recording import load_recording  # noqa: E402
+
+REALDATA = Path(__file__).resolve().parents[2].parent / "shared" / "realdata"
+
+# The table of ../shared/realdata/README.md: events, duration (ms, as printed there), HxW.
+REAL_FILES = {
+    "prophesee_gen3_evt2_disk.raw": (539_481, 50.0, (480, 640)),
+    "prophesee_gen3_evt2_b.raw": (521_252, 95.9, (480, 640)),
+    "prophesee_gen41_evt3_street.raw": (219_596, 8.8, (720, 1280)),
+    "davis346.aedat4": (117_667, 130, (260, 346)),
+    "dvs320x240.es": (473_225, 0.999e3, (240, 320)),
+}
+
+
+def _real(name: str) -> Path:
+    path = REALDATA / name
+    if not path.exists():
+        pytest.skip(f"real recordings not available: {path} is absent (see the project README)")
+    return path
+
+
+@pytest.mark.parametrize("name", sorted(REAL_FILES))
+def test_real_recording_matches_the_readme_table(name):
+    events, duration_ms, sensor_hw = REAL_FILES[name]
+    camera = CameraFile(_real(name))
+    scan = camera.scan()
+    assert camera.sensor_hw == sensor_hw
+    assert scan.events == events
+    # the README rounds to the digits it prints
+    digits = len(str(duration_ms).split(".")[1]) if "." in str(duration_ms) else 0
+    assert round(scan.duration_us / 1e3, digits) == pytest.approx(duration_ms)
+    chunk = camera.read_events()
+    assert len(chunk) == events
+    assert chunk.t.dtype == np.int64 and chunk.x.dtype == np.int32 and chunk.p.dtype == np.int8
+    assert set(np.unique(chunk.p).tolist()) == {0, 1}
+    assert int(chunk.x.max()) < sensor_hw[1] and int(chunk.y.max()) < sensor_hw[0]
+    assert bool((np.diff(chunk.t) >= 0).all())
+
+
+@pytest.mark.parametrize("name", sorted(REAL_FILES))
+def test_windows_give_the_same_events_as_slicing_the_whole_file(name):
+    camera = CameraFile(_real(name))
+    whole = camera.read_events()
+    t0, t1 = int(whole.t[0]), int(whole.t[-1])
+    cuts = np.linspace(t0, t1 + 1, 6).astype(np.int64)
+    parts = [camera.read_events(int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+    assert sum(len(p) for p in parts) == len(whole)
+    for field in ("t", "x", "y", "p"):
+        joined = np.concatenate([getattr(p, field) for p in parts])
+        assert np.array_equal(joined, getattr(whole, field))
+    a, b = int(cuts[2]), int(cuts[3])
+    window = camera.read_events(a, b)
+    assert np.array_equal(window.t, whole.between(a, b).t)
+
+
+def test_load_recording_reads_a_real_camera_file_and_builds_its_surface():
+    rec = load_recording(_real("davis346.aedat4"))
+    assert (rec.height, rec.width) == (260, 346)
+    surface = rec.surface(rec.t_range_us[1])
+    assert surface.shape == (10, 260, 346)
+    assert 0 < surface.max() <= 1
+
+
+def _events(n: int, width: int, height: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    events = np.zeros(n, dtype=faery.EVENTS_DTYPE)
+    events["t"] = np.sort(rng.integers(1_000, 2_000_000, n))
+    events["x"] = rng.integers(0, width, n)
+    events["y"] = rng.integers(0, height, n)
+    events["on"] = rng.random(n) < 0.5
+    return events
+
+
+@pytest.mark.parametrize(
+    ("suffix", "version"),
+    [(".es", None), (".aedat4", None), (".raw", "evt2"), (".raw", "evt3"), (".dat", "dat2")],
+)
+def test_files_written_by_faery_read_back_exactly(tmp_path, suffix, version):
+    width, height = 173, 91
+    events = _events(5_000, width, height)
+    path = tmp_path / f"events{suffix}"
+    stream = faery.events_stream_from_array(events, dimensions=(width, height))
+    stream.to_file(path, version=version, zero_t0=False)
+    camera = CameraFile(path)
+    assert camera.sensor_hw == (height, width)
+    chunk = camera.read_events()
+    assert np.array_equal(chunk.t, events["t"].astype(np.int64))  # zero_t0=False: as given
+    assert np.array_equal(chunk.x, events["x"].astype(np.int32))
+    assert np.array_equal(chunk.y, events["y"].astype(np.int32))
+    assert np.array_equal(chunk.p, events["on"].astype(np.int8))
+
+
+def test_csv_needs_the_sensor_size_and_reads_with_it(tmp_path):
+    path = tmp_path / "events.csv"
+    path.write_text("t,x,y,on\n10,3,4,1\n20,5,1,0\n35,0,0,1\n")
+    with pytest.raises(DatasetFormatError, match="does not store its sensor size"):
+        CameraFile(path)
+    chunk = CameraFile(path, sensor_hw=(5, 6)).read_events()
+    assert chunk.t.tolist() == [10, 20, 35]
+    assert chunk.x.tolist() == [3, 5, 0] and chunk.y.tolist() == [4, 1, 0]
+    assert chunk.p.tolist() == [1, 0, 1]
+    with pytest.raises(DatasetFormatError, match=r"event 1 at \(x=5, y=1\) lies outside the 5x5"):
+        CameraFile(path, sensor_hw=(5, 5)).read_events()
+
+
+def test_raw_without_geometry_of_an_unknown_sensor_needs_the_size(tmp_path):
+    real = _real("prophesee_gen3_evt2_disk.raw").read_bytes()
+    path = tmp_path / "unknown.raw"
+    path.write_bytes(real.replace(b"hal_plugin_gen3_fx3", b"hal_plugin_mystery"))
+    with pytest.raises(DatasetFormatError, match="does not store its sensor size"):
+        CameraFile(path)
+    assert CameraFile(path, sensor_hw=(480, 640)).scan().events == 539_481
+    # faery checks the fallback size while decoding: its message names the row and the height
+    with pytest.raises(DatasetFormatError, match="unknown.raw: .*y=438 .*height=400"):
+        CameraFile(path, sensor_hw=(400, 640)).scan()
+
+
+def test_a_size_contradicting_the_header_is_refused():
+    with pytest.raises(DatasetFormatError, match=r"260x346 \(HxW, header\).*480x640 contradicts"):
+        CameraFile(_real("davis346.aedat4"), sensor_hw=(480, 640))
+
+
+def test_broken_files_end_in_one_line_naming_file_and_problem(tmp_path):
+    garbage = tmp_path / "garbage.raw"
+    garbage.write_bytes(b"this is not an event file\n" * 10)
+    with pytest.raises(DatasetFormatError, match="garbage.raw: no Prophesee header"):
+        CameraFile(garbage)
+    noversion = tmp_path / "noversion.raw"
+    noversion.write_bytes(b"% geometry 640x480\n\x00\x00\x00\x00")
+    with pytest.raises(DatasetFormatError, match="names no EVT encoding"):
+        CameraFile(noversion)
+    width, height = 64, 48
+    full = tmp_path / "full.aedat4"
+    faery.events_stream_from_array(_events(20_000, width, height), (width, height)).to_file(full)
+    cut = tmp_path / "cut.aedat4"
+    cut.write_bytes(full.read_bytes()[: full.stat().st_size // 2])
+    with pytest.raises(DatasetFormatError, match="cut.aedat4: cannot be read as AEDAT 4"):
+        CameraFile(cut).scan()
+    not_es = tmp_path / "not.es"
+    not_es.write_bytes(b"garbage")
+    with pytest.raises(DatasetFormatError, match="not.es: cannot be read as Event Stream"):
+        CameraFile(not_es).scan()
+    bad_csv = tmp_path / "bad.csv"
+    bad_csv.write_text("t,x,y,on\n1,2,3,1\nfoo,6,7,0\n")
+    with pytest.raises(DatasetFormatError, match=r"bad.csv: line 3: field t = 'foo'"):
+        CameraFile(bad_csv, sensor_hw=(10, 10)).read_events()
+    backwards = tmp_path / "backwards.csv"
+    backwards.write_text("t,x,y,on\n10,2,3,1\n5,6,7,0\n")
+    with pytest.raises(DatasetFormatError, match="event 1 goes back in time"):
+        CameraFile(backwards, sensor_hw=(10, 10)).read_events()
+    with pytest.raises(FileNotFoundError, match="nope.raw: no such file"):
+        CameraFile(tmp_path / "nope.raw")
+
+
+def test_camera_format_by_suffix():
+    assert camera_format("a.RAW") == "evt"
+    assert camera_format("a.aedat4") == "aedat"
+    assert camera_format("a.es") == "es"
+    assert camera_format("a.npz") is None
