@@ -6,8 +6,6 @@ import torch
 
 from .functional import (
     EPS_GELU,
-    negative_count_range,
-    positive_count_range,
     spiking_gelu_counts,
     z_wide,
     z_wide_derivative,
@@ -46,6 +44,15 @@ class SpikingGELU(SignedWaveletNode):
     """
 
     bound_name = "y_max"
+    params_type = GeluWaveletParams
+    load_params = staticmethod(load_gelu_params)
+    eps = EPS_GELU
+    z = staticmethod(z_wide)
+    dz = staticmethod(z_wide_derivative)
+    counts = staticmethod(spiking_gelu_counts)
+    ann = staticmethod(torch.nn.functional.gelu)
+    positive_range_name = "M_g"
+    repr_bases = True
 
     def __init__(
         self,
@@ -54,10 +61,7 @@ class SpikingGELU(SignedWaveletNode):
         step_mode: str = "s",
         params: GeluWaveletParams | None = None,
     ) -> None:
-        if params is not None and not isinstance(params, GeluWaveletParams):
-            raise TypeError(f"params must be GeluWaveletParams, got {type(params).__name__}")
-        self.params = load_gelu_params() if params is None else params
-        super().__init__(gamma=gamma, bound=y_max, step_mode=step_mode)
+        super().__init__(gamma=gamma, bound=y_max, step_mode=step_mode, params=params)
 
     @property
     def y_max(self) -> float | None:
@@ -68,41 +72,6 @@ class SpikingGELU(SignedWaveletNode):
     def y_max(self, value: float) -> None:
         self._set_bound(value)
 
-    @property
-    def m_g(self) -> int:
-        """:math:`m_G`, the largest negative count magnitude."""
-        return negative_count_range(EPS_GELU, self.gamma)
-
-    @property
-    def M_g(self) -> int:
-        """:math:`M_G`, the largest positive count."""
-        if self._bound is None:
-            raise AttributeError("SpikingGELU.M_g is undefined until y_max is set (calibrate)")
-        return positive_count_range(self._bound, self.gamma)
-
-    @property
-    def count_min(self) -> int:
-        return -self.m_g
-
-    @property
-    def count_max(self) -> int:
-        return self.M_g
-
-    def _positive_range(self, bound: float) -> int:
-        return positive_count_range(bound, self.gamma)
-
-    def z_fn(self, x: torch.Tensor) -> torch.Tensor:
-        return z_wide(x, self.params)
-
-    def dz_fn(self, x: torch.Tensor) -> torch.Tensor:
-        return z_wide_derivative(x, self.params)
-
-    def count_fn(self, x: torch.Tensor) -> torch.Tensor:
-        M = positive_count_range(self._bound, self.gamma)  # type: ignore[arg-type]
-        return spiking_gelu_counts(x, self.params, self.gamma, self.m_g, M)
-
-    def ann_activation(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.nn.functional.gelu(x)
-
-    def extra_repr(self) -> str:
-        return super().extra_repr() + f", B={self.params.num_bases}"
+    #: :math:`m_G` and :math:`M_G`, the largest negative count magnitude and positive count.
+    m_g = SignedWaveletNode.negative_range
+    M_g = SignedWaveletNode.positive_range

@@ -54,6 +54,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from ._grid import round_up_to
+
 __all__ = [
     "KernelTable",
     "build_kernel_table",
@@ -193,8 +195,6 @@ def build_kernel_table(
     """
     if dtype not in _LAYOUT:
         raise TypeError(f"no kernel table for dtype {dtype}; expected float32 or float64")
-    from .signed import round_up_to
-
     width, int_dtype = _LAYOUT[dtype]
     low_bits = width - _KEY_BITS  # bits below the 16-bit key
     b = round_up_to(boundaries.to(torch.float64), dtype)

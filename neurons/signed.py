@@ -42,14 +42,20 @@ range times the exact derivative of the continuous ``Z``.
 
 from __future__ import annotations
 
-import abc
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 
+from ._grid import round_up_to
 from .base import MultiLevelNode
-from .functional import breakpoint_table, check_positive
+from .functional import (
+    breakpoint_table,
+    check_positive,
+    negative_count_range,
+    positive_count_range,
+)
 from .kernels import (
     KernelTable,
     _lookup_served,
@@ -106,15 +112,6 @@ class CellTable:
     thresholds: torch.Tensor
     values: torch.Tensor
     breakpoints: torch.Tensor
-
-
-def round_up_to(boundaries: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    """``[K]`` float64 -> ``[K]`` dtype: the smallest value of ``dtype`` that is ``>= b``."""
-    b = boundaries.to(dtype)
-    below = b.double() < boundaries
-    if bool(below.any()):
-        b = torch.where(below, torch.nextafter(b, torch.full_like(b, float("inf"))), b)
-    return b
 
 
 def _cells(x: torch.Tensor, key_dtype: torch.dtype) -> torch.Tensor:
@@ -231,12 +228,41 @@ class _TableSpike(torch.autograd.Function):
 
 
 class SignedWaveletNode(MultiLevelNode):
-    """Base of ``SpikingGELU`` / ``SpikingSiLU``: memoryless, signed counts, table forward."""
+    """Base of ``SpikingGELU`` / ``SpikingSiLU``: memoryless, signed counts, table forward.
+
+    A subclass is configuration only: it names its bound (``bound_name``), its wavelet
+    parameters (``params_type``, ``load_params``), the noise floor ``eps`` of its negative range
+    (Eq. 7 / Eq. 13: ``m = max(1, ceil(eps / gamma))``), the continuous ``Z`` and its derivative
+    (``z``, ``dz``), the closed-form counts (``counts``: Eq. 6 / Eq. 12) and the ANN activation it
+    replaces (``ann``), all as class attributes. Positive range (Eq. 7 / Eq. 13):
+    ``M = ceil(bound / gamma)``.
+    """
 
     #: x range scanned for breakpoints below 0 (the fitted Z is checked constant beyond it).
     scan_x_min: float = -64.0
+    #: the parameter dataclass a ``params=`` argument must be, and the loader of the shipped fit.
+    params_type: ClassVar[type]
+    load_params: ClassVar[Callable[[], object]]
+    #: noise floor of the negative range (``EPS_GELU`` / ``EPS_SILU``).
+    eps: ClassVar[float]
+    #: Z(x, params), dZ/dx(x, params), counts(x, params, gamma, m, M) and the ANN activation.
+    z: ClassVar[Callable[..., torch.Tensor]]
+    dz: ClassVar[Callable[..., torch.Tensor]]
+    counts: ClassVar[Callable[..., torch.Tensor]]
+    ann: ClassVar[Callable[[torch.Tensor], torch.Tensor]]
+    #: names of the positive range property in messages (``M_g`` / ``M_s``).
+    positive_range_name: ClassVar[str] = "M"
+    #: whether ``repr`` shows the number of wavelet bases.
+    repr_bases: ClassVar[bool] = False
 
-    def __init__(self, gamma: float, bound: float | None, step_mode: str) -> None:
+    def __init__(
+        self, gamma: float, bound: float | None, step_mode: str, params: object | None = None
+    ) -> None:
+        if params is not None and not isinstance(params, self.params_type):
+            raise TypeError(
+                f"params must be {self.params_type.__name__}, got {type(params).__name__}"
+            )
+        self.params = type(self).load_params() if params is None else params
         super().__init__(step_mode=step_mode)
         self.gamma = check_positive("gamma", gamma)
         if self.gamma < MIN_GAMMA:
@@ -252,22 +278,45 @@ class SignedWaveletNode(MultiLevelNode):
         if bound is not None:
             self._set_bound(bound)
 
-    # subclasses: z_fn, dz_fn, count_fn, negative range ----------------------------------
-    @abc.abstractmethod
+    # the configured maths ----------------------------------------------------------------
+    @property
+    def negative_range(self) -> int:
+        """The largest negative count magnitude m (Eq. 7 / Eq. 13)."""
+        return negative_count_range(self.eps, self.gamma)
+
+    @property
+    def positive_range(self) -> int:
+        """The largest positive count M (Eq. 7 / Eq. 13); undefined until calibrated."""
+        if self._bound is None:
+            raise AttributeError(
+                f"{type(self).__name__}.{self.positive_range_name} is undefined until "
+                f"{self.bound_name} is set (calibrate)"
+            )
+        return positive_count_range(self._bound, self.gamma)
+
+    @property
+    def count_min(self) -> int:
+        return -self.negative_range
+
+    @property
+    def count_max(self) -> int:
+        return self.positive_range
+
     def z_fn(self, x: torch.Tensor) -> torch.Tensor:
         """The continuous approximation Z (Eq. 4 / Eq. 10)."""
+        return type(self).z(x, self.params)
 
-    @abc.abstractmethod
     def dz_fn(self, x: torch.Tensor) -> torch.Tensor:
         """dZ/dx, for the straight-through backward."""
+        return type(self).dz(x, self.params)
 
-    @abc.abstractmethod
     def count_fn(self, x: torch.Tensor) -> torch.Tensor:
         """Closed-form counts (Eq. 6 / Eq. 12) for the current bound."""
+        M = positive_count_range(self._bound, self.gamma)  # type: ignore[arg-type]
+        return type(self).counts(x, self.params, self.gamma, self.negative_range, M)
 
-    @abc.abstractmethod
-    def _positive_range(self, bound: float) -> int:
-        """The largest positive count M for ``bound`` (Eq. 7 / Eq. 13)."""
+    def ann_activation(self, x: torch.Tensor) -> torch.Tensor:
+        return type(self).ann(x)
 
     # bounds and tables -------------------------------------------------------------------
     @property
@@ -283,7 +332,7 @@ class SignedWaveletNode(MultiLevelNode):
         value = check_positive(self.bound_name, value)
         self._bound = value
         self._drop_tables()
-        M = self._positive_range(value)
+        M = positive_count_range(value, self.gamma)
         x_hi = (M + 1) * self.gamma + 8.0
         # The scan must resolve every breakpoint: 1e-3 for the paper's gamma = 0.1, finer for
         # finer steps (the slopes of Z are below 1.2).
@@ -437,4 +486,4 @@ class SignedWaveletNode(MultiLevelNode):
         return (
             f"gamma={self.gamma}, {self.bound_name}={bound}, counts={counts}, "
             f"step_mode={self.step_mode}"
-        )
+        ) + (f", B={self.params.num_bases}" if self.repr_bases else "")

@@ -6,8 +6,6 @@ import torch
 
 from .functional import (
     EPS_SILU,
-    negative_count_range,
-    positive_count_range,
     spiking_silu_counts,
     z_tcw,
     z_tcw_derivative,
@@ -48,6 +46,14 @@ class SpikingSiLU(SignedWaveletNode):
     """
 
     bound_name = "x_max"
+    params_type = SiluWaveletParams
+    load_params = staticmethod(load_silu_params)
+    eps = EPS_SILU
+    z = staticmethod(z_tcw)
+    dz = staticmethod(z_tcw_derivative)
+    counts = staticmethod(spiking_silu_counts)
+    ann = staticmethod(torch.nn.functional.silu)
+    positive_range_name = "M_s"
 
     def __init__(
         self,
@@ -56,10 +62,7 @@ class SpikingSiLU(SignedWaveletNode):
         step_mode: str = "s",
         params: SiluWaveletParams | None = None,
     ) -> None:
-        if params is not None and not isinstance(params, SiluWaveletParams):
-            raise TypeError(f"params must be SiluWaveletParams, got {type(params).__name__}")
-        self.params = load_silu_params() if params is None else params
-        super().__init__(gamma=gamma, bound=x_max, step_mode=step_mode)
+        super().__init__(gamma=gamma, bound=x_max, step_mode=step_mode, params=params)
 
     @property
     def x_max(self) -> float | None:
@@ -70,38 +73,6 @@ class SpikingSiLU(SignedWaveletNode):
     def x_max(self, value: float) -> None:
         self._set_bound(value)
 
-    @property
-    def m_s(self) -> int:
-        """:math:`m_S`, the largest negative count magnitude."""
-        return negative_count_range(EPS_SILU, self.gamma)
-
-    @property
-    def M_s(self) -> int:
-        """:math:`M_S`, the largest positive count."""
-        if self._bound is None:
-            raise AttributeError("SpikingSiLU.M_s is undefined until x_max is set (calibrate)")
-        return positive_count_range(self._bound, self.gamma)
-
-    @property
-    def count_min(self) -> int:
-        return -self.m_s
-
-    @property
-    def count_max(self) -> int:
-        return self.M_s
-
-    def _positive_range(self, bound: float) -> int:
-        return positive_count_range(bound, self.gamma)
-
-    def z_fn(self, x: torch.Tensor) -> torch.Tensor:
-        return z_tcw(x, self.params)
-
-    def dz_fn(self, x: torch.Tensor) -> torch.Tensor:
-        return z_tcw_derivative(x, self.params)
-
-    def count_fn(self, x: torch.Tensor) -> torch.Tensor:
-        M = positive_count_range(self._bound, self.gamma)  # type: ignore[arg-type]
-        return spiking_silu_counts(x, self.params, self.gamma, self.m_s, M)
-
-    def ann_activation(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.nn.functional.silu(x)
+    #: :math:`m_S` and :math:`M_S`, the largest negative count magnitude and positive count.
+    m_s = SignedWaveletNode.negative_range
+    M_s = SignedWaveletNode.positive_range
