@@ -20,7 +20,15 @@ from .costs import (
 from .counting import CATEGORIES, COMPUTE_CATEGORIES, CONVENTIONS, OpCounter
 from .plots import plot_energy, plot_firing_rates, save_figure
 from .profiling import EnergyWarning, profile
-from .report import RECIPE_CITATIONS, RECIPES, Comparison, EnergyReport, compare, reconcile
+from .report import (
+    RECIPE_CITATIONS,
+    RECIPES,
+    Comparison,
+    EnergyReport,
+    compare,
+    markdown_table,
+    reconcile,
+)
 from .sources import (
     SpikeSource,
     register_spike_source,
@@ -56,6 +64,7 @@ __all__ = [
     "reconcile",
     "register_spike_source",
     "registered_spike_sources",
+    "markdown_table",
     "save_figure",
     "unregister_spike_source",
     "with_sram",

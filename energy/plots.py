@@ -69,7 +69,6 @@ def plot_energy(
 
     if comp is None:
         df = report.by_layer()  # type: ignore[union-attr]
-        df["acs"] = df["synops"] + df["shift_adds"] + df["bias_adds"] + df["adds"]
         df = df[df["energy_pj"] > 0].sort_values("energy_pj", ascending=False)
         if top is not None:
             df = df.head(top)

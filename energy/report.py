@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .atomic import atomic_write_bytes
 from .costs import Costs, get_costs
 from .counting import (
     CATEGORIES,
@@ -51,14 +51,24 @@ __all__ = [
     "Comparison",
     "EnergyReport",
     "RECIPES",
+    "accumulations",
     "compare",
     "reconcile",
     "resolve_include",
     "resolve_recipe",
+    "markdown_table",
     "write_atomic",
 ]
 
 AC_COLUMNS = ("synops", "shift_adds", "bias_adds", "adds")
+
+
+def accumulations(counts: Any) -> Any:
+    """``acs``: every accumulation billed at ``E_AC``, ``synops + shift_adds + bias_adds + adds``,
+    of a mapping of counts (a totals dict, a DataFrame or a dict of numpy columns)."""
+    return sum(counts[c] for c in AC_COLUMNS)
+
+
 FIRING_COLUMNS = ("mean_count", "mean_abs_count", "mean_count_per_level", "fired_fraction")
 #: How linear operators are billed: this library's operator rules, or the literature's recipes.
 RECIPES = ("operator", "rate", "all-ac")
@@ -91,23 +101,8 @@ def resolve_recipe(recipe: str) -> str:
 
 
 def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
-    target = Path(path)
-    if not target.parent.exists():
-        raise FileNotFoundError(
-            f"cannot write {str(target)!r}: folder {str(target.parent)!r} does not exist"
-        )
-    mode = "wb" if isinstance(data, bytes) else "w"
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode, **({} if mode == "wb" else {"encoding": "utf-8"})) as fh:
-            fh.write(data)
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return target
+    """Write ``data`` (text as UTF-8) to ``path`` atomically (:mod:`energy.atomic`)."""
+    return atomic_write_bytes(path, data.encode("utf-8") if isinstance(data, str) else data)
 
 
 def resolve_include(
@@ -164,7 +159,7 @@ def _energy_columns(
     # numpy on whole columns: pandas' per-column arithmetic costs ~ms per report on SNNs with
     # hundreds of rows, a visible share of a profile; same formulas, same operation order.
     col = {c: layers[c].to_numpy() for c in (*AC_COLUMNS, *COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS)}
-    acs = sum(col[c] for c in AC_COLUMNS)
+    acs = accumulations(col)
     compute = (
         costs.e_mac_pj * col["macs"]
         + costs.e_ac_pj * acs
@@ -324,7 +319,7 @@ class EnergyReport:
         """Summed counts, energy per category and the total (pJ and mJ)."""
         t: dict[str, Any] = {c: int(self.layers[c].sum()) for c in COUNT_COLUMNS if c != "calls"}
         t["rate_acs"] = float(self.layers["rate_acs"].sum())
-        t["acs"] = int(sum(t[c] for c in AC_COLUMNS))
+        t["acs"] = int(accumulations(t))
         by_cat = self.layers.groupby("category")["compute_pj"].sum()
         t["energy_pj_by_category"] = {
             c: float(by_cat.get(c, 0.0)) for c in COMPUTE_CATEGORIES if c in self.include
@@ -336,10 +331,12 @@ class EnergyReport:
         return t
 
     def by_layer(self) -> pd.DataFrame:
-        """Counts and energy summed per module name (in order of first appearance)."""
+        """Counts and energy summed per module name (in order of first appearance), with ``acs``
+        (:func:`accumulations`) after the counts."""
         cols = [*COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS, "compute_pj", "memory_pj", "energy_pj",
                 "share"]  # fmt: skip
         grouped = self.layers.groupby("name", sort=False)[cols].sum().reset_index()
+        grouped.insert(1 + len(COUNT_COLUMNS), "acs", accumulations(grouped))
         return grouped
 
     def summary(self) -> str:
@@ -472,7 +469,7 @@ class EnergyReport:
                 self.summary(),
                 "```",
                 "",
-                _markdown_table(table),
+                markdown_table(table),
                 "",
             ]
         )
@@ -487,8 +484,10 @@ _RECIPE_TEXT = {
 }
 
 
-def _markdown_table(df: pd.DataFrame) -> str:
-    """A GitHub Markdown table (pandas' own needs the optional ``tabulate`` package)."""
+def markdown_table(df: pd.DataFrame) -> str:
+    """A GitHub Markdown table (pandas' own needs the optional ``tabulate`` package): the one
+    Markdown table of the reports and the ``neurofeat`` command line. Whole numbers get thousands
+    separators, other values print in full, ``|`` is escaped."""
 
     def cell(v: Any) -> str:
         if isinstance(v, float) and v.is_integer():
@@ -540,7 +539,7 @@ class Comparison:
         for c in table.columns:
             if c.startswith("energy"):
                 table[c] = table[c].map(lambda e: f"{e:.6g}")
-        text = head + _markdown_table(table) + "\n"
+        text = head + markdown_table(table) + "\n"
         if path is not None:
             write_atomic(path, text)
         return text
@@ -582,7 +581,7 @@ def compare(
 
     def per_layer(r: EnergyReport) -> pd.DataFrame:
         df = r.layers.copy()
-        df["acs"] = sum(df[c] for c in AC_COLUMNS)
+        df["acs"] = accumulations(df)
         return df.groupby("name", sort=False)[cols].sum()
 
     pa, pb = per_layer(report_a), per_layer(report_b)
