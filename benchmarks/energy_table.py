@@ -26,8 +26,8 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
 import torch  # noqa: E402
 
 import energy  # noqa: E402
-from neurofeat.recording import parse_resolution  # noqa: E402
-from neurofeat.sample import load_sample  # noqa: E402
+from neurofeat.input.recording import parse_resolution  # noqa: E402
+from neurofeat.input.sample import load_sample  # noqa: E402
 from neurofeat.workflows import prepare_model  # noqa: E402
 
 PAPER_MJ = {"superevent": 7.50, "ann": 12.02, "snn": 2.52}  # Table "at 480x640" in the paper

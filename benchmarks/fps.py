@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     h0, w0 = args.resolutions[0]
     models = {"superevent": build_model("superevent"), "ann": build_model("ann")}
     if args.weights == "trained":
-        from neurofeat.sample import load_sample
+        from neurofeat.input.sample import load_sample
         from neurofeat.workflows import prepare_model
 
         sample = load_sample()

@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from neurofeat.mcts import MCTSAccumulator, mcts
+from neurofeat.input.mcts import MCTSAccumulator, mcts
 
 
 def _best(fn, repeats: int) -> tuple[float, object]:

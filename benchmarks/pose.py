@@ -10,7 +10,7 @@ Everything runs here, on simulated data (``neurofeat.data.simulate``, 180x240, E
    augmentation, random 80x120 crops) for the training share of ``--minutes``;
 3. convert it to the SNN (MSF D=32, spiking GELU/SiLU gamma=0.1) and calibrate on training views;
 4. evaluate ``ann``, ``snn``, ``orb`` (and the ground-truth ``oracle``, the protocol's floor) on
-   the held-out sequences at 160x240 with ``neurofeat.evaluate`` and print one table.
+   the held-out sequences at 160x240 with ``neurofeat.evaluation.sequences`` and print one table.
 
 Protocol deviations for simulated data (printed with the table): rotation thresholds 1..N deg
 with partial references (the simulated motions are gentle; 45 deg in 2 s never happens), and
@@ -111,12 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    from neurofeat.checkpoint import save_checkpoint
     from neurofeat.data import LabelStore, SimulatorConfig, simulate, write_ecd_sequence
-    from neurofeat.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
-    from neurofeat.evaluate import EvalConfig, evaluate_sequences, load_eval_models
+    from neurofeat.evaluation.sequences import EvalConfig, evaluate_sequences, load_eval_models
     from neurofeat.models import convert_to_snn
-    from neurofeat.train import TrainConfig, train
+    from neurofeat.models.checkpoint import save_checkpoint
+    from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
+    from neurofeat.training.trainer import TrainConfig, train
 
     budget_s = args.minutes * 60.0
     t0 = time.monotonic()
@@ -152,8 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     eval_reserve_s = 0.30 * budget_s
     train_s = max(60.0, budget_s - (time.monotonic() - t0) - eval_reserve_s)
     if args.ann_checkpoint:
-        from neurofeat.checkpoint import load_checkpoint
-        from neurofeat.train import TrainResult
+        from neurofeat.models.checkpoint import load_checkpoint
+        from neurofeat.training.trainer import TrainResult
 
         loaded = load_checkpoint(args.ann_checkpoint)
         extra = loaded.extra or {}

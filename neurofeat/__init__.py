@@ -8,7 +8,15 @@ dataset readers and the event simulator in :mod:`neurofeat.data`, the command li
 functions in :mod:`neurofeat.workflows`.
 """
 
-from neurofeat.crop import (
+from neurofeat.features.keypoints import (
+    Keypoints,
+    detect_keypoints,
+    detect_keypoints_batch,
+    sample_descriptors,
+    sample_descriptors_bilinear,
+)
+from neurofeat.features.matching import mutual_nearest_neighbours
+from neurofeat.input.crop import (
     center_crop,
     check_size,
     crop_offset,
@@ -16,18 +24,10 @@ from neurofeat.crop import (
     keypoints_to_full,
     valid_crop_size,
 )
-from neurofeat.events import validate_events
-from neurofeat.keypoints import (
-    Keypoints,
-    detect_keypoints,
-    detect_keypoints_batch,
-    sample_descriptors,
-    sample_descriptors_bilinear,
-)
-from neurofeat.matching import mutual_nearest_neighbours
 
-# ``mcts`` itself stays in its module: re-exporting it would hide the module ``neurofeat.mcts``.
-from neurofeat.mcts import DEFAULT_WINDOWS_MS, MCTSAccumulator, mcts_batch
+# ``mcts`` itself stays in its module: re-exporting it would hide ``neurofeat.input.mcts``.
+from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, MCTSAccumulator, mcts_batch
+from neurofeat.input.validation import validate_events
 
 __version__ = "0.1.0"
 __all__ = [

@@ -2,6 +2,6 @@
 
 import sys
 
-from neurofeat.cli import main
+from neurofeat.app.cli import main
 
 sys.exit(main())

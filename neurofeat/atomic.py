@@ -1,21 +1,21 @@
-"""Atomic file writes: write to a temporary file in the same folder, then ``os.replace``.
+"""Atomic file writes of neurofeat's file types, all through the one writer
+:func:`energy.atomic.atomic_write` (temporary file, fsync, ``os.replace``, folder created, mode
+from the umask like ``open``).
 
 Everything ``neurofeat`` writes for a user (checkpoints, reports, logs, plots, recordings,
-simulated sequences, labels) goes through :func:`atomic_write`, so a crash or a kill never leaves
-a half-written file under the final name, and an existing file is replaced only by a complete one.
-The parent folder is created if missing.
+simulated sequences, labels) goes through it, so a crash or a kill never leaves a half-written
+file under the final name, and an existing file is replaced only by a complete one.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import cv2
 import numpy as np
+
+from energy.atomic import atomic_write, atomic_write_bytes, atomic_write_text
 
 __all__ = [
     "atomic_imwrite",
@@ -26,42 +26,6 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
 ]
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
-    """Call ``write(handle)`` on a temporary binary file next to ``path``, then rename it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        # mkstemp creates 0600; give the file the mode a plain open() would (0666 & ~umask).
-        os.fchmod(fd, 0o666 & ~_umask())
-        with os.fdopen(fd, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically."""
-    return atomic_write(path, lambda handle: handle.write(data))
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path`` atomically."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def atomic_save_figure(fig: Any, path: str | Path, **savefig_kwargs: Any) -> Path:

@@ -110,7 +110,7 @@ from torch import nn
 
 import energy
 import neurons
-from neurofeat.sample import load_sample
+from neurofeat.input.sample import load_sample
 from neurofeat.workflows import prepare_model
 from neurons.functional import msf_reconstruct
 """),
@@ -581,7 +581,7 @@ import torch.nn.functional as F
 from scipy.optimize import least_squares
 
 import neurons
-from neurofeat.sample import load_sample
+from neurofeat.input.sample import load_sample
 from neurofeat.workflows import prepare_model, spiking_sites
 from neurons.functional import EPS_GELU, EPS_SILU, negative_count_range, positive_count_range
 
@@ -1016,7 +1016,7 @@ recording.
 import numpy as np
 
 import energy
-from neurofeat.sample import load_sample
+from neurofeat.input.sample import load_sample
 from neurofeat.workflows import prepare_model
 
 # The paper's energy table (E-S2Feat, Sec. IV), "at 480x640", fp32 45 nm.

@@ -4,7 +4,8 @@ import pytest
 import skimage.data
 from scipy.spatial.transform import Rotation
 
-from neurofeat.classical import (
+from neurofeat.data.simulator import SimulatorConfig, simulate
+from neurofeat.evaluation.classical import (
     ClassicalConfig,
     ClassicalFeatures,
     classical_pair,
@@ -12,8 +13,7 @@ from neurofeat.classical import (
     event_frame_to_uint8,
     match_features,
 )
-from neurofeat.data.simulator import SimulatorConfig, simulate
-from neurofeat.pose import PairMatches, evaluate_pairs
+from neurofeat.evaluation.pose import PairMatches, evaluate_pairs
 
 
 def _photo_and_warp():

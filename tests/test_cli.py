@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from neurofeat.cli import main
+from neurofeat.app.cli import main
 from neurofeat.data import SimulatorConfig, simulate, write_ecd_sequence
-from neurofeat.recording import load_recording, write_npz_recording
+from neurofeat.input.recording import load_recording, write_npz_recording
 
 H, W = 80, 120
 
@@ -142,7 +142,7 @@ def test_detect_draws_keypoints_and_matches(recording, tmp_path, capsys):
 def test_load_recording_reads_an_ecd_folder(tmp_path, capsys):
     seq = simulate(SimulatorConfig(width=W, height=H, duration_s=0.12, seed=2, with_depth=False))
     write_ecd_sequence(seq, tmp_path / "seq")
-    rec = load_recording(tmp_path / "seq", sensor_size=(H, W))
+    rec = load_recording(tmp_path / "seq", sensor_hw=(H, W))
     assert len(rec.events) == len(seq.events)
     np.testing.assert_array_equal(rec.events.t, seq.events.t)
 
@@ -311,6 +311,6 @@ def test_energy_bad_recipe_include_or_spike_rule_is_one_line_exit_2(
 
 def test_cli_recipe_choices_are_the_library_recipes_and_all():
     import energy
-    from neurofeat.cli import RECIPE_CHOICES
+    from neurofeat.app.cli import RECIPE_CHOICES
 
     assert RECIPE_CHOICES == (*energy.RECIPES, "all")

@@ -9,21 +9,21 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from neurofeat.crop import (
-    center_crop,
-    check_size,
-    crop_offset,
-    keypoints_to_crop,
-    keypoints_to_full,
-    valid_crop_size,
-)
-from neurofeat.keypoints import (
+from neurofeat.features.keypoints import (
     default_top_k,
     detect_keypoints,
     detect_keypoints_batch,
     nms_mask,
     sample_descriptors,
     sample_descriptors_bilinear,
+)
+from neurofeat.input.crop import (
+    center_crop,
+    check_size,
+    crop_offset,
+    keypoints_to_crop,
+    keypoints_to_full,
+    valid_crop_size,
 )
 
 

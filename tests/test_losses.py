@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from neurofeat.losses import (
+from neurofeat.training.losses import (
     ES2FeatLoss,
     LossConfig,
     PairTargets,

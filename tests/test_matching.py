@@ -11,7 +11,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from neurofeat.matching import mutual_nearest_neighbours, pairwise_l2
+from neurofeat.features.matching import mutual_nearest_neighbours, pairwise_l2
 
 
 def _col(*values: float) -> torch.Tensor:

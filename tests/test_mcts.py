@@ -10,14 +10,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from neurofeat.data import EventChunk
-from neurofeat.events import detect_polarity_convention, validate_events
-from neurofeat.mcts import (
+from neurofeat.input.mcts import (
     DEFAULT_WINDOWS_MS,
     MCTSAccumulator,
     mcts,
     mcts_batch,
     mcts_num_channels,
 )
+from neurofeat.input.validation import detect_polarity_convention, validate_events
 
 H, W = 2, 3
 # Four events on three pixels of a 2x3 sensor; the positive pixel (x=0, y=0) is hit twice.

@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from neurofeat.pose import (
+from neurofeat.evaluation.pose import (
     FAILURE_ERROR_DEG,
     PairMatches,
     estimate_relative_pose,

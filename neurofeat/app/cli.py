@@ -1,7 +1,10 @@
-"""The ``neurofeat`` command line: a thin layer over :mod:`neurofeat.workflows`.
+"""The ``neurofeat`` command line: argument parsing and printing over the library.
+
+Networks come from :func:`neurofeat.models.prepare_model` (the one resolver,
+:func:`neurofeat.models.load_model`), documents from :mod:`neurofeat.app.reports`.
 
 Commands: ``energy``, ``firing-rates``, ``info``, ``detect``, and ``train`` / ``eval``
-(:mod:`neurofeat.cli_train`). Bad arguments or files end with exit
+(:mod:`neurofeat.app.cli_train`). Bad arguments or files end with exit
 code 2 and a one-line message on stderr; ``--help`` works everywhere.
 """
 
@@ -36,7 +39,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _resolution(text: str) -> tuple[int, int]:
-    from neurofeat.recording import parse_resolution
+    from neurofeat.input.recording import parse_resolution
 
     try:
         return parse_resolution(text)
@@ -54,8 +57,9 @@ def _add_model_options(p: argparse.ArgumentParser, *, default_model: str = "snn"
     p.add_argument(
         "--weights",
         metavar="CKPT",
-        help="checkpoint to load, or 'random' for seeded random weights (default: the trained "
-        "E-S2Feat ANN weights that ship with neurofeat; SuperEvent: seeded random)",
+        default="shipped",
+        help="shipped (default: the trained E-S2Feat ANN weights that ship with neurofeat; "
+        "SuperEvent: seeded random, none ship), random (seeded by --seed), or a checkpoint",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of --weights random (default 0)")
     p.add_argument(
@@ -176,7 +180,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--resolution", type=_resolution, metavar="HxW", help="crop (default: sensor)")
     d.add_argument("--top-k", type=int, metavar="K", help="keypoints per image")
 
-    from neurofeat import cli_train
+    from neurofeat.app import cli_train
 
     cli_train.register(sub)  # train, eval
     return parser
@@ -216,8 +220,8 @@ def _emit(text: str, out: str | None) -> None:
 
 
 def _recording(args: argparse.Namespace, path: str | None = None) -> Any:
-    from neurofeat.recording import load_recording
-    from neurofeat.sample import load_sample
+    from neurofeat.input.recording import load_recording
+    from neurofeat.input.sample import load_sample
 
     path = path if path is not None else args.events
     return load_sample() if path is None else load_recording(path)
@@ -235,7 +239,7 @@ def _profiled_input(args: argparse.Namespace) -> tuple[Any, Any, str]:
 
 
 def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: Any) -> Any:
-    from neurofeat.workflows import prepare_model
+    from neurofeat.models import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, prepare_model
 
     if args.calibration_samples < 1:
         raise UsageError(f"--calibration-samples must be >= 1, got {args.calibration_samples}")
@@ -244,7 +248,9 @@ def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: An
         recording=recording,
         resolution=resolution,
         # A --compare model gets the default weights, or random ones when --weights random.
-        weights=args.weights if name == args.model or args.weights == "random" else None,
+        weights=args.weights
+        if name == args.model or args.weights == RANDOM_WEIGHTS
+        else DEFAULT_WEIGHTS,
         seed=args.seed,
         calibration_samples=args.calibration_samples,
     )
@@ -307,8 +313,9 @@ def _provenance(prepared: Any, source: str) -> str:
 
 
 def _table(df: Any, columns: Sequence[str]) -> str:
-    cols = [c for c in columns if c in df.columns]
-    return df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}")
+    """The listed columns as fixed-width text; a listed column the frame lacks is an error, never
+    silently dropped."""
+    return df[list(columns)].to_string(index=False, float_format=lambda v: f"{v:.4g}")
 
 
 LAYER_COLUMNS = ("name", "macs", "synops", "acs", "neuron_updates", "energy_pj", "share")
@@ -317,7 +324,7 @@ LAYER_COLUMNS = ("name", "macs", "synops", "acs", "neuron_updates", "energy_pj",
 # ------------------------------------------------------------------------------------ commands
 def _cmd_energy(args: argparse.Namespace) -> None:
     import energy
-    from neurofeat.workflows import energy_document
+    from neurofeat.app.reports import compare_document, energy_document
 
     _check_outputs(args.out, args.plot)
     _include(args)  # a bad --include is refused before any work
@@ -334,13 +341,7 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     if args.compare:
         other_prepared = _prepare(args, args.compare, rec, res)
         other = (other_prepared, _profile(args, other_prepared, x, args.preset))
-        doc["compare"] = {
-            "model": args.compare,
-            "params": other_prepared.params,
-            "weights": other_prepared.weights,
-            "totals": other[1].totals,
-            "energy_ratio": (report.energy_pj / other[1].energy_pj) if other[1].energy_pj else None,
-        }
+        doc["compare"] = compare_document(report, *other)
     if args.recipe == "all":
         table = energy.reconcile(
             report,
@@ -395,9 +396,9 @@ def _reconciliation_text(
     if args.format == "csv":
         return table.to_csv(index=False)
     if args.format == "markdown":
-        from energy.report import _markdown_table
+        import energy
 
-        return _markdown_table(table) + "\n"
+        return energy.markdown_table(table) + "\n"
     shown = table.copy()
     for c in ("linear_mac_ops", "linear_ac_ops"):
         shown[c] = shown[c].map(lambda v: f"{v:,.0f}")
@@ -432,7 +433,7 @@ def _save_figure(fig: Any, path: str) -> None:
 
 def _cmd_firing_rates(args: argparse.Namespace) -> None:
     import energy
-    from neurofeat.workflows import firing_rate_table
+    from neurofeat.app.reports import firing_rate_table
 
     if args.model != "snn":
         raise UsageError(f"--model {args.model} has no spiking neurons; use --model snn")
@@ -449,27 +450,17 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
     elif args.format == "csv":
         _emit(table.to_csv(index=False), args.out)
     elif args.format == "markdown":
-        _emit(_markdown(table), args.out)
+        _emit(energy.markdown_table(table) + "\n", args.out)
     else:
         _emit(_provenance(prepared, source) + "\n" + _table(table, table.columns), args.out)
 
 
-def _markdown(df: Any) -> str:
-    """A GitHub Markdown table (no tabulate dependency)."""
-
-    def cell(v: Any) -> str:
-        return f"{v:.4g}" if isinstance(v, float) else str(v)
-
-    lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
-    return "\n".join(lines) + "\n"
-
-
 def _cmd_info(args: argparse.Namespace) -> None:
-    from neurofeat.workflows import model_info
+    from neurofeat.app.reports import model_info
 
     _check_outputs(args.out)
-    rec = _recording(args) if args.model == "snn" and not args.weights else None
+    # An SNN converted here is calibrated on the recording; an SNN checkpoint brings its bounds.
+    rec = _recording(args) if args.model == "snn" else None
     prepared = _prepare(args, args.model, rec, args.resolution)
     info = model_info(prepared)
     if args.format == "json":
@@ -495,8 +486,8 @@ def _cmd_info(args: argparse.Namespace) -> None:
 def _cmd_detect(args: argparse.Namespace) -> None:
     import cv2
 
-    from neurofeat.crop import valid_crop_size
-    from neurofeat.workflows import detect_and_match, draw_matches
+    from neurofeat.features import detect_and_match, draw_matches
+    from neurofeat.input.crop import valid_crop_size
 
     _check_outputs(args.out)
     suffix = Path(args.out).suffix.lower()

@@ -5,12 +5,12 @@
 ``FileNotFoundError`` with a one-line message for bad arguments or files (the main entry point
 turns them into exit code 2).
 
-* ``train``: :func:`neurofeat.train.train` on ECD or EDS folders (layout detected) and/or freshly
-  simulated sequences, labelled by the weight-free labeller unless labels already exist in the
-  label store.
-* ``eval``: :func:`neurofeat.evaluate.evaluate_sequences` on ECD, EDS or TUM-VIE folders (layout
-  detected; DSEC, without 6-DoF poses, is refused), prints the AUC table and writes the JSON and
-  the recall-curve plot.
+* ``train``: the trainer (:func:`neurofeat.training.train`) on ECD or EDS folders (layout
+  detected) and/or freshly simulated sequences, labelled by the weight-free labeller unless labels
+  already exist in the label store.
+* ``eval``: :func:`neurofeat.evaluation.evaluate_sequences` on ECD, EDS or TUM-VIE folders
+  (layout detected; DSEC, without 6-DoF poses, is refused), prints the AUC table and writes the
+  JSON and the recall-curve plot.
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ import json
 import sys
 from pathlib import Path
 from typing import Any
+
+from neurofeat.models.loading import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
 
 __all__ = ["cmd_eval", "cmd_train", "register"]
 
@@ -99,7 +101,7 @@ def register(subparsers: Any) -> None:
         "labels are made with the built-in labeller",
     )  # fmt: skip
     t.add_argument(
-        "--sensor-size", type=_size, default=(180, 240), metavar="HxW",
+        "--sensor-size", dest="sensor_hw", type=_size, default=(180, 240), metavar="HxW",
         help="sensor of the ECD-layout folders, height x width (180x240); EDS folders take "
         "theirs from the calibration",
     )  # fmt: skip
@@ -109,7 +111,12 @@ def register(subparsers: Any) -> None:
         "in the folder or its parent)",
     )  # fmt: skip
     t.add_argument("--model", choices=("ann", "superevent", "snn"), default="ann")
-    t.add_argument("--init", metavar="CKPT", help="start from these weights (snn: the ANN)")
+    t.add_argument(
+        "--init", metavar="CKPT", default=DEFAULT_WEIGHTS,
+        help="weights to start from: shipped (default: the trained E-S2Feat ANN that ships with "
+        "neurofeat; SuperEvent: seeded random), random (seeded by --seed), or a checkpoint "
+        "(snn: an SNN, or the ANN to convert)",
+    )  # fmt: skip
     t.add_argument("--epochs", type=_non_negative_int, default=10, help="0 with --model snn: "
                    "convert + calibrate only")  # fmt: skip
     t.add_argument("--batch-size", type=_positive_int, default=4, help="pairs per step (4)")
@@ -142,9 +149,14 @@ def register(subparsers: Any) -> None:
         "(default superevent,ann,snn,orb)",
     )  # fmt: skip
     for name in ("superevent", "ann", "snn"):
-        e.add_argument(f"--{name}-weights", metavar="CKPT", help=f"checkpoint of {name}")
+        e.add_argument(
+            f"--{name}-weights", metavar="CKPT",
+            help=f"weights of {name}: shipped (default; SuperEvent: seeded random), random, or a "
+            "checkpoint" + (" (an SNN, or an ANN to convert; default: --ann-weights converted)"
+                            if name == "snn" else ""),
+        )  # fmt: skip
     e.add_argument(
-        "--sensor-size", type=_size, default=(180, 240), metavar="HxW",
+        "--sensor-size", dest="sensor_hw", type=_size, default=(180, 240), metavar="HxW",
         help="sensor of the ECD-layout folders, height x width (180x240); EDS and TUM-VIE "
         "folders take theirs from the calibration",
     )  # fmt: skip
@@ -186,8 +198,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         detect_layout,
         simulate,
     )
-    from neurofeat.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
-    from neurofeat.train import TrainConfig, train
+    from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
+    from neurofeat.training.trainer import TrainConfig, train
 
     if not args.sequences and args.simulate == 0:
         raise ValueError("nothing to train on: give SEQUENCE folders and/or --simulate N")
@@ -203,7 +215,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             )
     if args.calibration and not Path(args.calibration).is_file():
         raise FileNotFoundError(f"--calibration file not found: {args.calibration}")
-    if args.init and not Path(args.init).is_file():
+    if args.init not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS) and not Path(args.init).is_file():
         raise FileNotFoundError(f"--init checkpoint not found: {args.init}")
     config = TrainConfig(
         out_dir=args.out,
@@ -221,9 +233,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         device=args.device,
     )
     label_root = Path(args.labels) if args.labels else Path(args.out) / "labels"
-    height, width = args.sensor_size
     sources = [
-        SequenceSource.from_folder(s, ecd_sensor_size=(width, height), calibration=args.calibration)
+        SequenceSource.from_folder(s, ecd_sensor_hw=args.sensor_hw, calibration=args.calibration)
         for s in args.sequences
     ]
     for k in range(args.simulate):
@@ -235,7 +246,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         raise ValueError(f"sequence names must be unique (they name the label folders): {names}")
     stores = []
     for src in sources:
-        store = LabelStore(label_root / src.name, image_size=(src.width, src.height))
+        store = LabelStore(label_root / src.name, image_hw=(src.height, src.width))
         counts = label_source(src, store)
         if counts:
             print(f"labelled {src.name}: {counts} -> {store.root}", file=sys.stderr)
@@ -252,7 +263,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         loss = f", last epoch loss {last['total']:.4f}" if last else ""
         print(
             f"{config.model}: {result.epochs_done} epochs on {len(dataset)} pairs{loss}; "
-            f"checkpoint {result.checkpoint}"
+            f"started from {result.init_weights}; checkpoint {result.checkpoint}"
             + (" (stopped by the time budget)" if result.stopped_by_budget else "")
         )
 
@@ -260,7 +271,7 @@ def cmd_train(args: argparse.Namespace) -> None:
 def cmd_eval(args: argparse.Namespace) -> None:
     """Handler of ``neurofeat eval``."""
     from neurofeat.data import open_sequence
-    from neurofeat.evaluate import (
+    from neurofeat.evaluation.sequences import (
         METHODS,
         EvalConfig,
         calibration_surfaces,
@@ -274,10 +285,9 @@ def cmd_eval(args: argparse.Namespace) -> None:
         raise ValueError(f"--methods: unknown {bad}; choose from {', '.join(METHODS)}")
     if args.calibration and not Path(args.calibration).is_file():
         raise FileNotFoundError(f"--calibration file not found: {args.calibration}")
-    height, width = args.sensor_size
     sequences = [
         open_sequence(
-            path, calibration=args.calibration, ecd_sensor_size=(width, height),
+            path, calibration=args.calibration, ecd_sensor_hw=args.sensor_hw,
             tumvie_side=args.tumvie_side, purpose="evaluation",
         )
         for path in args.sequences
@@ -306,10 +316,13 @@ def cmd_eval(args: argparse.Namespace) -> None:
         for name in ("superevent", "ann", "snn")
         if getattr(args, f"{name}_weights")
     }
-    calibration = None
-    if "snn" in methods and "snn" not in weights:
-        calibration = calibration_surfaces(sequences[0], args.calibration_samples, args.crop)
-    models = load_eval_models(methods, weights, calibration, seed=args.seed)
+    loaded = load_eval_models(
+        methods,
+        weights,
+        lambda: calibration_surfaces(sequences[0], args.calibration_samples, args.crop),
+        seed=args.seed,
+    )
+    models = {name: m.model for name, m in loaded.items()}
     result = evaluate_sequences(sequences, config, models)
     if args.json:
         result.write_json(args.json)
@@ -318,9 +331,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
     if args.format == "json":
         print(json.dumps(result.to_dict()["summary"], indent=1))
     else:
-        untrained = [m for m in methods if m in ("superevent", "ann", "snn") and m not in weights]
-        if "snn" in untrained and "ann" in weights:
-            untrained.remove("snn")
         print(result.format_table())
-        if untrained:
-            print(f"note: {', '.join(untrained)} ran with seeded random weights (no checkpoint)")
+    for name, m in loaded.items():  # which weights each network scored with
+        print(f"{name} weights: {m.weights}" + (f"; neuron bounds: {m.calibration}"
+              if m.calibration else ""), file=sys.stderr)  # fmt: skip

@@ -89,7 +89,7 @@ def open_sequence(
     path: str | Path,
     *,
     calibration: str | Path | None = None,
-    ecd_sensor_size: tuple[int, int] = (240, 180),
+    ecd_sensor_hw: tuple[int, int] = (180, 240),
     tumvie_side: str = "left",
     purpose: str = "evaluation",
 ) -> Sequence:
@@ -99,7 +99,7 @@ def open_sequence(
         path: the folder.
         calibration: calibration file of an EDS (Kalibr camchain) or TUM-VIE (Basalt JSON)
             folder; None = the reader's search. ECD folders always use their ``calib.txt``.
-        ecd_sensor_size: ``(width, height)`` of ECD folders (``calib.txt`` does not store it).
+        ecd_sensor_hw: ``(height, width)`` of ECD folders (``calib.txt`` does not store it).
         tumvie_side: event camera of TUM-VIE folders.
         purpose: what the caller wants the sequence for, used in the DSEC refusal.
 
@@ -109,7 +109,7 @@ def open_sequence(
     """
     layout = detect_layout(path)
     if layout == "ecd":
-        width, height = ecd_sensor_size
+        height, width = ecd_sensor_hw
         return ECDSequence(path, width=width, height=height)
     if layout == "eds":
         return EDSSequence(path, calibration=calibration)

@@ -142,16 +142,16 @@ class LabelStore:
 
     Args:
         root: the label folder (created on the first save).
-        image_size: ``(width, height)``; when given, loaded keypoints must lie inside the image
+        image_hw: ``(height, width)``; when given, loaded keypoints must lie inside the image
             and masks must have this size.
     """
 
-    def __init__(self, root: str | Path, image_size: tuple[int, int] | None = None) -> None:
+    def __init__(self, root: str | Path, image_hw: tuple[int, int] | None = None) -> None:
         self.root = Path(root)
-        self.image_size = image_size
+        self.image_hw = None if image_hw is None else (int(image_hw[0]), int(image_hw[1]))
 
     def __repr__(self) -> str:
-        return f"LabelStore({str(self.root)!r}, image_size={self.image_size})"
+        return f"LabelStore({str(self.root)!r}, image_hw={self.image_hw})"
 
     def keypoints_path(self, frame: int) -> Path:
         return self.root / "keypoints" / f"{_check_frame('frame', frame):08d}.npz"
@@ -206,9 +206,9 @@ class LabelStore:
             raise DatasetFormatError(f"{path}: invalid array data ({err})") from None
 
     def _check_inside(self, path: Path, field: str, xy: np.ndarray) -> None:
-        if self.image_size is None or len(xy) == 0:
+        if self.image_hw is None or len(xy) == 0:
             return
-        width, height = self.image_size
+        height, width = self.image_hw
         bad = (
             (xy[:, 0] < -0.5)
             | (xy[:, 0] > width - 0.5)
@@ -254,10 +254,9 @@ class LabelStore:
             raise DatasetFormatError(
                 f"{path}: field 'mask' must be a binary [H, W] array, got {mask.dtype} {mask.shape}"
             )
-        if self.image_size is not None and mask.shape != (self.image_size[1], self.image_size[0]):
+        if self.image_hw is not None and mask.shape != self.image_hw:
             raise DatasetFormatError(
-                f"{path}: field 'mask' has shape {mask.shape}, expected "
-                f"({self.image_size[1]}, {self.image_size[0]})"
+                f"{path}: field 'mask' has shape {mask.shape}, expected {self.image_hw}"
             )
         return mask.astype(bool)
 

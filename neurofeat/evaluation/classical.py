@@ -5,8 +5,8 @@ channels, one time-surface channel -- passed in as a 2-D array ``[H, W]``. It is
 (:func:`event_frame_to_uint8`), ORB or SIFT keypoints and descriptors are computed by OpenCV, and
 descriptors are matched by brute force with cross-check (mutual nearest neighbours; Hamming norm
 for ORB, L2 for SIFT), the same matching rule as the learned pipeline. :func:`classical_pair`
-returns a :class:`neurofeat.pose.PairMatches`, so :func:`neurofeat.pose.evaluate_pairs` scores
-both pipelines the same way.
+returns a :class:`~neurofeat.evaluation.PairMatches`, so
+:func:`~neurofeat.evaluation.evaluate_pairs` scores both pipelines the same way.
 
 Keypoints are pixel ``(x, y)`` = (column, row), float32, as OpenCV's ``KeyPoint.pt``.
 """
@@ -19,7 +19,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from neurofeat.pose import PairMatches
+from neurofeat.evaluation.pose import PairMatches
 
 __all__ = [
     "ClassicalConfig",

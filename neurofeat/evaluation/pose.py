@@ -432,9 +432,9 @@ class PairMatches:
     Attributes:
         ref, query: row indices of the two views in the pose array.
         keypoints_a, keypoints_b: ``[Na, 2]``, ``[Nb, 2]`` pixel ``(x, y)`` (numpy, or torch
-            tensors such as ``neurofeat.keypoints.Keypoints.xy``).
+            tensors such as ``neurofeat.features.keypoints.Keypoints.xy``).
         matches: ``[M, 2]`` int, ``(index into keypoints_a, index into keypoints_b)`` (numpy or
-            torch, e.g. ``neurofeat.matching.mutual_nearest_neighbours``).
+            torch, e.g. ``neurofeat.features.matching.mutual_nearest_neighbours``).
     """
 
     ref: int

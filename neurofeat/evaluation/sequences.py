@@ -1,42 +1,42 @@
 """End-to-end relative-pose evaluation: sequences -> pairs -> keypoints / matches -> AUC.
 
-The SuperEvent / E-S2Feat protocol (REFERENCE §4, :mod:`neurofeat.pose`), for several methods on
-the same pairs and the same MCTS views, on ECD, EDS and TUM-VIE sequences (folders are read by
-:func:`neurofeat.data.open_sequence`, which detects the layout; DSEC, without 6-DoF poses, is
-refused):
+The SuperEvent / E-S2Feat protocol (REFERENCE §4, :mod:`~neurofeat.evaluation.pose`), for several
+methods on the same pairs and the same MCTS views, on ECD, EDS and TUM-VIE sequences (folders are
+read by :func:`neurofeat.data.open_sequence`, which detects the layout; DSEC, without 6-DoF poses,
+is refused):
 
-1. pairs by ground-truth rotation (:func:`neurofeat.pose.select_pairs`: the first pose past
+1. pairs by ground-truth rotation (:func:`~neurofeat.evaluation.select_pairs`: the first pose past
    1°, 2°, ... within 2 s of a reference);
 2. the MCTS of every view at its pose time, streamed once through the events
-   (:class:`neurofeat.mcts.MCTSAccumulator`), centre-cropped to a multiple of 40
+   (:func:`neurofeat.input.mcts.surfaces_at_times`), centre-cropped to a multiple of 40
    (ECD 180x240 -> 160x240; EDS 480x640 stays; TUM-VIE 720x1280 -> 720x1280);
 3. per method, keypoints and matches:
 
    * ``superevent`` / ``ann`` / ``snn``: 5x5 NMS + top-k (``max(H, W) / 2``) on the network's
      probability, descriptors read at the keypoint pixels, mutual nearest neighbours (L2);
    * ``orb`` / ``sift``: OpenCV on the event frame (the sum of the MCTS channels), cross-check
-     brute-force matching (:mod:`neurofeat.classical`);
+     brute-force matching (:mod:`neurofeat.evaluation.classical`);
    * ``oracle``: ground-truth correspondences, for sequences with depth (simulated): pixels of
      the frame nearest the reference view are back-projected with its depth and pose and
      projected into both views. It measures the protocol itself: its error is the floor that
      RANSAC + ``recoverPose`` reach with perfect matches;
 
 4. ``cv2.recoverPose`` with RANSAC, rotation error, AUC@5/10/20 and inlier ratio
-   (:func:`neurofeat.pose.evaluate_pairs`), per sequence and pooled over all pairs. The RANSAC
-   threshold is the dataset's (ECD 1.0 px, EDS 3.0 px; REFERENCE §4) unless the configuration
+   (:func:`~neurofeat.evaluation.evaluate_pairs`), per sequence and pooled over all pairs. The
+   RANSAC threshold is the dataset's (ECD 1.0 px, EDS 3.0 px; REFERENCE §4) unless the configuration
    sets one; TUM-VIE, for which the protocol gives none, uses :data:`DEFAULT_RANSAC_THRESHOLD_PX`.
 
 Keypoints found in the crop are shifted back to full-frame pixels before pose estimation, so the
 sequence's camera matrix applies unchanged. Radial-tangential distortion (ECD, EDS) is removed by
-:func:`neurofeat.pose.estimate_relative_pose`; Kannala-Brandt cameras (TUM-VIE) map their points
-to the pinhole camera with the same ``K`` first. Coordinates are ``(x, y)`` = (column, row).
+:func:`~neurofeat.evaluation.estimate_relative_pose`; Kannala-Brandt cameras (TUM-VIE) map their
+points to the pinhole camera with the same ``K`` first. Coordinates are ``(x, y)`` = (column, row).
 """
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,13 +49,9 @@ from scipy.spatial.transform import Rotation
 from torch import nn
 
 from neurofeat.atomic import atomic_write_text
-from neurofeat.classical import ClassicalConfig, detect_and_describe, match_features
-from neurofeat.crop import check_size, crop_offset, valid_crop_size
-from neurofeat.data import ECDSequence, EDSSequence, EventChunk, TUMVIESequence, open_sequence
-from neurofeat.keypoints import DEFAULT_THRESHOLD, detect_keypoints_batch, sample_descriptors
-from neurofeat.matching import mutual_nearest_neighbours
-from neurofeat.mcts import MCTSAccumulator
-from neurofeat.pose import (
+from neurofeat.data import ECDSequence, EDSSequence, TUMVIESequence, open_sequence
+from neurofeat.evaluation.classical import ClassicalConfig, detect_and_describe, match_features
+from neurofeat.evaluation.pose import (
     PairMatches,
     evaluate_pairs,
     plot_recall_curves,
@@ -63,6 +59,15 @@ from neurofeat.pose import (
     select_pairs,
     validate_poses,
 )
+from neurofeat.features.keypoints import (
+    DEFAULT_THRESHOLD,
+    detect_keypoints_batch,
+    sample_descriptors,
+)
+from neurofeat.features.matching import mutual_nearest_neighbours
+from neurofeat.input.crop import check_size, crop_offset, valid_crop_size
+from neurofeat.input.mcts import surfaces_at_times
+from neurofeat.models import RANDOM_WEIGHTS, SHIPPED_WEIGHTS, LoadedModel, load_model
 
 __all__ = [
     "CLASSICAL_METHODS",
@@ -74,7 +79,6 @@ __all__ = [
     "evaluate_sequences",
     "calibration_surfaces",
     "load_eval_models",
-    "surfaces_at_times",
 ]
 
 LEARNED_METHODS = ("superevent", "ann", "snn")
@@ -97,7 +101,7 @@ class EvalConfig:
         ransac_threshold_px: RANSAC threshold in pixels; None = each sequence's dataset default
             (ECD 1.0, EDS 3.0, others :data:`DEFAULT_RANSAC_THRESHOLD_PX`).
         max_depth_ratio: ``cv2.recoverPose``'s ``distanceThresh`` (see
-            :func:`neurofeat.pose.estimate_relative_pose`).
+            :func:`neurofeat.evaluation.pose.estimate_relative_pose`).
         top_k: keypoints per view; None = ``max(h, w) // 2``.
         nms_size: NMS window (5).
         detection_threshold: probability threshold before top-k.
@@ -174,22 +178,21 @@ class EvalConfig:
 def load_eval_models(
     methods: Sequence[str],
     weights: Mapping[str, str | os.PathLike[str]] | None = None,
-    calibration_batches: Iterable[torch.Tensor] | None = None,
+    calibrate_on: Iterable[torch.Tensor] | Callable[[], Iterable[torch.Tensor]] | None = None,
     *,
     seed: int = 0,
     D: int = 32,
     gamma: float = 0.1,
-) -> dict[str, nn.Module]:
-    """The networks of the learned methods among ``methods``, in eval mode.
+) -> dict[str, LoadedModel]:
+    """The networks of the learned methods among ``methods``, from
+    :func:`~neurofeat.models.load_model`.
 
-    ``weights[method]`` is a checkpoint. Without one a network has seeded random weights (only
-    useful to exercise the pipeline). ``snn`` loads an SNN checkpoint as is; otherwise it is
-    converted from the ``ann`` (``weights["ann"]`` if given) and calibrated on
-    ``calibration_batches``.
+    ``weights[method]`` is ``"shipped"``, ``"random"`` or a checkpoint; a method without an entry
+    gets the resolver's default, the shipped weights (SuperEvent: seeded random, none ship).
+    ``snn`` without an entry converts ``weights["ann"]`` when that is given. An ``snn`` converted
+    here is calibrated on ``calibrate_on`` (batches, or a function returning them, e.g.
+    :func:`calibration_surfaces` of the first sequence). Each result says which weights it holds.
     """
-    from neurofeat.checkpoint import load_checkpoint
-    from neurofeat.models import build_model, convert_to_snn
-
     weights = dict(weights or {})
     unknown = [k for k in weights if k not in LEARNED_METHODS]
     if unknown:
@@ -197,60 +200,20 @@ def load_eval_models(
             f"weights given for {unknown}; only {', '.join(LEARNED_METHODS)} take weights"
         )
     for name, path in weights.items():
-        if not Path(path).is_file():
+        if str(path) not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS) and not Path(path).is_file():
             raise FileNotFoundError(f"checkpoint for {name!r} not found: {path}")
-    models: dict[str, nn.Module] = {}
-    for name in methods:
-        if name not in LEARNED_METHODS:
-            continue
-        if name in weights:
-            model = load_checkpoint(weights[name]).model
-            stored = getattr(model, "model_name", name)
-            if stored != name:
-                raise ValueError(
-                    f"checkpoint {weights[name]} holds a {stored!r} model, not {name!r}"
-                )
-        elif name == "snn":
-            ann = build_model("ann", seed=seed)
-            if "ann" in weights:
-                load_checkpoint(weights["ann"], ann)
-            if calibration_batches is None:
-                raise ValueError("snn without a checkpoint needs calibration batches")
-            model = convert_to_snn(ann, list(calibration_batches), D=D, gamma=gamma)
-        else:
-            model = build_model(name, seed=seed)
-        model.eval()
-        models[name] = model
-    return models
+    if "snn" not in weights and "ann" in weights:
+        weights["snn"] = weights["ann"]
+    return {
+        name: load_model(
+            name, weights.get(name), seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma
+        )
+        for name in methods
+        if name in LEARNED_METHODS
+    }
 
 
 # --------------------------------------------------------------------------- surfaces
-
-
-def surfaces_at_times(
-    chunks: Iterable[EventChunk], times_us: Sequence[int], height: int, width: int
-) -> Iterable[tuple[int, np.ndarray]]:
-    """Stream ``(t, MCTS [10, H, W])`` at increasing ``times_us`` from time-sorted chunks.
-
-    Each surface holds the events with ``t <= t_ref``, exactly ``mcts(..., t_ref=t)`` of the
-    whole stream (one pass, the accumulator keeps only the latest timestamps).
-    """
-    times = sorted({int(t) for t in times_us})
-    acc = MCTSAccumulator(height=height, width=width, time_unit="us")
-    k = 0
-    for chunk in chunks:
-        while k < len(times) and len(chunk) and int(chunk.t[-1]) > times[k]:
-            cut = int(np.searchsorted(chunk.t, times[k], side="right"))
-            acc.update_events(chunk.slice(0, cut))
-            chunk = chunk.slice(cut, len(chunk))
-            yield times[k], acc.surface(times[k])
-            k += 1
-        if k == len(times):
-            return
-        acc.update_events(chunk)
-    for t in times[k:]:
-        latest = acc.t_latest
-        yield t, acc.surface(max(t, latest) if latest is not None else t)
 
 
 def calibration_surfaces(
@@ -258,15 +221,15 @@ def calibration_surfaces(
     count: int = 4,
     crop: tuple[int, int] | None = None,
     *,
-    sensor_size: tuple[int, int] = (240, 180),
+    sensor_hw: tuple[int, int] = (180, 240),
     calibration: str | os.PathLike[str] | None = None,
 ) -> list[torch.Tensor]:
     """``count`` centre-cropped MCTS ``[1, 10, h, w]`` at evenly spaced ground-truth pose times
-    (skipping the first 100 ms), to calibrate an SNN converted for evaluation. ``sensor_size``
+    (skipping the first 100 ms), to calibrate an SNN converted for evaluation. ``sensor_hw``
     and ``calibration`` as in :func:`evaluate_sequences`."""
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
-    seq = _as_sequence(sequence, sensor_size, calibration)
+    seq = _as_sequence(sequence, sensor_hw, calibration)
     t_gt = seq.groundtruth.t_us
     t0 = int(t_gt[0]) + 100_000
     times = np.linspace(min(t0, int(t_gt[-1])), int(t_gt[-1]), count).round().astype(np.int64)
@@ -381,7 +344,7 @@ class EvalResult:
 
     Attributes:
         pairs: one row per (sequence, method, pair): the columns of
-            :func:`neurofeat.pose.evaluate_pairs` plus ``sequence`` and ``method``.
+            :func:`neurofeat.evaluation.pose.evaluate_pairs` plus ``sequence`` and ``method``.
         per_sequence: one row per (sequence, method) with ``auc@5/10/20``,
             ``mean_inlier_ratio``, ``failure_ratio``, ``num_pairs``.
         summary: one row per method, pooled over all pairs of all sequences.
@@ -417,7 +380,7 @@ class EvalResult:
         """JSON-ready document: config, pooled summary, per-sequence summary, per-pair rows."""
         cfg = asdict(self.config)
         return {
-            "protocol": "SuperEvent/E-S2Feat relative pose (neurofeat.evaluate)",
+            "protocol": "SuperEvent/E-S2Feat relative pose (neurofeat.evaluation.sequences)",
             "config": cfg,
             "summary": self.summary.to_dict(orient="records"),
             "per_sequence": self.per_sequence.to_dict(orient="records"),
@@ -433,7 +396,7 @@ class EvalResult:
         return atomic_write_text(out, text)
 
     def plot(self, path: str | os.PathLike[str]) -> Path:
-        """Recall curves of all methods (:func:`neurofeat.pose.plot_recall_curves`)."""
+        """Recall curves of all methods (:func:`neurofeat.evaluation.pose.plot_recall_curves`)."""
         return plot_recall_curves(self.errors(), path)
 
 
@@ -464,13 +427,13 @@ def _summary_row(table: pd.DataFrame) -> dict[str, float]:
 
 def _as_sequence(
     item: SequenceReader | str | os.PathLike[str],
-    sensor_size: tuple[int, int],
+    sensor_hw: tuple[int, int],
     calibration: str | os.PathLike[str] | None = None,
 ) -> SequenceReader:
     if isinstance(item, _READERS):
         return item
     return open_sequence(
-        item, calibration=calibration, ecd_sensor_size=sensor_size, purpose="evaluation"
+        item, calibration=calibration, ecd_sensor_hw=sensor_hw, purpose="evaluation"
     )
 
 
@@ -507,9 +470,9 @@ def _select(seq: SequenceReader, poses: np.ndarray, cfg: EvalConfig) -> pd.DataF
 def evaluate_sequences(
     sequences: Sequence[SequenceReader | str | os.PathLike[str]],
     config: EvalConfig | None = None,
-    models: Mapping[str, nn.Module] | None = None,
+    models: Mapping[str, nn.Module | LoadedModel] | None = None,
     *,
-    sensor_size: tuple[int, int] = (240, 180),
+    sensor_hw: tuple[int, int] = (180, 240),
     calibration: str | os.PathLike[str] | None = None,
 ) -> EvalResult:
     """Run the protocol (module docstring) on sequences for ``config.methods``.
@@ -520,9 +483,10 @@ def evaluate_sequences(
             (:class:`~neurofeat.data.ECDSequence`, :class:`~neurofeat.data.EDSSequence`,
             :class:`~neurofeat.data.TUMVIESequence`).
         config: the settings.
-        models: networks for the learned methods (:func:`load_eval_models`); every learned
-            method in ``config.methods`` needs one.
-        sensor_size: ``(width, height)`` of ECD folders given as paths (ECD: 240 x 180); EDS and
+        models: networks (or :class:`~neurofeat.models.LoadedModel`, as
+            :func:`load_eval_models` returns them) for the learned methods; every learned method
+            in ``config.methods`` needs one.
+        sensor_hw: ``(height, width)`` of ECD folders given as paths (ECD: 180 x 240); EDS and
             TUM-VIE take theirs from their calibration.
         calibration: calibration file for EDS / TUM-VIE folders given as paths; None = each
             reader's search.
@@ -534,13 +498,15 @@ def evaluate_sequences(
             folder (:class:`neurofeat.data.UnsupportedSequenceError`).
     """
     cfg = config or EvalConfig()
-    models = dict(models or {})
+    models = {
+        name: m.model if isinstance(m, LoadedModel) else m for name, m in (models or {}).items()
+    }
     missing = [m for m in cfg.methods if m in LEARNED_METHODS and m not in models]
     if missing:
         raise ValueError(f"no model given for method(s) {missing}; see load_eval_models")
     if not sequences:
         raise ValueError("no sequences given")
-    seqs = [_as_sequence(s, sensor_size, calibration) for s in sequences]
+    seqs = [_as_sequence(s, sensor_hw, calibration) for s in sequences]
     names = _unique_names(seqs)
     tables = []
     thresholds: dict[str, float] = {}

@@ -15,9 +15,15 @@ Ties in the nearest neighbour go to the lower index (``torch.argmin``).
 
 from __future__ import annotations
 
-import torch
+from dataclasses import dataclass
 
-__all__ = ["mutual_nearest_neighbours", "pairwise_l2"]
+import numpy as np
+import torch
+from torch import nn
+
+from neurofeat.features.keypoints import detect_keypoints, sample_descriptors
+
+__all__ = ["Matches", "detect_and_match", "mutual_nearest_neighbours", "pairwise_l2"]
 
 
 def _check_descriptors(name: str, desc: torch.Tensor) -> None:
@@ -95,3 +101,44 @@ def mutual_nearest_neighbours(
             second_in_0 = distance.topk(2, dim=0, largest=False).values[1]  # [N1]
             keep &= pair_distance < r * second_in_0[nearest_in_1]
     return torch.stack([index0[keep], nearest_in_1[keep]], dim=1)
+
+
+@dataclass
+class Matches:
+    """Keypoints of two surfaces and their mutual-nearest-neighbour matches.
+
+    Attributes:
+        xy0, xy1: ``[N0, 2]`` / ``[N1, 2]`` keypoints, ``(x, y)`` = (column, row).
+        pairs: ``[M, 2]`` indices into ``xy0`` and ``xy1``.
+        t_ref_us: the two reference times.
+    """
+
+    xy0: np.ndarray
+    xy1: np.ndarray
+    pairs: np.ndarray
+    t_ref_us: tuple[int, int]
+
+
+def detect_and_match(
+    model: nn.Module,
+    surface0: torch.Tensor,
+    surface1: torch.Tensor,
+    *,
+    top_k: int | None = None,
+    t_ref_us: tuple[int, int] = (0, 0),
+) -> Matches:
+    """Keypoints (5x5 NMS, top-k) and mutual-NN matches between two MCTS surfaces ``[10, H, W]``."""
+    with torch.no_grad():
+        out = model(torch.stack([surface0, surface1]))
+    kps, descs = [], []
+    for i in range(2):
+        kp = detect_keypoints(out["prob"][i], top_k=top_k)
+        kps.append(kp.xy)
+        descs.append(sample_descriptors(out["desc"][i], kp.xy))
+    pairs = mutual_nearest_neighbours(descs[0], descs[1])
+    return Matches(
+        kps[0].numpy(),
+        kps[1].numpy(),
+        pairs.cpu().numpy(),
+        t_ref_us,
+    )

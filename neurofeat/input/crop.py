@@ -86,7 +86,7 @@ def check_size(height: int, width: int, *, what: str = "input") -> None:
     hint = ""
     if h >= SIZE_MULTIPLE and w >= SIZE_MULTIPLE:
         ch, cw = valid_crop_size(h, w)
-        hint = f"; centre-crop {h}x{w} to {ch}x{cw} with neurofeat.crop.center_crop"
+        hint = f"; centre-crop {h}x{w} to {ch}x{cw} with neurofeat.input.crop.center_crop"
     raise ValueError(f"{what} {h}x{w}: " + "; ".join(bad) + hint)
 
 

@@ -18,7 +18,7 @@ positive, windows in increasing order). Values lie in ``[0, 1]``; the output is 
 ``[2K, H, W]``.
 
 Timestamps stay at full precision (int64 microseconds or float64 seconds, stated with
-``time_unit``; see :mod:`neurofeat.events`); only the final decay values are float32.
+``time_unit``; see :mod:`neurofeat.input.validation`); only the final decay values are float32.
 
 The per-pixel reduction "latest timestamp" is computed as a **maximum** with ``np.maximum.at``,
 whose semantics are guaranteed for repeated indices (unbuffered, every index applied). NumPy
@@ -31,12 +31,12 @@ for any chunking, bit for bit. ``benchmarks/mcts.py`` measures the alternatives.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
 
-from neurofeat.events import (
+from neurofeat.input.validation import (
     PolarityConvention,
     TimeUnit,
     check_sensor_size,
@@ -50,6 +50,8 @@ __all__ = [
     "mcts",
     "mcts_batch",
     "mcts_num_channels",
+    "surfaces_at_times",
+    "window_surface",
 ]
 
 DEFAULT_WINDOWS_MS: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0, 100.0)
@@ -180,7 +182,7 @@ def mcts(
         ``[2K, H, W]`` float32 in ``[0, 1]``, channel ``c = p * K + k``.
 
     Raises:
-        ValueError / TypeError: see :func:`neurofeat.events.validate_events`; also an empty
+        ValueError / TypeError: see :func:`neurofeat.input.validate_events`; also an empty
             stream and ``t_ref`` earlier than the latest event.
     """
     windows = _check_windows(windows_ms)
@@ -399,3 +401,53 @@ class MCTSAccumulator:
 
 def _describe(convention: PolarityConvention) -> str:
     return "{0, 1}" if convention == "01" else "{-1, 1}"
+
+
+def window_surface(
+    events: Any,
+    t_ref_us: int,
+    height: int,
+    width: int,
+    windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
+) -> np.ndarray:
+    """MCTS ``[2K, H, W]`` float32 at ``t_ref_us`` of time-sorted events (arrays ``t`` [µs], ``x``,
+    ``y``, ``p``, e.g. an :class:`~neurofeat.data.EventChunk`): the one windowed surface.
+
+    Only events in ``[t_ref - longest window, t_ref]`` are read: older ones have decayed to 0 and
+    later ones have not happened yet at ``t_ref``, so the result is ``mcts(..., t_ref=t_ref_us)``
+    of those events, and all zeros when there are none.
+    """
+    lo = int(np.searchsorted(events.t, t_ref_us - int(max(windows_ms) * 1000), side="left"))
+    hi = int(np.searchsorted(events.t, t_ref_us, side="right"))
+    if hi <= lo:
+        return np.zeros((2 * len(windows_ms), height, width), dtype=np.float32)
+    return mcts(
+        events.t[lo:hi], events.x[lo:hi], events.y[lo:hi], events.p[lo:hi],
+        height=height, width=width, time_unit="us", t_ref=int(t_ref_us), windows_ms=windows_ms,
+    )  # fmt: skip
+
+
+def surfaces_at_times(
+    chunks: Iterable[Any], times_us: Sequence[int], height: int, width: int
+) -> Iterable[tuple[int, np.ndarray]]:
+    """Stream ``(t, MCTS [10, H, W])`` at increasing ``times_us`` from time-sorted chunks.
+
+    Each surface holds the events with ``t <= t_ref``, exactly ``mcts(..., t_ref=t)`` of the
+    whole stream (one pass, the accumulator keeps only the latest timestamps).
+    """
+    times = sorted({int(t) for t in times_us})
+    acc = MCTSAccumulator(height=height, width=width, time_unit="us")
+    k = 0
+    for chunk in chunks:
+        while k < len(times) and len(chunk) and int(chunk.t[-1]) > times[k]:
+            cut = int(np.searchsorted(chunk.t, times[k], side="right"))
+            acc.update_events(chunk.slice(0, cut))
+            chunk = chunk.slice(cut, len(chunk))
+            yield times[k], acc.surface(times[k])
+            k += 1
+        if k == len(times):
+            return
+        acc.update_events(chunk)
+    for t in times[k:]:
+        latest = acc.t_latest
+        yield t, acc.surface(max(t, latest) if latest is not None else t)

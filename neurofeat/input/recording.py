@@ -3,7 +3,7 @@
 :func:`load_recording` reads, by what the path is:
 
 * ``*.npz``: neurofeat's own recording file (arrays ``t`` [µs], ``x``, ``y``, ``p`` and scalars
-  ``height``, ``width``), the format of the shipped sample (:mod:`neurofeat.sample`);
+  ``height``, ``width``), the format of the shipped sample (:mod:`neurofeat.input.sample`);
 * an ECD sequence folder, or its ``events.txt`` (``t x y p``, seconds; 180x240);
 * an EDS sequence folder, or its ``events.h5`` (480x640);
 * a DSEC or TUM-VIE event file (``*.h5``; their layouts are detected).
@@ -23,7 +23,6 @@ import numpy as np
 import torch
 
 from neurofeat.atomic import atomic_savez
-from neurofeat.crop import center_crop, check_size
 from neurofeat.data import (
     DSEC_LAYOUT,
     TUMVIE_LAYOUT,
@@ -33,8 +32,9 @@ from neurofeat.data import (
     H5EventFile,
 )
 from neurofeat.data.eds import detect_eds_layout
-from neurofeat.events import validate_events
-from neurofeat.mcts import DEFAULT_WINDOWS_MS, mcts
+from neurofeat.input.crop import center_crop, check_size
+from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, window_surface
+from neurofeat.input.validation import validate_events
 
 __all__ = ["Recording", "load_recording", "parse_resolution"]
 
@@ -81,23 +81,7 @@ class Recording:
             raise ValueError(
                 f"{self.source}: t_ref={t_ref_us} us is outside the recording [{t0}, {t1}] us"
             )
-        ev = self.events
-        lo = int(np.searchsorted(ev.t, t_ref_us - int(max(windows_ms) * 1000), side="left"))
-        hi = int(np.searchsorted(ev.t, t_ref_us, side="right"))
-        if hi <= lo:
-            surf = np.zeros((2 * len(windows_ms), self.height, self.width), dtype=np.float32)
-        else:
-            surf = mcts(
-                ev.t[lo:hi],
-                ev.x[lo:hi],
-                ev.y[lo:hi],
-                ev.p[lo:hi],
-                height=self.height,
-                width=self.width,
-                time_unit="us",
-                t_ref=int(t_ref_us),
-                windows_ms=windows_ms,
-            )
+        surf = window_surface(self.events, t_ref_us, self.height, self.width, windows_ms)
         if resolution is None or tuple(resolution) == (self.height, self.width):
             return surf
         self._check_fits(resolution)
@@ -220,7 +204,7 @@ def _read_h5(
     path: Path,
     t_start_us: int | None,
     t_end_us: int | None,
-    sensor_size: tuple[int, int] | None,
+    sensor_hw: tuple[int, int] | None,
     eds: bool = False,
 ) -> Recording:
     """An HDF5 event file: DSEC (has ``t_offset``), EDS (``t x y p`` at the root, or any layout
@@ -239,7 +223,7 @@ def _read_h5(
         layout, default_size = detect_eds_layout(path), (480, 640)
     else:
         layout, default_size = TUMVIE_LAYOUT, (720, 1280)
-    height, width = default_size if sensor_size is None else sensor_size
+    height, width = default_size if sensor_hw is None else sensor_hw
     with H5EventFile(path, layout, width=width, height=height) as f:
         lo, hi = f.t_range_us
         start = lo if t_start_us is None else t_start_us
@@ -248,8 +232,8 @@ def _read_h5(
     return Recording(chunk, height, width, str(path))
 
 
-def _size_kwargs(sensor_size: tuple[int, int] | None) -> dict[str, int]:
-    return {} if sensor_size is None else {"height": sensor_size[0], "width": sensor_size[1]}
+def _size_kwargs(sensor_hw: tuple[int, int] | None) -> dict[str, int]:
+    return {} if sensor_hw is None else {"height": sensor_hw[0], "width": sensor_hw[1]}
 
 
 def load_recording(
@@ -257,11 +241,11 @@ def load_recording(
     *,
     t_start_us: int | None = None,
     t_end_us: int | None = None,
-    sensor_size: tuple[int, int] | None = None,
+    sensor_hw: tuple[int, int] | None = None,
 ) -> Recording:
     """Read the events in ``[t_start_us, t_end_us)`` of a recording (see the module docstring).
 
-    ``sensor_size`` (height, width) overrides a dataset's sensor size (ECD 180x240, EDS and DSEC
+    ``sensor_hw`` (height, width) overrides a dataset's sensor size (ECD 180x240, EDS and DSEC
     480x640, TUM-VIE 720x1280); ``.npz`` recordings store their own.
 
     Raises:
@@ -273,11 +257,11 @@ def load_recording(
         raise FileNotFoundError(f"{path}: no such file or folder")
     if path.is_dir():
         if (path / "events.txt").exists():
-            seq = ECDSequence(path, **_size_kwargs(sensor_size))
+            seq = ECDSequence(path, **_size_kwargs(sensor_hw))
             chunk = seq.read_events(t_start_us, t_end_us)
             return Recording(chunk, seq.height, seq.width, str(path))
         if (path / "events.h5").exists():
-            return _read_h5(path / "events.h5", t_start_us, t_end_us, sensor_size, eds=True)
+            return _read_h5(path / "events.h5", t_start_us, t_end_us, sensor_hw, eds=True)
         raise DatasetFormatError(
             f"{path}: a recording folder must hold events.txt (ECD) or events.h5 (EDS)"
         )
@@ -292,11 +276,11 @@ def load_recording(
     if suffix == ".txt":
         if path.name != "events.txt":
             raise DatasetFormatError(f"{path}: a text recording must be an ECD events.txt")
-        seq = ECDSequence(path.parent, **_size_kwargs(sensor_size))
+        seq = ECDSequence(path.parent, **_size_kwargs(sensor_hw))
         chunk = seq.read_events(t_start_us, t_end_us)
         return Recording(chunk, seq.height, seq.width, str(path))
     if suffix in (".h5", ".hdf5"):
-        return _read_h5(path, t_start_us, t_end_us, sensor_size)
+        return _read_h5(path, t_start_us, t_end_us, sensor_hw)
     raise DatasetFormatError(
         f"{path}: unknown recording format {suffix!r}; expected .npz, an ECD events.txt or "
         "folder, an EDS events.h5 or folder, or a DSEC / TUM-VIE .h5 file"

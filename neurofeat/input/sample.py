@@ -7,7 +7,7 @@ textured with photographs that scikit-image ships (``camera``, ``astronaut``, ``
 seen by a 480x640 camera moving on a smooth 6-DoF trajectory, and turns the log-intensity
 threshold crossings into events (DVS noise model included). Reproduce it with::
 
-    python -m neurofeat.sample neurofeat/assets/sample_events.npz
+    python -m neurofeat.input.sample neurofeat/assets/sample_events.npz
 
 which prints the event count and the file size; the same seed gives the same events.
 """
@@ -19,7 +19,7 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from neurofeat.recording import Recording, load_recording, write_npz_recording
+from neurofeat.input.recording import Recording, load_recording, write_npz_recording
 
 if TYPE_CHECKING:
     from neurofeat.data import SimulatorConfig
@@ -56,7 +56,7 @@ def load_sample() -> Recording:
     if not path.is_file():
         raise FileNotFoundError(
             f"the sample recording {path} is missing from this installation; regenerate it with "
-            f"`python -m neurofeat.sample {path}`"
+            f"`python -m neurofeat.input.sample {path}`"
         )
     rec = load_recording(path)
     return Recording(rec.events, rec.height, rec.width, "the shipped sample recording")
@@ -75,7 +75,7 @@ def make_sample(path: str | Path) -> Recording:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
-        print("usage: python -m neurofeat.sample OUT.npz", file=sys.stderr)
+        print("usage: python -m neurofeat.input.sample OUT.npz", file=sys.stderr)
         return 2
     rec = make_sample(argv[0])
     size = Path(argv[0]).stat().st_size

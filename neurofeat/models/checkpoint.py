@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from neurofeat.atomic import atomic_write
+from neurons import MultiLevelNode
 
 __all__ = [
     "CheckpointError",
@@ -72,14 +73,7 @@ class LoadedCheckpoint:
 
 
 def _multi_level_nodes(model: nn.Module) -> list[tuple[str, nn.Module]]:
-    try:
-        import neurons
-    except ImportError:  # the neurons package is optional for pure-ANN checkpoints
-        return []
-    base = getattr(neurons, "MultiLevelNode", None)
-    if base is None:
-        return []
-    return [(n, m) for n, m in model.named_modules() if isinstance(m, base)]
+    return [(n, m) for n, m in model.named_modules() if isinstance(m, MultiLevelNode)]
 
 
 def _neuron_bounds(model: nn.Module) -> dict[str, dict[str, Any]]:
@@ -189,7 +183,7 @@ def _require(payload: dict[str, Any], key: str, kind: type | tuple[type, ...], p
 
 
 def _build(model_name: str, conversion: dict[str, Any] | None, path: Path) -> nn.Module:
-    from .models import MODEL_NAMES, build_model
+    from .registry import MODEL_NAMES, build_model
 
     if model_name not in MODEL_NAMES:
         raise CheckpointError(
@@ -233,7 +227,7 @@ def load_checkpoint(
         raise CheckpointError(
             f"cannot read checkpoint {path}: it holds pickled objects other than tensors and "
             "plain containers, which are never loaded (a checkpoint is untrusted input); "
-            "write checkpoints with neurofeat.checkpoint.save_checkpoint"
+            "write checkpoints with neurofeat.models.checkpoint.save_checkpoint"
         ) from exc
     except Exception as exc:
         reason = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
@@ -244,7 +238,7 @@ def load_checkpoint(
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(
             f"{path} is not a neurofeat checkpoint (no 'format': {FORMAT!r} field); "
-            "write checkpoints with neurofeat.checkpoint.save_checkpoint"
+            "write checkpoints with neurofeat.models.checkpoint.save_checkpoint"
         )
     version = payload.get("format_version")
     if version != FORMAT_VERSION:
@@ -282,7 +276,7 @@ def load_checkpoint(
         if misshaped:
             parts.append(f"mis-shaped keys: {_listed(misshaped)}")
         raise CheckpointMismatchError(f"{names}; the architectures differ: " + "; ".join(parts))
-    from .models import MODEL_NAMES
+    from .registry import MODEL_NAMES
 
     if own_name in MODEL_NAMES and model_name in MODEL_NAMES and own_name != model_name:
         raise CheckpointMismatchError(f"{names}; load it into a {model_name!r} model instead")

@@ -1,6 +1,6 @@
 """Build the three networks by name: ``"superevent"``, ``"ann"`` (E-S2Feat) and ``"snn"``.
 
-Weights are seeded random until trained weights ship; pass ``seed`` for reproducible builds.
+Weights are seeded random (``seed``); :func:`neurofeat.models.load_model` adds trained weights.
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from collections.abc import Iterable
 import torch
 from torch import nn
 
-from ..es2feat import ES2Feat, convert_to_snn
-from ..superevent import SuperEvent
+from .es2feat import ES2Feat, convert_to_snn
+from .superevent import SuperEvent
 
 __all__ = ["MODEL_NAMES", "build_model", "count_parameters", "parameter_breakdown"]
 

@@ -25,7 +25,7 @@ semantic label).
 Each view gets its own random homography (inputs and labels warped together). The randomness of
 item ``k`` in epoch ``e`` is ``numpy.random.default_rng([seed, e, k])``, so an item is the same
 whatever process, worker or resume produced it. :func:`collate_pairs` stacks items and builds the
-descriptor-loss correspondences of :func:`neurofeat.losses.correspondence_from_matches`.
+descriptor-loss correspondences of :func:`neurofeat.training.losses.correspondence_from_matches`.
 """
 
 from __future__ import annotations
@@ -39,15 +39,6 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from neurofeat.augment import (
-    EventNoiseConfig,
-    HomographyConfig,
-    apply_event_noise,
-    sample_homography,
-    warp_image,
-    warp_points,
-)
-from neurofeat.crop import check_size, crop_offset, valid_crop_size
 from neurofeat.data import (
     CameraIntrinsics,
     ClassicalLabeller,
@@ -60,8 +51,17 @@ from neurofeat.data import (
     concatenate_events,
     open_sequence,
 )
-from neurofeat.losses import correspondence_from_matches
-from neurofeat.mcts import DEFAULT_WINDOWS_MS, mcts
+from neurofeat.input.crop import check_size, crop_offset, valid_crop_size
+from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, window_surface
+from neurofeat.training.augment import (
+    EventNoiseConfig,
+    HomographyConfig,
+    apply_event_noise,
+    sample_homography,
+    warp_image,
+    warp_points,
+)
+from neurofeat.training.losses import correspondence_from_matches
 
 __all__ = [
     "DatasetConfig",
@@ -74,16 +74,6 @@ __all__ = [
 MCTS_CHANNELS = 2 * len(DEFAULT_WINDOWS_MS)
 #: Events older than the longest MCTS window (100 ms) contribute 0 to the surface.
 WINDOW_US = int(max(DEFAULT_WINDOWS_MS) * 1000)
-
-
-def _surface(events: EventChunk, t_ref_us: int, height: int, width: int) -> np.ndarray:
-    """MCTS ``[10, H, W]`` at ``t_ref_us``; all zeros for an empty window."""
-    if len(events) == 0:
-        return np.zeros((MCTS_CHANNELS, height, width), dtype=np.float32)
-    return mcts(
-        events.t, events.x, events.y, events.p,
-        height=height, width=width, time_unit="us", t_ref=int(t_ref_us),
-    )  # fmt: skip
 
 
 @dataclass
@@ -164,18 +154,18 @@ class SequenceSource:
         cls,
         root: str | Path,
         *,
-        ecd_sensor_size: tuple[int, int] = (240, 180),
+        ecd_sensor_hw: tuple[int, int] = (180, 240),
         calibration: str | Path | None = None,
     ) -> SequenceSource:
         """A source from an ECD or EDS folder (layout detected by
-        :func:`neurofeat.data.open_sequence`; ``ecd_sensor_size`` is ``(width, height)``).
+        :func:`neurofeat.data.open_sequence`; ``ecd_sensor_hw`` is ``(height, width)``).
 
         Raises:
             UnsupportedSequenceError: TUM-VIE or DSEC, whose frames come from separate cameras
                 that cannot be resampled into the event camera without depth.
         """
         seq = open_sequence(
-            root, calibration=calibration, ecd_sensor_size=ecd_sensor_size, purpose="training"
+            root, calibration=calibration, ecd_sensor_hw=ecd_sensor_hw, purpose="training"
         )
         if not isinstance(seq, (ECDSequence, EDSSequence)):
             raise UnsupportedSequenceError(
@@ -364,7 +354,7 @@ class PairDataset(Dataset):
             if not labels.matches:
                 raise ValueError(
                     f"label store {store.root} has no match labels (matches/*.npz); label the "
-                    "sequence first (neurofeat.dataset.label_source)"
+                    "sequence first (neurofeat.training.dataset.label_source)"
                 )
             self.labels.append(labels)
             self.items.extend((s_idx, a, b) for a, b in sorted(labels.matches))
@@ -389,7 +379,7 @@ class PairDataset(Dataset):
             events = apply_event_noise(
                 events, cfg.event_noise, h_full, w_full, rng, t_ref - WINDOW_US, t_ref
             )
-        surface = _surface(events, t_ref, h_full, w_full)
+        surface = window_surface(events, t_ref, h_full, w_full)
         h, w = self.crop
         if cfg.random_crop:
             x_off = int(rng.integers(0, w_full - w + 1))

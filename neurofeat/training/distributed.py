@@ -1,6 +1,6 @@
 """Data-parallel training helpers around ``torch.distributed`` (DDP), torchrun-compatible.
 
-``torchrun --nproc-per-node N -m neurofeat.cli train ...`` (or any launcher) sets ``RANK``,
+``torchrun --nproc-per-node N -m neurofeat.app.cli train ...`` (or any launcher) sets ``RANK``,
 ``WORLD_SIZE``, ``LOCAL_RANK``, ``MASTER_ADDR`` and ``MASTER_PORT``; :func:`init_distributed`
 reads them and starts the process group (``nccl`` with CUDA, ``gloo`` on the CPU). Without those
 variables everything runs as a single process and the helpers are no-ops.

@@ -152,6 +152,8 @@ class PairTargets:
         valid_mask_a, valid_mask_b: ``[B, H, W]`` bool pixel masks for the detector loss, or None.
         semantic_a, semantic_b: ``[B, H, W]`` or ``[B, 1, H, W]`` targets in ``[0, 1]``
             (1 = geometrically unreliable), or None to skip the semantic term.
+        semantic_valid_a, semantic_valid_b: ``[B, H, W]`` bool masks of the semantic term (False
+            where a frame has no semantic label), or None (all pixels).
     """
 
     keypoint_map_a: Tensor
@@ -162,6 +164,8 @@ class PairTargets:
     valid_mask_b: Tensor | None = None
     semantic_a: Tensor | None = None
     semantic_b: Tensor | None = None
+    semantic_valid_a: Tensor | None = None
+    semantic_valid_b: Tensor | None = None
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -687,7 +691,11 @@ def pair_loss(
     )
     sem = None
     if targets.semantic_a is not None:
-        sem = semantic_loss(_output(outputs_a, "semantic_logits", "a"), targets.semantic_a)
+        sem = semantic_loss(
+            _output(outputs_a, "semantic_logits", "a"),
+            targets.semantic_a,
+            targets.semantic_valid_a,
+        )
     desc = None
     if outputs_b is not None:
         if targets.keypoint_map_b is not None:
@@ -700,7 +708,11 @@ def pair_loss(
                 generator,
             )
         if targets.semantic_b is not None:
-            sem_b = semantic_loss(_output(outputs_b, "semantic_logits", "b"), targets.semantic_b)
+            sem_b = semantic_loss(
+                _output(outputs_b, "semantic_logits", "b"),
+                targets.semantic_b,
+                targets.semantic_valid_b,
+            )
             sem = sem_b if sem is None else sem + sem_b
         if targets.correspondence is not None:
             desc = descriptor_loss(

@@ -9,15 +9,15 @@ through the network together, and the loss is
         + \\lambda_{desc}\\, L_{desc}(A, B) + L_{sem}(A) + L_{sem}(B),
     \\qquad \\lambda_{desc} = 10,
 
-(:mod:`neurofeat.losses`), minimised with Adam (lr 1e-3). ``model="snn"`` converts the ANN
+(:mod:`neurofeat.training.losses`), minimised with Adam (lr 1e-3). ``model="snn"`` converts the ANN
 (``init_checkpoint``) with :func:`neurofeat.models.convert_to_snn`, calibrates it on the first
 training views, and then fine-tunes it through the neurons' surrogate gradients; ``epochs=0``
 stops after conversion + calibration (plain conversion).
 
 Files in ``out_dir`` (rank 0 only, each written atomically):
 
-* ``last.pt`` -- a :mod:`neurofeat.checkpoint` file after every epoch; its ``extra`` holds the
-  optimizer state, the torch / NumPy / Python RNG states, epoch, step, the config and the log
+* ``last.pt`` -- a :mod:`~neurofeat.models.checkpoint` file after every epoch; its ``extra`` holds
+  the optimizer state, the torch / NumPy / Python RNG states, epoch, step, the config and the log
   history, so ``resume=True`` continues exactly where it stopped;
 * ``log.csv`` / ``log.json`` -- one row per step (``epoch, step, total, det, desc, sem, lr``),
   and per-epoch means in the JSON;
@@ -25,8 +25,8 @@ Files in ``out_dir`` (rank 0 only, each written atomically):
 
 Determinism: the batch order comes from ``DistributedSampler(seed=seed)`` with ``set_epoch``; the
 augmentation of item ``k`` in epoch ``e`` from ``default_rng([seed, e, k])``
-(:mod:`neurofeat.dataset`); the global RNGs are seeded once and saved in the checkpoint. With the
-same thread count, training 2 epochs straight and 1 epoch + resume + 1 epoch give identical
+(:mod:`~neurofeat.training.dataset`); the global RNGs are seeded once and saved in the checkpoint.
+With the same thread count, training 2 epochs straight and 1 epoch + resume + 1 epoch give identical
 weights (tested).
 """
 
@@ -46,9 +46,17 @@ from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
 from neurofeat.atomic import atomic_save_figure, atomic_write_text
-from neurofeat.checkpoint import load_checkpoint, save_checkpoint
-from neurofeat.dataset import PairDataset, collate_pairs
-from neurofeat.distributed import (
+from neurofeat.models import (
+    MODEL_NAMES,
+    RANDOM_WEIGHTS,
+    LoadedModel,
+    build_model,
+    convert_to_snn,
+    load_model,
+)
+from neurofeat.models.checkpoint import load_checkpoint, save_checkpoint
+from neurofeat.training.dataset import PairDataset, collate_pairs
+from neurofeat.training.distributed import (
     DistributedContext,
     all_reduce_mean,
     broadcast_buffers,
@@ -56,15 +64,7 @@ from neurofeat.distributed import (
     unwrap_model,
     wrap_model,
 )
-from neurofeat.losses import (
-    LossComponents,
-    LossConfig,
-    descriptor_loss,
-    detector_loss,
-    semantic_loss,
-    total_loss,
-)
-from neurofeat.models import MODEL_NAMES, build_model, convert_to_snn
+from neurofeat.training.losses import LossComponents, LossConfig, PairTargets, pair_loss
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -88,8 +88,9 @@ class TrainConfig:
     Attributes:
         out_dir: folder for the checkpoint, logs and plot (created if missing).
         model: ``"ann"`` (E-S2Feat), ``"superevent"`` or ``"snn"`` (spiking fine-tuning).
-        init_checkpoint: weights to start from (for ``"snn"``: the trained ANN, or an SNN
-            checkpoint); None = seeded random weights.
+        init_checkpoint: weights to start from, as :func:`neurofeat.models.load_model` takes
+            them: ``"shipped"``, ``"random"`` or a checkpoint (for ``"snn"``: an SNN, or the ANN
+            to convert); None = ``"random"`` (seeded by ``seed``).
         epochs: total epochs (a resumed run continues up to this number). 0 is allowed for
             ``"snn"``: convert + calibrate + save, no fine-tuning.
         batch_size: pairs per step per process (each pair = 2 views).
@@ -183,6 +184,7 @@ class TrainResult:
         epochs_done: epochs completed in total (including resumed ones).
         history: ``{"steps": [...], "epochs": [...]}`` log rows.
         stopped_by_budget: True when ``time_budget_s`` ended training early.
+        init_weights: where the starting weights came from, in words (:func:`load_model`).
     """
 
     model: nn.Module
@@ -190,6 +192,7 @@ class TrainResult:
     epochs_done: int
     history: dict[str, list[dict[str, float]]] = field(default_factory=dict)
     stopped_by_budget: bool = False
+    init_weights: str = ""
 
 
 # --------------------------------------------------------------------------- model
@@ -209,84 +212,88 @@ def _reset_states(model: nn.Module) -> None:
 
 def build_training_model(
     config: TrainConfig, dataset: PairDataset | None = None, *, for_resume: bool = False
-) -> nn.Module:
-    """The network to train, from seeded random weights or ``config.init_checkpoint``.
+) -> LoadedModel:
+    """The network to train, from ``config.init_checkpoint`` by :func:`neurofeat.models.load_model`.
 
-    For ``"snn"``: the ANN (random or from ``init_checkpoint``) is converted and calibrated on
-    ``config.calibration_samples`` views of ``dataset``; an SNN ``init_checkpoint`` is loaded
-    as is. ``for_resume`` builds an uncalibrated SNN whose bounds the checkpoint will set.
+    ``init_checkpoint`` is ``"shipped"``, ``"random"`` (seeded by ``config.seed``; what None
+    means) or a checkpoint. An ``"snn"`` is an SNN checkpoint as is, or its ANN converted and
+    calibrated on ``config.calibration_samples`` views of ``dataset``. ``for_resume`` builds the
+    architecture only (an uncalibrated SNN), whose weights and bounds the checkpoint will set.
     """
-    init = config.init_checkpoint
-    if init is not None and not Path(init).is_file():
-        raise FileNotFoundError(f"init_checkpoint not found: {init}")
-    if config.model != "snn":
-        model = build_model(config.model, seed=config.seed)
-        if init is not None and not for_resume:
-            load_checkpoint(init, model)
-        return model
-    ann = build_model("ann", seed=config.seed)
     if for_resume:
-        return convert_to_snn(ann, None, D=config.D, gamma=config.gamma)
-    if init is not None:
-        stored = torch.load(init, map_location="cpu", weights_only=True).get("model_name")
-        if stored == "snn":
-            return load_checkpoint(init).model
-        load_checkpoint(init, ann)
-    if dataset is None:
-        raise ValueError("converting to an SNN needs a dataset to calibrate on")
-    batches = dataset.calibration_batches(config.calibration_samples)
-    return convert_to_snn(
-        ann, batches, D=config.D, gamma=config.gamma, method=config.calibration_method
+        ann = build_model("ann" if config.model == "snn" else config.model, seed=config.seed)
+        model = ann if config.model != "snn" else convert_to_snn(
+            ann, None, D=config.D, gamma=config.gamma
+        )  # fmt: skip
+        return LoadedModel(config.model, model, f"the checkpoint {config.checkpoint_path}", None)
+
+    def calibration_batches() -> list[torch.Tensor]:
+        if dataset is None:
+            raise ValueError("converting to an SNN needs a dataset to calibrate on")
+        return dataset.calibration_batches(config.calibration_samples)
+
+    return load_model(
+        config.model,
+        config.init_checkpoint or RANDOM_WEIGHTS,
+        seed=config.seed,
+        calibrate_on=calibration_batches,
+        D=config.D,
+        gamma=config.gamma,
+        calibration_method=config.calibration_method,
+        calibration_note=(
+            f"{config.calibration_method} over {config.calibration_samples} training views"
+        ),
     )
 
 
 # --------------------------------------------------------------------------- loss
 
 
+def _views(out: Any, b: int) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """The outputs of a two-view forward, split into view A (first ``b``) and view B."""
+    keys = ("logits", "desc_raw") + (
+        ("semantic_logits",) if out.semantic_logits is not None else ()
+    )
+    return (
+        {k: out[k][:b] for k in keys},
+        {k: out[k][b : 2 * b] for k in keys},
+    )
+
+
 def compute_loss(
     model: nn.Module, batch: dict[str, Any], config: LossConfig | None = None
 ) -> LossComponents:
-    """Forward both views of a :func:`neurofeat.dataset.collate_pairs` batch and return the loss.
+    """Forward both views of a :func:`neurofeat.training.dataset.collate_pairs` batch and return
+    :func:`neurofeat.training.losses.pair_loss` of them: the loss the trainer minimises.
 
     ``det`` and ``sem`` are summed over the two views; ``desc`` uses the batch's
     ``correspondence`` / ``pair_valid``; the semantic term is skipped for models without a
     semantic head (SuperEvent) and masked by ``semantic_valid_*``.
     """
-    cfg = config or LossConfig()
     device = next(unwrap_model(model).parameters()).device
     b = batch["mcts_a"].shape[0]
     x = torch.cat([batch["mcts_a"], batch["mcts_b"]]).to(device)
     _reset_states(model)
     out = model(x)
-    det = 0
-    for view, sl in (("a", slice(0, b)), ("b", slice(b, 2 * b))):
-        det = det + detector_loss(
-            out.logits[sl],
-            batch[f"keypoints_{view}"].to(device),
-            batch[f"valid_{view}"].to(device),
-            cfg.cell_size,
-            cfg.tie_break,
-        )
-    desc = descriptor_loss(
-        out.desc_raw[:b],
-        out.desc_raw[b:],
-        batch["correspondence"].to(device),
-        batch["pair_valid"].to(device),
-        cfg.lambda_d,
-        cfg.positive_margin,
-        cfg.negative_margin,
-        cfg.desc_normalization,
+    outputs_a, outputs_b = _views(out, b)
+    semantic = out.semantic_logits is not None
+
+    def get(key: str) -> torch.Tensor:
+        return batch[key].to(device)
+
+    targets = PairTargets(
+        keypoint_map_a=get("keypoints_a"),
+        keypoint_map_b=get("keypoints_b"),
+        correspondence=get("correspondence"),
+        pair_valid=get("pair_valid"),
+        valid_mask_a=get("valid_a"),
+        valid_mask_b=get("valid_b"),
+        semantic_a=get("semantic_a") if semantic else None,
+        semantic_b=get("semantic_b") if semantic else None,
+        semantic_valid_a=get("semantic_valid_a") if semantic else None,
+        semantic_valid_b=get("semantic_valid_b") if semantic else None,
     )
-    sem = None
-    if out.semantic_logits is not None:
-        sem = 0
-        for view, sl in (("a", slice(0, b)), ("b", slice(b, 2 * b))):
-            sem = sem + semantic_loss(
-                out.semantic_logits[sl],
-                batch[f"semantic_{view}"].to(device),
-                batch[f"semantic_valid_{view}"].to(device),
-            )
-    return total_loss(det, desc, sem, cfg.lambda_desc, cfg.semantic_weight)
+    return pair_loss(outputs_a, targets, outputs_b, config)
 
 
 # --------------------------------------------------------------------------- files
@@ -364,7 +371,9 @@ def _save(model: nn.Module, cfg: TrainConfig, optimizer, epoch: int, step: int, 
 
 def _check_resumable(extra: Any, cfg: TrainConfig, path: Path) -> None:
     if not isinstance(extra, dict) or extra.get("trainer") != "neurofeat.train":
-        raise ValueError(f"{path} was not written by neurofeat.train; cannot resume from it")
+        raise ValueError(
+            f"{path} was not written by neurofeat.training.trainer; cannot resume from it"
+        )
     stored = extra.get("config", {})
     diff = [
         f"{k}: checkpoint {stored.get(k)!r}, now {getattr(cfg, k)!r}"
@@ -406,8 +415,8 @@ def train(
 
     Args:
         config: the settings.
-        dataset: labelled pairs (:class:`neurofeat.dataset.PairDataset`).
-        ctx: distributed context; default :func:`neurofeat.distributed.init_distributed`
+        dataset: labelled pairs (:class:`neurofeat.training.dataset.PairDataset`).
+        ctx: distributed context; default :func:`neurofeat.training.distributed.init_distributed`
             (reads ``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK``; single process without them).
 
     Raises:
@@ -434,7 +443,8 @@ def train(
         path = config.checkpoint_path
         if not path.is_file():
             raise FileNotFoundError(f"cannot resume: no checkpoint at {path}")
-        model = build_training_model(config, dataset, for_resume=True)
+        built = build_training_model(config, dataset, for_resume=True)
+        model = built.model
         loaded = load_checkpoint(path, model)
         _check_resumable(loaded.extra, config, path)
         extra = loaded.extra
@@ -442,13 +452,14 @@ def train(
         history = {"steps": list(extra["history"]["steps"]),
                    "epochs": list(extra["history"]["epochs"])}  # fmt: skip
     else:
-        model = build_training_model(config, dataset)
+        built = build_training_model(config, dataset)
+        model = built.model
         extra = None
     model.to(device)
     if config.epochs == 0:
         path = _save(model, config, None, -1, 0, history) if ctx.is_main else None
         model.eval()
-        return TrainResult(model, path, 0, history)
+        return TrainResult(model, path, 0, history, init_weights=built.weights)
 
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     if extra is not None:
@@ -533,4 +544,5 @@ def train(
         epoch + 1,
         history,
         stopped,
+        built.weights,
     )

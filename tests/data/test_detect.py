@@ -30,7 +30,7 @@ def test_each_layout_opens_its_reader(tmp_path):
     ecd = tmp_path / "ecd"
     ecd.mkdir()
     (ecd / "events.txt").write_text("0.0 1 1 1\n")
-    seq = open_sequence(ecd, ecd_sensor_size=(346, 260))
+    seq = open_sequence(ecd, ecd_sensor_hw=(260, 346))
     assert isinstance(seq, ECDSequence) and (seq.width, seq.height) == (346, 260)
     eds = write_eds(tmp_path / "eds")
     assert detect_layout(eds) == "eds" and isinstance(open_sequence(eds), EDSSequence)

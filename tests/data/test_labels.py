@@ -37,7 +37,7 @@ def _recover_rotation(matches, intrinsics):
 
 
 def test_store_round_trips_labels(tmp_path):
-    store = LabelStore(tmp_path, image_size=(240, 180))
+    store = LabelStore(tmp_path, image_hw=(180, 240))
     kp = KeypointLabels(np.array([[1.5, 2.0], [239.0, 179.0]]), np.array([0.3, 0.9]))
     store.save_keypoints(4, kp)
     store.save_matches(MatchLabels(4, 6, kp.xy, kp.xy[::-1]))
@@ -54,7 +54,7 @@ def test_store_round_trips_labels(tmp_path):
 
 
 def test_labels_made_elsewhere_are_validated(tmp_path):
-    store = LabelStore(tmp_path, image_size=(240, 180))
+    store = LabelStore(tmp_path, image_hw=(180, 240))
     (tmp_path / "keypoints").mkdir()
     np.savez(tmp_path / "keypoints" / "00000000.npz", points=np.zeros((3, 2)))
     with pytest.raises(DatasetFormatError, match=r"00000000\.npz: missing field\(s\) \['xy'\]"):
@@ -106,7 +106,7 @@ def test_corners_are_found_on_a_checkerboard():
 
 
 def test_geometric_matches_recover_the_ground_truth_rotation(sim, tmp_path):
-    store = LabelStore(tmp_path, (240, 180))
+    store = LabelStore(tmp_path, image_hw=(180, 240))
     counts = ClassicalLabeller().label_simulated(sim, store, pairs=[(0, 4)])
     assert counts["semantic"] == len(sim.frames)
     np.testing.assert_array_equal(store.load_semantic(2), sim.sky_masks[2])
@@ -139,7 +139,7 @@ def test_ransac_matches_without_geometry_agree_with_the_ground_truth(sim):
 
 def test_labeller_on_a_written_ecd_sequence_uses_its_depth_and_sky(sim, tmp_path):
     root = write_ecd_sequence(sim, tmp_path / "seq")
-    store = LabelStore(tmp_path / "labels", (240, 180))
+    store = LabelStore(tmp_path / "labels", image_hw=(180, 240))
     counts = ClassicalLabeller(LabellerConfig(pair_gaps=(1,))).label_ecd(ECDSequence(root), store)
     assert counts["pairs"] == len(sim.frames) - 1 and counts["matches"] > 100
     assert store.match_pairs() == [(i, i + 1) for i in range(len(sim.frames) - 1)]

@@ -124,7 +124,11 @@ def test_two_calibrations_in_reach_must_be_chosen(tmp_path):
 
 
 def test_tumvie_folder_runs_through_the_pose_protocol(tmp_path):
-    from neurofeat.evaluate import DEFAULT_RANSAC_THRESHOLD_PX, EvalConfig, evaluate_sequences
+    from neurofeat.evaluation.sequences import (
+        DEFAULT_RANSAC_THRESHOLD_PX,
+        EvalConfig,
+        evaluate_sequences,
+    )
 
     cfg = EvalConfig(methods=("orb",), thresholds_deg=(1.0, 2.0), require_all_thresholds=False,
                      max_pairs_per_sequence=2, skip_start_s=0.0)  # fmt: skip

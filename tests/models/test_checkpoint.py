@@ -5,13 +5,13 @@ import os
 import pytest
 import torch
 
-from neurofeat.checkpoint import (
+from neurofeat.models import SuperEvent, build_model
+from neurofeat.models.checkpoint import (
     CheckpointError,
     CheckpointMismatchError,
     load_checkpoint,
     save_checkpoint,
 )
-from neurofeat.models import SuperEvent, build_model
 
 
 def mcts_like(seed: int = 0) -> torch.Tensor:

@@ -5,8 +5,8 @@ import os
 import pytest
 import torch
 
-from neurofeat.checkpoint import load_checkpoint
 from neurofeat.models import build_model
+from neurofeat.models.checkpoint import load_checkpoint
 from neurofeat.workflows import RANDOM_WEIGHTS, prepare_model, trained_ann_path
 
 
@@ -36,7 +36,7 @@ def test_ann_defaults_to_the_shipped_weights_and_random_is_explicit():
 
 
 def test_snn_default_is_the_shipped_ann_converted_and_calibrated():
-    from neurofeat.sample import load_sample
+    from neurofeat.input.sample import load_sample
 
     snn = prepare_model("snn", recording=load_sample(), resolution=(80, 120))
     ann = load_checkpoint(trained_ann_path()).model

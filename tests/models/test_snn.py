@@ -6,8 +6,8 @@ import torch.nn.functional as F
 from torch import nn
 
 import neurons
-from neurofeat.checkpoint import load_checkpoint, save_checkpoint
 from neurofeat.models import build_model, convert_to_snn, count_parameters
+from neurofeat.models.checkpoint import load_checkpoint, save_checkpoint
 
 
 def mcts_like(b: int = 1, h: int = 80, w: int = 120, seed: int = 0) -> torch.Tensor:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from neurofeat.data import LabelStore, SimulatorConfig, simulate, write_ecd_sequence
-from neurofeat.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
+from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
 
 
 @pytest.fixture(scope="session")

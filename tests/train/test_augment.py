@@ -10,7 +10,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from neurofeat.augment import (
+from neurofeat.data import EventChunk
+from neurofeat.training.augment import (
     EventNoiseConfig,
     HomographyConfig,
     apply_event_noise,
@@ -21,7 +22,6 @@ from neurofeat.augment import (
     warp_image,
     warp_points,
 )
-from neurofeat.data import EventChunk
 
 
 def _grid_events(height: int, width: int, per_pixel: int = 1) -> EventChunk:

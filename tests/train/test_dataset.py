@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from neurofeat.augment import HomographyConfig, sample_homography, warp_image, warp_points
 from neurofeat.data import LabelStore, write_ecd_sequence
-from neurofeat.dataset import DatasetConfig, PairDataset, SequenceSource, collate_pairs
+from neurofeat.training.augment import HomographyConfig, sample_homography, warp_image, warp_points
+from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, collate_pairs
 
 
 def test_items_repeat_within_an_epoch_and_change_across_epochs(tiny_dataset):

@@ -9,9 +9,9 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from neurofeat.dataset import DatasetConfig, PairDataset
-from neurofeat.distributed import init_distributed
-from neurofeat.train import TrainConfig, train
+from neurofeat.training.dataset import DatasetConfig, PairDataset
+from neurofeat.training.distributed import init_distributed
+from neurofeat.training.trainer import TrainConfig, train
 
 
 def _free_port() -> int:

@@ -11,9 +11,9 @@ import h5py
 import numpy as np
 import pytest
 
-from neurofeat.cli import main
+from neurofeat.app.cli import main
 from neurofeat.data import SimulatedSequence, SimulatorConfig, simulate
-from neurofeat.dataset import SequenceSource
+from neurofeat.training.dataset import SequenceSource
 
 T0_US = 1_645_000_000_000_000  # EDS stores absolute microseconds
 

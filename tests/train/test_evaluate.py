@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from neurofeat.cli_train import register
+from neurofeat.app.cli_train import register
 from neurofeat.data import ECDSequence
-from neurofeat.evaluate import EvalConfig, evaluate_sequences, load_eval_models, surfaces_at_times
-from neurofeat.mcts import mcts
+from neurofeat.evaluation.sequences import EvalConfig, evaluate_sequences, load_eval_models
+from neurofeat.input.mcts import mcts, surfaces_at_times
 
 # Perfect correspondences fit several near-degenerate essential matrices within 1 px, so
 # RANSAC at ECD's 1 px may keep a wrong one; 0.1 px singles out the true one. max_depth_ratio:
@@ -112,3 +112,21 @@ def test_train_command_refuses_missing_inputs(tmp_path):
         args.func(args)
     with pytest.raises(SystemExit):
         _cli(["train", "--out", str(tmp_path), "--crop", "big"])
+
+
+def test_eval_command_scores_the_shipped_weights_by_default(ecd_sequence_dir, capsys):
+    from neurofeat.models import build_model, load_checkpoint, shipped_weights_path
+
+    protocol = ["--thresholds", "1:2", "--partial-thresholds", "--max-pairs", "2"]
+    args = _cli(["eval", str(ecd_sequence_dir), "--methods", "ann", *protocol, "--format", "json"])
+    args.func(args)
+    captured = capsys.readouterr()
+    assert "ann weights: trained weights shipped with neurofeat" in captured.err
+    by_default = json.loads(captured.out)
+    cfg = EvalConfig(methods=("ann",), thresholds_deg=(1.0, 2.0), require_all_thresholds=False,
+                     max_pairs_per_sequence=2)  # fmt: skip
+    shipped = {"ann": load_checkpoint(shipped_weights_path()).model}
+    expected = evaluate_sequences([ecd_sequence_dir], cfg, shipped).to_dict()["summary"]
+    assert by_default == json.loads(json.dumps(expected))
+    random = {"ann": build_model("ann", seed=0)}  # what `neurofeat eval` used to score
+    assert evaluate_sequences([ecd_sequence_dir], cfg, random).to_dict()["summary"] != expected

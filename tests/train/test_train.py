@@ -7,10 +7,10 @@ import json
 import pytest
 import torch
 
-from neurofeat.checkpoint import load_checkpoint
-from neurofeat.dataset import collate_pairs
 from neurofeat.models import build_model
-from neurofeat.train import TrainConfig, compute_loss, train
+from neurofeat.models.checkpoint import load_checkpoint
+from neurofeat.training.dataset import collate_pairs
+from neurofeat.training.trainer import TrainConfig, compute_loss, train
 
 TINY = dict(model="ann", batch_size=1, max_steps_per_epoch=1, progress=False, seed=2)
 

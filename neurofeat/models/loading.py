@@ -1,0 +1,211 @@
+"""The one model resolver: a network by name, with its weights said in words.
+
+``load_model(name, weights=...)`` in the manner of timm's ``create_model``: every command and
+workflow that needs a network asks this function, so which weights a name gets by default exists
+in exactly one place (:data:`DEFAULT_WEIGHTS`):
+
+* ``"shipped"`` (the default): ``ann`` and ``snn`` start from the E-S2Feat ANN trained on this
+  project's CPU that ships with neurofeat (:func:`shipped_weights_path`); no SuperEvent weights
+  ship, so ``superevent`` gets seeded random weights and its provenance says so;
+* ``"random"``: seeded random weights (``seed``) for every network;
+* a path: a :mod:`neurofeat.models.checkpoint` file (read with ``weights_only=True``). An
+  ``snn`` accepts an SNN checkpoint (bounds included) or an ANN checkpoint, which it converts.
+
+An ``snn`` not loaded from an SNN checkpoint is its ANN converted with ``D`` / ``gamma`` and
+calibrated on ``calibrate_on``: MCTS batches ``[B, 10, H, W]``, or a function returning them (only
+called when a calibration is needed).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from .checkpoint import load_checkpoint
+from .es2feat import convert_to_snn
+from .registry import MODEL_NAMES, build_model, count_parameters
+
+__all__ = [
+    "DEFAULT_WEIGHTS",
+    "RANDOM_WEIGHTS",
+    "SHIPPED_ANN",
+    "SHIPPED_ANN_RECIPE",
+    "SHIPPED_WEIGHTS",
+    "LoadedModel",
+    "load_model",
+    "prepare_model",
+    "shipped_weights_path",
+]
+
+SHIPPED_WEIGHTS = "shipped"
+"""``weights=`` value (and ``--weights shipped``) for the weights that ship with neurofeat."""
+
+RANDOM_WEIGHTS = "random"
+"""``weights=`` value (and ``--weights random``) for seeded random weights."""
+
+DEFAULT_WEIGHTS = SHIPPED_WEIGHTS
+"""What every command and workflow loads when it is not told otherwise."""
+
+SHIPPED_ANN = "es2feat_ann_sim.pt"
+"""The shipped E-S2Feat ANN weights (``neurofeat/assets``), the default of ``ann`` and ``snn``."""
+
+SHIPPED_ANN_RECIPE = (
+    "trained on this project's CPU for 164 epochs on 6 simulated sequences; reproduce with "
+    "`python benchmarks/pose.py --epochs 164 --test 6 --perturbations 0 --export-weights FILE`; "
+    "held-out AUC@5/10/20 47.2/63.3/77.3 (ORB 39.7/52.1/61.7, benchmarks/README.md)"
+)
+
+Batches = Iterable[torch.Tensor]
+
+
+def shipped_weights_path() -> Path:
+    """Where the shipped E-S2Feat ANN weights lie inside the installed package."""
+    return Path(str(resources.files("neurofeat") / "assets" / SHIPPED_ANN))
+
+
+@dataclass
+class LoadedModel:
+    """A network ready to run, with the provenance of its weights said in words.
+
+    Attributes:
+        name: ``"superevent"``, ``"ann"`` or ``"snn"``.
+        model: the module, in eval mode.
+        weights: where the weights came from (the shipped file, a checkpoint path, or the seed).
+        calibration: how the SNN's neuron bounds were set (None for ANNs).
+    """
+
+    name: str
+    model: nn.Module
+    weights: str
+    calibration: str | None
+
+    @property
+    def params(self) -> int:
+        return count_parameters(self.model)
+
+
+def _random(name: str, seed: int, shipped_asked: bool) -> tuple[nn.Module, str]:
+    provenance = f"seeded random weights (seed {seed})"
+    if shipped_asked:
+        provenance += "; no trained SuperEvent weights ship"
+    return build_model(name, seed=seed), provenance
+
+
+def load_model(
+    name: str,
+    weights: str | os.PathLike[str] | None = DEFAULT_WEIGHTS,
+    *,
+    seed: int = 0,
+    calibrate_on: Batches | Callable[[], Batches] | None = None,
+    D: int = 32,
+    gamma: float = 0.1,
+    calibration_method: str = "max",
+    calibration_note: str | None = None,
+) -> LoadedModel:
+    """Build ``name`` with the ``weights`` of the module docstring (None means the default).
+
+    Args:
+        name: one of :data:`MODEL_NAMES`.
+        weights: ``"shipped"``, ``"random"`` or a checkpoint path.
+        seed: seed of random weights.
+        calibrate_on: for an ``snn`` converted here, the MCTS batches to calibrate its neuron
+            bounds on, or a function that returns them.
+        D, gamma, calibration_method: conversion options of an ``snn`` converted here.
+        calibration_note: how ``calibrate_on`` was chosen, said in the provenance; default
+            ``"<method> over <n> calibration batches"``.
+
+    Raises:
+        ValueError: unknown name, a checkpoint of another architecture, or an SNN to convert
+            without ``calibrate_on``.
+        FileNotFoundError: a checkpoint path that does not exist.
+    """
+    if name not in MODEL_NAMES:
+        raise ValueError(f"unknown model {name!r}; expected one of {', '.join(MODEL_NAMES)}")
+    weights = DEFAULT_WEIGHTS if weights is None else weights
+    ann_name = "ann" if name == "snn" else name
+    if weights == RANDOM_WEIGHTS or (weights == SHIPPED_WEIGHTS and name == "superevent"):
+        ann, provenance = _random(ann_name, seed, weights == SHIPPED_WEIGHTS)
+    elif weights == SHIPPED_WEIGHTS:
+        ann = load_checkpoint(shipped_weights_path()).model
+        provenance = f"trained weights shipped with neurofeat ({SHIPPED_ANN}: {SHIPPED_ANN_RECIPE})"
+    else:
+        path = Path(weights)
+        if not path.is_file():
+            raise FileNotFoundError(f"checkpoint for {name!r} not found: {path}")
+        loaded = load_checkpoint(path)
+        if loaded.model_name == name:
+            calibration = "bounds from the checkpoint" if name == "snn" else None
+            return LoadedModel(name, loaded.model.eval(), f"checkpoint {path}", calibration)
+        if loaded.model_name != ann_name:
+            raise ValueError(
+                f"checkpoint {path} holds a {loaded.model_name!r} network, not {name!r}; "
+                f"pass --model {loaded.model_name}"
+            )
+        ann, provenance = loaded.model, f"checkpoint {path} (an ANN, converted)"
+    ann.eval()
+    if name != "snn":
+        return LoadedModel(name, ann, provenance, None)
+    batches = calibrate_on() if callable(calibrate_on) else calibrate_on
+    if batches is None:
+        raise ValueError(
+            "an SNN not loaded from an SNN checkpoint is converted from its ANN and needs MCTS "
+            "batches to calibrate its neuron bounds on (calibrate_on=...)"
+        )
+    batches = list(batches)
+    model = convert_to_snn(ann, batches, D=D, gamma=gamma, method=calibration_method)
+    note = calibration_note or f"{calibration_method} over {len(batches)} calibration batches"
+    return LoadedModel("snn", model, provenance, note)
+
+
+def prepare_model(
+    name: str,
+    *,
+    recording: object | None = None,
+    resolution: tuple[int, int] = (480, 640),
+    weights: str | os.PathLike[str] | None = DEFAULT_WEIGHTS,
+    seed: int = 0,
+    calibration_samples: int = 4,
+    D: int = 32,
+    gamma: float = 0.1,
+    calibration_method: str = "max",
+) -> LoadedModel:
+    """:func:`load_model` with an SNN calibrated on MCTS surfaces of ``recording``.
+
+    The ``calibration_samples`` surfaces at ``resolution`` (height, width) are spread over the
+    recording before its last event (``recording.calibration_surfaces``, see
+    :class:`neurofeat.input.Recording`), so that the input the commands profile at was not seen
+    in calibration. They are only made when an SNN is converted.
+
+    Raises:
+        ValueError: as :func:`load_model`, or an SNN to calibrate without a recording.
+    """
+
+    def batches() -> list[torch.Tensor]:
+        if recording is None:
+            raise ValueError("an SNN without a checkpoint needs a recording to calibrate on")
+        surfaces = recording.calibration_surfaces(calibration_samples, resolution)  # type: ignore[attr-defined]
+        return [s[None] for s in surfaces]
+
+    note = None
+    if recording is not None:
+        note = (
+            f"{calibration_method} over {calibration_samples} MCTS surfaces of "
+            f"{recording.source} at {resolution[0]}x{resolution[1]}, before its last event "  # type: ignore[attr-defined]
+            "(the profiled input is not among them)"
+        )
+    return load_model(
+        name,
+        weights,
+        seed=seed,
+        calibrate_on=batches,
+        D=D,
+        gamma=gamma,
+        calibration_method=calibration_method,
+        calibration_note=note,
+    )
