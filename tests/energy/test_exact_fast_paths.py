@@ -13,9 +13,8 @@ from torch import nn
 from torch.utils._python_dispatch import TorchDispatchMode
 
 import energy
+import neurons
 from energy.spikes import count_histogram, element_costs, level_tables
-
-neurons = pytest.importorskip("neurons")
 
 
 # --------------------------------------------------------------------- the reference

@@ -8,9 +8,8 @@ import torch.nn.functional as F
 from torch import nn
 
 import energy
-
-neurons = pytest.importorskip("neurons")
-from neurons import bitplane  # noqa: E402
+import neurons
+from neurons import bitplane
 
 
 def linear_row(report: energy.EnergyReport, name: str):

@@ -13,10 +13,7 @@ from neurofeat.models.checkpoint import (
     save_checkpoint,
 )
 
-
-def mcts_like(seed: int = 0) -> torch.Tensor:
-    g = torch.Generator().manual_seed(seed)
-    return torch.rand(1, 10, 40, 80, generator=g) * (torch.rand(1, 10, 40, 80, generator=g) < 0.1)
+from .inputs import mcts_like
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +31,7 @@ def test_checkpoint_round_trip_rebuilds_the_same_network(ann_file):
     loaded = load_checkpoint(path)
     assert loaded.model_name == "ann" and loaded.extra == {"epoch": 3, "auc": [0.2, 0.4]}
     assert not loaded.model.training
-    x = mcts_like()
+    x = mcts_like(h=40, w=80)
     with torch.no_grad():
         a, b = model(x), loaded.model(x)
     for key in a.keys():

@@ -7,11 +7,7 @@ from torch import nn
 
 from neurofeat.models import ES2Feat, build_model, parameter_breakdown
 
-
-def mcts_like(b: int = 1, h: int = 80, w: int = 120, seed: int = 0) -> torch.Tensor:
-    g = torch.Generator().manual_seed(seed)
-    hit = torch.rand(b, 10, h, w, generator=g) < 0.1
-    return torch.rand(b, 10, h, w, generator=g) * hit
+from .inputs import mcts_like
 
 
 @pytest.fixture(scope="module")

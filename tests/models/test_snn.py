@@ -9,11 +9,7 @@ import neurons
 from neurofeat.models import build_model, convert_to_snn, count_parameters
 from neurofeat.models.checkpoint import load_checkpoint, save_checkpoint
 
-
-def mcts_like(b: int = 1, h: int = 80, w: int = 120, seed: int = 0) -> torch.Tensor:
-    g = torch.Generator().manual_seed(seed)
-    hit = torch.rand(b, 10, h, w, generator=g) < 0.1
-    return torch.rand(b, 10, h, w, generator=g) * hit
+from .inputs import mcts_like
 
 
 @pytest.fixture(scope="module")
