@@ -7,7 +7,7 @@ int32 column/row and ``p`` int8 in ``{0, 1}``. Poses are camera-to-world
 """
 
 from .detect import UnsupportedSequenceError, detect_layout, open_sequence
-from .ecd import ECDSequence, read_calib_txt, read_groundtruth_txt
+from .ecd import ECDSequence, read_calib_txt, read_groundtruth_txt, write_ecd_sequence
 from .eds import EDSSequence, detect_eds_layout, find_eds_calibration
 from .events import DatasetFormatError, EventChunk, concatenate_events, iter_time_windows
 from .hdf5_events import (
@@ -19,15 +19,8 @@ from .hdf5_events import (
     TUMVIEEvents,
 )
 from .kalibr import KalibrCamera, read_kalibr_camchain
-from .labels import (
-    ClassicalLabeller,
-    KeypointLabels,
-    LabellerConfig,
-    LabelStore,
-    MatchLabels,
-    match_by_geometry,
-    match_by_ransac,
-)
+from .labeller import ClassicalLabeller, LabellerConfig, match_by_geometry, match_by_ransac
+from .labels import KeypointLabels, LabelStore, MatchLabels
 from .sequence import CameraIntrinsics, PoseTrajectory
 from .simulator import (
     EventModelConfig,
@@ -39,7 +32,6 @@ from .simulator import (
     TrajectoryConfig,
     make_scene,
     simulate,
-    write_ecd_sequence,
 )
 from .tumvie import (
     KannalaBrandtCamera,

@@ -21,19 +21,25 @@ on first access. Timestamps come out as int64 microseconds (see :mod:`neurofeat.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+
+from neurofeat.atomic import atomic_imwrite, atomic_save_npy, atomic_write
 
 from ._text import iter_events_txt, read_numeric_table, read_stamped_strings, seconds_to_us
 from .base import FrameIndexMixin
 from .events import DatasetFormatError, EventChunk, concatenate_events, iter_time_windows
 from .sequence import CameraIntrinsics, PoseTrajectory
 
-__all__ = ["ECDSequence", "read_calib_txt", "read_groundtruth_txt"]
+if TYPE_CHECKING:
+    from .simulator import SimulatedSequence
+
+__all__ = ["ECDSequence", "read_calib_txt", "read_groundtruth_txt", "write_ecd_sequence"]
 
 ECD_WIDTH = 240
 ECD_HEIGHT = 180
@@ -211,3 +217,72 @@ class ECDSequence(FrameIndexMixin):
             if len(chunk) and chunk.t[-1] >= hi:
                 break
         return concatenate_events(parts)
+
+
+# ----- writer: the ECD layout of a simulated sequence ---------------------------------------
+def _write_lines(path: Path, lines: Sequence[str]) -> None:
+    atomic_write(path, lambda handle: handle.write("".join(lines).encode("utf-8")))
+
+
+def write_ecd_sequence(
+    sequence: SimulatedSequence, root: str | Path, *, chunk_events: int = 500_000
+) -> Path:
+    """Write ``sequence`` in the ECD layout (see :mod:`neurofeat.data.ecd`), every file atomically.
+
+    Files: ``events.txt`` (``t x y p``, t in seconds with 6 decimals: exact microseconds),
+    ``images.txt`` + ``images/frame_XXXXXXXX.png``, ``groundtruth.txt``, ``calib.txt``
+    (``fx fy cx cy k1 k2 p1 p2 k3``), and the extras ``sky_masks/frame_XXXXXXXX.png`` (255 = sky)
+    and, when the sequence has depth, ``depth/frame_XXXXXXXX.npy`` (float32 metres).
+    """
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    events = sequence.events
+
+    def write_events(handle) -> None:
+        for start in range(0, len(events), chunk_events):
+            part = events.slice(start, start + chunk_events)
+            seconds = part.t // 1_000_000
+            micros = part.t % 1_000_000
+            text = "".join(
+                f"{s}.{m:06d} {x} {y} {p}\n"
+                for s, m, x, y, p in zip(
+                    seconds.tolist(),
+                    micros.tolist(),
+                    part.x.tolist(),
+                    part.y.tolist(),
+                    part.p.tolist(),
+                    strict=True,
+                )
+            )
+            handle.write(text.encode("ascii"))
+
+    atomic_write(root / "events.txt", write_events)
+    names = [f"frame_{i:08d}.png" for i in range(len(sequence.frames))]
+    for i, name in enumerate(names):
+        atomic_imwrite(root / "images" / name, sequence.frames[i])
+        atomic_imwrite(root / "sky_masks" / name, sequence.sky_masks[i].astype(np.uint8) * 255)
+        if sequence.depths is not None:
+            atomic_save_npy((root / "depth" / name).with_suffix(".npy"), sequence.depths[i])
+    _write_lines(
+        root / "images.txt",
+        [
+            f"{t * 1e-6:.6f} images/{name}\n"
+            for t, name in zip(sequence.frame_t_us.tolist(), names, strict=True)
+        ],
+    )
+    poses = sequence.poses
+    _write_lines(
+        root / "groundtruth.txt",
+        [
+            f"{t * 1e-6:.6f} " + " ".join(f"{v:.9f}" for v in (*pos, *quat)) + "\n"
+            for t, pos, quat in zip(
+                poses.t_us.tolist(), poses.position, poses.quaternion, strict=True
+            )
+        ],
+    )
+    k = sequence.intrinsics
+    _write_lines(
+        root / "calib.txt",
+        [" ".join(f"{v:.9g}" for v in (k.fx, k.fy, k.cx, k.cy, *k.distortion)) + "\n"],
+    )
+    return root

@@ -34,7 +34,6 @@ points to the pinhole camera with the same ``K`` first. Coordinates are ``(x, y)
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -48,17 +47,15 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import nn
 
-from neurofeat.atomic import atomic_write_text
 from neurofeat.data import ECDSequence, EDSSequence, TUMVIESequence, open_sequence
 from neurofeat.evaluation.classical import ClassicalConfig, detect_and_describe, match_features
 from neurofeat.evaluation.pose import (
     PairMatches,
     evaluate_pairs,
-    plot_recall_curves,
-    pose_auc,
     select_pairs,
     validate_poses,
 )
+from neurofeat.evaluation.results import EvalResult, _summary_row
 from neurofeat.features.keypoints import (
     DEFAULT_THRESHOLD,
     detect_keypoints_batch,
@@ -333,93 +330,6 @@ def _oracle_pair(
         )
     n = int(inside.sum())
     return PairMatches(ref, query, xa[inside], xb[inside], np.stack([np.arange(n)] * 2, axis=1))
-
-
-# --------------------------------------------------------------------------- results
-
-
-@dataclass
-class EvalResult:
-    """Per-pair rows and summaries of :func:`evaluate_sequences`.
-
-    Attributes:
-        pairs: one row per (sequence, method, pair): the columns of
-            :func:`neurofeat.evaluation.pose.evaluate_pairs` plus ``sequence`` and ``method``.
-        per_sequence: one row per (sequence, method) with ``auc@5/10/20``,
-            ``mean_inlier_ratio``, ``failure_ratio``, ``num_pairs``.
-        summary: one row per method, pooled over all pairs of all sequences.
-        config: the settings used.
-    """
-
-    pairs: pd.DataFrame
-    per_sequence: pd.DataFrame
-    summary: pd.DataFrame
-    config: EvalConfig
-
-    def errors(self) -> dict[str, np.ndarray]:
-        """Rotation errors (degrees) of every pair, per method."""
-        return {
-            m: self.pairs.loc[self.pairs["method"] == m, "rotation_error_deg"].to_numpy()
-            for m in self.summary["method"]
-        }
-
-    def format_table(self) -> str:
-        """The pooled summary as a fixed-width text table (AUC in %)."""
-        lines = [
-            f"{'method':<11}{'AUC@5':>8}{'AUC@10':>8}{'AUC@20':>8}{'inliers':>9}{'fail':>7}{'pairs':>7}"
-        ]
-        for _, r in self.summary.iterrows():
-            lines.append(
-                f"{r['method']:<11}{100 * r['auc@5']:>8.2f}{100 * r['auc@10']:>8.2f}"
-                f"{100 * r['auc@20']:>8.2f}{r['mean_inlier_ratio']:>9.3f}"
-                f"{r['failure_ratio']:>7.2f}{int(r['num_pairs']):>7d}"
-            )
-        return "\n".join(lines)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready document: config, pooled summary, per-sequence summary, per-pair rows."""
-        cfg = asdict(self.config)
-        return {
-            "protocol": "SuperEvent/E-S2Feat relative pose (neurofeat.evaluation.sequences)",
-            "config": cfg,
-            "summary": self.summary.to_dict(orient="records"),
-            "per_sequence": self.per_sequence.to_dict(orient="records"),
-            "pairs": self.pairs.to_dict(orient="records"),
-        }
-
-    def write_json(self, path: str | os.PathLike[str]) -> Path:
-        """Write :meth:`to_dict` atomically."""
-        out = Path(path)
-        if not out.parent.is_dir():
-            raise FileNotFoundError(f"folder of the JSON output does not exist: {out.parent}")
-        text = json.dumps(self.to_dict(), indent=1, default=_json_default) + "\n"
-        return atomic_write_text(out, text)
-
-    def plot(self, path: str | os.PathLike[str]) -> Path:
-        """Recall curves of all methods (:func:`neurofeat.evaluation.pose.plot_recall_curves`)."""
-        return plot_recall_curves(self.errors(), path)
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.floating,)):
-        return float(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    raise TypeError(f"cannot write {type(value).__name__} to JSON")
-
-
-def _summary_row(table: pd.DataFrame) -> dict[str, float]:
-    auc = pose_auc(table["rotation_error_deg"].to_numpy())
-    return {
-        "auc@5": auc[5.0],
-        "auc@10": auc[10.0],
-        "auc@20": auc[20.0],
-        "mean_inlier_ratio": float(table["inlier_ratio"].mean()),
-        "failure_ratio": float((~table["success"].astype(bool)).mean()),
-        "num_pairs": int(len(table)),
-    }
 
 
 # --------------------------------------------------------------------------- pipeline

@@ -14,7 +14,7 @@ from neurofeat.data import (
     simulate,
     write_ecd_sequence,
 )
-from neurofeat.data.labels import detect_corners, match_by_ransac, project_with_depth
+from neurofeat.data.labeller import detect_corners, match_by_ransac, project_with_depth
 from neurofeat.data.simulator import SimulatorConfig
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from neurofeat.data import ECDSequence, concatenate_events, simulate, write_ecd_sequence
-from neurofeat.data.labels import project_with_depth
+from neurofeat.data.labeller import project_with_depth
 from neurofeat.data.simulator import (
     EventGenerator,
     EventModelConfig,
