@@ -57,8 +57,13 @@ def _is_dsec_file(path: Path) -> bool:
         return False
 
 
-def detect_layout(path: str | Path) -> str:
+def detect_layout(path: str | Path, *, events_only: bool = False) -> str:
     """``"ecd"``, ``"eds"``, ``"tumvie"`` or ``"dsec"`` for the sequence folder ``path``.
+
+    The one place that tells a folder's format from its files, for the sequence readers
+    (:func:`open_sequence`) and for event recordings (:func:`neurofeat.input.load_recording`).
+    ``events_only``: the caller needs only the events, so an ``events.h5`` without EDS's
+    ground truth is read as EDS events.
 
     Raises:
         FileNotFoundError: ``path`` is not a folder.
@@ -78,6 +83,8 @@ def detect_layout(path: str | Path) -> str:
         return "dsec"
     if (root / "events.h5").is_file() and _is_dsec_file(root / "events.h5"):
         return "dsec"
+    if (root / "events.h5").is_file() and events_only:
+        return "eds"
     if (root / "events.h5").is_file():
         raise DatasetFormatError(
             f"{root}: has events.h5 but no stamped_groundtruth.txt (EDS needs both); {_EXPECTED}"

@@ -31,6 +31,7 @@ from neurofeat.data import (
     EventChunk,
     H5EventFile,
 )
+from neurofeat.data.detect import detect_layout
 from neurofeat.data.eds import detect_eds_layout
 from neurofeat.input.crop import center_crop, check_size
 from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, window_surface
@@ -256,14 +257,16 @@ def load_recording(
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file or folder")
     if path.is_dir():
-        if (path / "events.txt").exists():
+        layout = detect_layout(path, events_only=True)
+        if layout == "ecd":
             seq = ECDSequence(path, **_size_kwargs(sensor_hw))
             chunk = seq.read_events(t_start_us, t_end_us)
             return Recording(chunk, seq.height, seq.width, str(path))
-        if (path / "events.h5").exists():
+        if layout == "eds":
             return _read_h5(path / "events.h5", t_start_us, t_end_us, sensor_hw, eds=True)
         raise DatasetFormatError(
-            f"{path}: a recording folder must hold events.txt (ECD) or events.h5 (EDS)"
+            f"{path}: a {'TUM-VIE' if layout == 'tumvie' else 'DSEC'} sequence folder; give its "
+            "event file (.h5) instead"
         )
     suffix = path.suffix.lower()
     if suffix == ".npz":
