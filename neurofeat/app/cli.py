@@ -18,6 +18,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from neurofeat.app.options import Parser, UsageError, network_size, positive_int
+
 __all__ = ["main"]
 
 FORMATS = ("table", "json", "csv", "markdown")
@@ -25,26 +27,6 @@ FORMATS = ("table", "json", "csv", "markdown")
 
 #: ``energy.RECIPES`` and ``all`` (spelled out: importing energy here would load torch for --help).
 RECIPE_CHOICES = ("operator", "rate", "all-ac", "all")
-
-
-class UsageError(Exception):
-    """A bad argument or input file: printed as one line, exit code 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with a one-line error (no usage dump): ``neurofeat energy: error: ...``."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def _resolution(text: str) -> tuple[int, int]:
-    from neurofeat.input.recording import parse_resolution
-
-    try:
-        return parse_resolution(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _add_model_options(p: argparse.ArgumentParser, *, default_model: str = "snn") -> None:
@@ -70,7 +52,7 @@ def _add_model_options(p: argparse.ArgumentParser, *, default_model: str = "snn"
     )
     p.add_argument(
         "--calibration-samples",
-        type=int,
+        type=positive_int,
         default=4,
         metavar="N",
         help="MCTS surfaces to calibrate an SNN on (default 4)",
@@ -84,12 +66,12 @@ def _add_output_options(p: argparse.ArgumentParser) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(
+    parser = Parser(
         prog="neurofeat",
         description="Spiking event-camera features: energy accounting, firing rates, detection.",
     )
     sub = parser.add_subparsers(
-        dest="command", metavar="COMMAND", required=True, parser_class=_Parser
+        dest="command", metavar="COMMAND", required=True, parser_class=Parser
     )
 
     e = sub.add_parser(
@@ -100,7 +82,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_model_options(e)
     e.add_argument(
         "--resolution",
-        type=_resolution,
+        type=network_size,
         default="480x640",
         metavar="HxW",
         help="input size, multiples of 40 (default 480x640)",
@@ -154,7 +136,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Mean count, mean count per level and fraction fired for every neuron layer.",
     )
     _add_model_options(f)
-    f.add_argument("--resolution", type=_resolution, default="480x640", metavar="HxW")
+    f.add_argument("--resolution", type=network_size, default="480x640", metavar="HxW")
     _add_output_options(f)
 
     i = sub.add_parser(
@@ -163,7 +145,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Parameters per part and each spiking site with its levels, step and bound.",
     )
     _add_model_options(i)
-    i.add_argument("--resolution", type=_resolution, default="480x640", metavar="HxW")
+    i.add_argument("--resolution", type=network_size, default="480x640", metavar="HxW")
     i.add_argument("--format", choices=("table", "json"), default="table")
     i.add_argument("--out", metavar="FILE")
 
@@ -177,7 +159,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_model_options(d, default_model="ann")
     d.add_argument("--t0", type=float, metavar="S", help="first time, s from the start")
     d.add_argument("--t1", type=float, metavar="S", help="second time, s (default: last event)")
-    d.add_argument("--resolution", type=_resolution, metavar="HxW", help="crop (default: sensor)")
+    d.add_argument("--resolution", type=network_size, metavar="HxW", help="crop (default: sensor)")
     d.add_argument("--top-k", type=int, metavar="K", help="keypoints per image")
 
     from neurofeat.app import cli_train
@@ -241,8 +223,6 @@ def _profiled_input(args: argparse.Namespace) -> tuple[Any, Any, str]:
 def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: Any) -> Any:
     from neurofeat.models import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, prepare_model
 
-    if args.calibration_samples < 1:
-        raise UsageError(f"--calibration-samples must be >= 1, got {args.calibration_samples}")
     return prepare_model(
         name,
         recording=recording,

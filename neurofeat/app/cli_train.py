@@ -21,59 +21,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from neurofeat.app.options import network_size, non_negative_int, positive_int, size_hw, thresholds
 from neurofeat.models.loading import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
 
 __all__ = ["cmd_eval", "cmd_train", "register"]
-
-
-def _size(text: str) -> tuple[int, int]:
-    """``"HxW"`` -> ``(H, W)``."""
-    parts = text.lower().split("x")
-    try:
-        h, w = (int(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected HEIGHTxWIDTH such as 160x240, got {text!r}"
-        ) from None
-    if h <= 0 or w <= 0:
-        raise argparse.ArgumentTypeError(f"sizes must be positive, got {text!r}")
-    return h, w
-
-
-def _thresholds(text: str) -> tuple[float, ...]:
-    """``"1:45"`` (integers first..last) or ``"1,2,5,10"``."""
-    try:
-        if ":" in text:
-            lo, hi = (int(v) for v in text.split(":"))
-            values = tuple(float(v) for v in range(lo, hi + 1))
-        else:
-            values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected FIRST:LAST or a comma list of degrees, got {text!r}"
-        ) from None
-    if not values:
-        raise argparse.ArgumentTypeError(f"no thresholds in {text!r}")
-    return values
-
-
-def _int_at_least(minimum: int, expected: str) -> Any:
-    """An argparse type: an integer >= ``minimum``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {value}")
-        return value
-
-    return parse
-
-
-_positive_int = _int_at_least(1, "a positive integer")
-_non_negative_int = _int_at_least(0, "an integer >= 0")
 
 
 def register(subparsers: Any) -> None:
@@ -90,7 +41,7 @@ def register(subparsers: Any) -> None:
     )  # fmt: skip
     t.add_argument("--out", required=True, metavar="DIR", help="checkpoint, logs and plot go here")
     t.add_argument(
-        "--simulate", type=_non_negative_int, default=0, metavar="N",
+        "--simulate", type=non_negative_int, default=0, metavar="N",
         help="also train on N simulated sequences (seeds --sim-seed, --sim-seed+1, ...)",
     )  # fmt: skip
     t.add_argument("--sim-seed", type=int, default=100, help="first simulator seed (100)")
@@ -101,7 +52,7 @@ def register(subparsers: Any) -> None:
         "labels are made with the built-in labeller",
     )  # fmt: skip
     t.add_argument(
-        "--sensor-size", dest="sensor_hw", type=_size, default=(180, 240), metavar="HxW",
+        "--sensor-size", dest="sensor_hw", type=size_hw, default=(180, 240), metavar="HxW",
         help="sensor of the ECD-layout folders, height x width (180x240); EDS folders take "
         "theirs from the calibration",
     )  # fmt: skip
@@ -117,18 +68,20 @@ def register(subparsers: Any) -> None:
         "neurofeat; SuperEvent: seeded random), random (seeded by --seed), or a checkpoint "
         "(snn: an SNN, or the ANN to convert)",
     )  # fmt: skip
-    t.add_argument("--epochs", type=_non_negative_int, default=10, help="0 with --model snn: "
+    t.add_argument("--epochs", type=non_negative_int, default=10, help="0 with --model snn: "
                    "convert + calibrate only")  # fmt: skip
-    t.add_argument("--batch-size", type=_positive_int, default=4, help="pairs per step (4)")
+    t.add_argument("--batch-size", type=positive_int, default=4, help="pairs per step (4)")
     t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (1e-3)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    t.add_argument("--crop", type=_size, metavar="HxW", help="training crop (multiples of 40)")
+    t.add_argument(
+        "--crop", type=network_size, metavar="HxW", help="training crop (multiples of 40)"
+    )
     t.add_argument("--random-crop", action="store_true", help="random instead of centred crops")
     t.add_argument("--no-augment", action="store_true", help="no homography, no event noise")
-    t.add_argument("--max-steps-per-epoch", type=_positive_int, metavar="N")
+    t.add_argument("--max-steps-per-epoch", type=positive_int, metavar="N")
     t.add_argument("--time-budget", type=float, metavar="MIN", help="stop after MIN minutes")
-    t.add_argument("--workers", type=_non_negative_int, default=0, help="DataLoader workers")
+    t.add_argument("--workers", type=non_negative_int, default=0, help="DataLoader workers")
     t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
@@ -156,7 +109,7 @@ def register(subparsers: Any) -> None:
                             if name == "snn" else ""),
         )  # fmt: skip
     e.add_argument(
-        "--sensor-size", dest="sensor_hw", type=_size, default=(180, 240), metavar="HxW",
+        "--sensor-size", dest="sensor_hw", type=size_hw, default=(180, 240), metavar="HxW",
         help="sensor of the ECD-layout folders, height x width (180x240); EDS and TUM-VIE "
         "folders take theirs from the calibration",
     )  # fmt: skip
@@ -167,18 +120,20 @@ def register(subparsers: Any) -> None:
     )  # fmt: skip
     e.add_argument("--tumvie-side", choices=("left", "right"), default="left",
                    help="event camera of TUM-VIE folders (left)")  # fmt: skip
-    e.add_argument("--crop", type=_size, metavar="HxW", help="network input (default: largest)")
+    e.add_argument(
+        "--crop", type=network_size, metavar="HxW", help="network input (default: largest)"
+    )
     e.add_argument(
         "--ransac-threshold", type=float, default=None, metavar="PX",
         help="RANSAC threshold in pixels (default: the dataset's, ECD 1.0, EDS 3.0; TUM-VIE 1.0)",
     )  # fmt: skip
     e.add_argument("--max-depth-ratio", type=float, default=50.0, help="recoverPose distanceThresh")
-    e.add_argument("--thresholds", type=_thresholds, default=None, help="pair rotations, 1:45")
+    e.add_argument("--thresholds", type=thresholds, default=None, help="pair rotations, 1:45")
     e.add_argument("--partial-thresholds", action="store_true",
                    help="keep references that reach only some thresholds")  # fmt: skip
-    e.add_argument("--max-pairs", type=_positive_int, metavar="N", help="pairs per sequence")
-    e.add_argument("--top-k", type=_positive_int, metavar="K", help="default max(H, W) / 2")
-    e.add_argument("--calibration-samples", type=_positive_int, default=4)
+    e.add_argument("--max-pairs", type=positive_int, metavar="N", help="pairs per sequence")
+    e.add_argument("--top-k", type=positive_int, metavar="K", help="default max(H, W) / 2")
+    e.add_argument("--calibration-samples", type=positive_int, default=4)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--format", choices=("table", "json"), default="table")
     e.add_argument("--json", metavar="FILE", help="write the full results here")

@@ -1,0 +1,96 @@
+"""The conventions every ``neurofeat`` subcommand shares: sizes, counts, errors.
+
+* Sizes are ``HxW`` (height x width, the (H, W) of the whole input boundary): :func:`size_hw`
+  for a sensor, :func:`network_size` for a network input or crop (multiples of 40).
+* Counts are integers with a lower bound (:func:`int_at_least`).
+* Errors: an argument argparse refuses ends as one line (:class:`Parser`); a bad argument or file
+  found later raises :class:`UsageError`, ``ValueError`` or ``FileNotFoundError``, which
+  ``neurofeat.app.cli.main`` prints as one line with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+
+__all__ = [
+    "Parser",
+    "UsageError",
+    "int_at_least",
+    "network_size",
+    "non_negative_int",
+    "positive_int",
+    "size_hw",
+    "thresholds",
+]
+
+
+class UsageError(Exception):
+    """A bad argument or input file: printed as one line, exit code 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage dump): ``neurofeat energy: error: ...``."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def size_hw(text: str) -> tuple[int, int]:
+    """``"HxW"`` -> ``(H, W)``, both positive."""
+    parts = text.lower().split("x")
+    try:
+        h, w = (int(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected HEIGHTxWIDTH such as 160x240, got {text!r}"
+        ) from None
+    if h <= 0 or w <= 0:
+        raise argparse.ArgumentTypeError(f"sizes must be positive, got {text!r}")
+    return h, w
+
+
+def network_size(text: str) -> tuple[int, int]:
+    """``"HxW"`` -> ``(H, W)`` of a network input: both multiples of 40."""
+    from neurofeat.input.recording import parse_resolution
+
+    try:
+        return parse_resolution(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def thresholds(text: str) -> tuple[float, ...]:
+    """``"1:45"`` (integers first..last) or ``"1,2,5,10"``."""
+    try:
+        if ":" in text:
+            lo, hi = (int(v) for v in text.split(":"))
+            values = tuple(float(v) for v in range(lo, hi + 1))
+        else:
+            values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected FIRST:LAST or a comma list of degrees, got {text!r}"
+        ) from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"no thresholds in {text!r}")
+    return values
+
+
+def int_at_least(minimum: int, expected: str) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {value}")
+        return value
+
+    return parse
+
+
+positive_int = int_at_least(1, "a positive integer")
+non_negative_int = int_at_least(0, "an integer >= 0")
