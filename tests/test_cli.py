@@ -91,6 +91,26 @@ def test_energy_table_and_plot(recording, tmp_path, capsys):
     assert image is not None and image.shape[0] > 100
 
 
+def test_energy_table_shows_every_column_it_lists_and_plots_like_open(recording, tmp_path, capsys):
+    import os
+
+    from neurofeat.app.cli import LAYER_COLUMNS
+
+    plot = tmp_path / "energy.png"
+    code, out, err = run(
+        capsys, "energy", "--model", "superevent", "--events", recording, "--resolution",
+        "80x120", "--plot", plot, "--out", tmp_path / "energy.txt",
+    )  # fmt: skip
+    assert code == 0, err
+    text = (tmp_path / "energy.txt").read_text().splitlines()
+    header = next(line for line in text if not line.startswith("#")).split()
+    assert header == list(LAYER_COLUMNS)  # acs included, none dropped
+    mask = os.umask(0)
+    os.umask(mask)
+    for path in (plot, tmp_path / "energy.txt"):  # one writer: the mode a plain open() gives
+        assert path.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
 def test_energy_csv_has_one_row_per_layer(recording, tmp_path, capsys):
     out = tmp_path / "layers.csv"
     code, _, err = run(

@@ -143,6 +143,13 @@ def test_csv_and_markdown_exports(tmp_path, x):
     assert f"MACs {r.totals['macs']:,} x 4.6 pJ" in text  # energy shown next to its counts
 
 
+def test_by_layer_carries_the_accumulations_of_each_layer(x):
+    layers = energy.profile(Net(True), x).by_layer()
+    expected = layers["synops"] + layers["shift_adds"] + layers["bias_adds"] + layers["adds"]
+    assert layers["acs"].tolist() == expected.tolist()
+    assert layers["acs"].sum() > 0
+
+
 def test_compare_ann_and_snn_layer_by_layer(tmp_path, x):
     ann = energy.profile(Net(False), x)
     snn_model = Net(True)
