@@ -8,19 +8,17 @@ import json
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from neurofeat.atomic import atomic_write_text
+from neurofeat.evaluation.config import EvalConfig
 from neurofeat.evaluation.pose import (
     plot_recall_curves,
     pose_auc,
 )
-
-if TYPE_CHECKING:
-    from neurofeat.evaluation.sequences import EvalConfig
 
 __all__ = ["EvalResult"]
 

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,13 @@ from torch import nn
 
 from neurofeat.data import ECDSequence, EDSSequence, TUMVIESequence, open_sequence
 from neurofeat.evaluation.classical import ClassicalConfig, detect_and_describe, match_features
+from neurofeat.evaluation.config import (
+    CLASSICAL_METHODS,
+    DEFAULT_RANSAC_THRESHOLD_PX,
+    LEARNED_METHODS,
+    METHODS,
+    EvalConfig,
+)
 from neurofeat.evaluation.pose import (
     PairMatches,
     evaluate_pairs,
@@ -57,12 +64,11 @@ from neurofeat.evaluation.pose import (
 )
 from neurofeat.evaluation.results import EvalResult, _summary_row
 from neurofeat.features.keypoints import (
-    DEFAULT_THRESHOLD,
     detect_keypoints_batch,
     sample_descriptors,
 )
 from neurofeat.features.matching import mutual_nearest_neighbours
-from neurofeat.input.crop import check_size, crop_offset, valid_crop_size
+from neurofeat.input.crop import crop_offset, valid_crop_size
 from neurofeat.input.mcts import surfaces_at_times
 from neurofeat.models import RANDOM_WEIGHTS, SHIPPED_WEIGHTS, LoadedModel, load_model
 
@@ -78,95 +84,8 @@ __all__ = [
     "load_eval_models",
 ]
 
-LEARNED_METHODS = ("superevent", "ann", "snn")
-CLASSICAL_METHODS = ("orb", "sift")
-METHODS = LEARNED_METHODS + CLASSICAL_METHODS + ("oracle",)
-_SUMMARY_KEYS = ("auc@5", "auc@10", "auc@20", "mean_inlier_ratio", "failure_ratio", "num_pairs")
-#: RANSAC threshold for datasets without one in the protocol (TUM-VIE): ECD's.
-DEFAULT_RANSAC_THRESHOLD_PX = 1.0
 SequenceReader = ECDSequence | EDSSequence | TUMVIESequence
 _READERS = (ECDSequence, EDSSequence, TUMVIESequence)
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    """Settings of :func:`evaluate_sequences` (defaults: the SuperEvent protocol).
-
-    Attributes:
-        methods: which of :data:`METHODS` to run, in table order.
-        crop: ``(h, w)`` network input (multiples of 40); None = the largest valid crop.
-        ransac_threshold_px: RANSAC threshold in pixels; None = each sequence's dataset default
-            (ECD 1.0, EDS 3.0, others :data:`DEFAULT_RANSAC_THRESHOLD_PX`).
-        max_depth_ratio: ``cv2.recoverPose``'s ``distanceThresh`` (see
-            :func:`neurofeat.evaluation.pose.estimate_relative_pose`).
-        top_k: keypoints per view; None = ``max(h, w) // 2``.
-        nms_size: NMS window (5).
-        detection_threshold: probability threshold before top-k.
-        thresholds_deg: pair-selection rotation thresholds (1..45°).
-        max_dt_s: pair-selection window (2 s).
-        require_all_thresholds: use a reference only if it reaches every threshold (SuperEvent);
-            False keeps the thresholds that are reached (short or slow sequences).
-        max_pairs_per_sequence: evenly subsample the pairs of each sequence; None = all.
-        skip_start_s: drop pairs whose reference lies within this time of the first pose: the
-            MCTS needs 100 ms of history before it is complete.
-        batch_size: views per network forward.
-        oracle_points: ground-truth correspondences per pair for ``oracle``.
-        classical: ORB / SIFT settings (the method name overrides ``classical.method``).
-        seed: RANSAC and oracle sampling seed.
-    """
-
-    methods: tuple[str, ...] = ("superevent", "ann", "snn", "orb")
-    crop: tuple[int, int] | None = None
-    ransac_threshold_px: float | None = None
-    max_depth_ratio: float = 50.0
-    top_k: int | None = None
-    nms_size: int = 5
-    detection_threshold: float = DEFAULT_THRESHOLD
-    thresholds_deg: tuple[float, ...] = tuple(float(k) for k in range(1, 46))
-    max_dt_s: float = 2.0
-    require_all_thresholds: bool = True
-    max_pairs_per_sequence: int | None = None
-    skip_start_s: float = 0.1
-    batch_size: int = 4
-    oracle_points: int = 300
-    classical: ClassicalConfig = field(default_factory=ClassicalConfig)
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        methods = tuple(self.methods)
-        object.__setattr__(self, "methods", methods)
-        object.__setattr__(self, "thresholds_deg", tuple(float(t) for t in self.thresholds_deg))
-        if not methods:
-            raise ValueError("EvalConfig.methods is empty; choose from " + ", ".join(METHODS))
-        bad = [m for m in methods if m not in METHODS]
-        if bad:
-            raise ValueError(
-                f"EvalConfig.methods has unknown method(s) {bad}; expected some of "
-                + ", ".join(METHODS)
-            )
-        if len(set(methods)) != len(methods):
-            raise ValueError(f"EvalConfig.methods lists a method twice: {list(methods)}")
-        if self.crop is not None:
-            if len(self.crop) != 2:
-                raise ValueError(f"EvalConfig.crop must be (height, width), got {self.crop!r}")
-            check_size(int(self.crop[0]), int(self.crop[1]), what="EvalConfig.crop")
-        for name in ("ransac_threshold_px", "max_depth_ratio", "max_dt_s"):
-            value = getattr(self, name)
-            if value is None and name == "ransac_threshold_px":
-                continue
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"EvalConfig.{name} must be > 0, got {value!r}")
-        if not (np.isfinite(self.skip_start_s) and self.skip_start_s >= 0):
-            raise ValueError(f"EvalConfig.skip_start_s must be >= 0, got {self.skip_start_s!r}")
-        for name in ("batch_size", "oracle_points"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"EvalConfig.{name} must be a positive int, got {value!r}")
-        if self.max_pairs_per_sequence is not None and self.max_pairs_per_sequence < 1:
-            raise ValueError(
-                "EvalConfig.max_pairs_per_sequence must be >= 1 or None, got "
-                f"{self.max_pairs_per_sequence!r}"
-            )
 
 
 # --------------------------------------------------------------------------- models
