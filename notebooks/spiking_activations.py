@@ -20,35 +20,12 @@
 # expansion *without* the tail correction against TCW on $[-16, 16]$ and beyond.
 
 # %%
-import io
-import time
-
-import matplotlib
-
-matplotlib.use("Agg")
+import numpy as np
 import pandas as pd
 import torch
-from IPython.display import Image, Markdown, display
-from matplotlib.figure import Figure
-
-# One intra-op thread: on a small shared CPU, thread hand-offs cost more than they save here
-# (several times slower with 2 threads on a loaded 2-core machine); remove it on a big machine.
-torch.set_num_threads(1)
-pd.set_option("display.width", 140)
-pd.set_option("display.max_columns", 20)
-NOTEBOOK_START = time.perf_counter()
-
-
-def show(fig: Figure) -> None:
-    """Render ``fig`` as a PNG output cell (Agg canvas; no display server needed)."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=80, bbox_inches="tight")
-    display(Image(buf.getvalue()))
-
-
-# %%
-import numpy as np
 import torch.nn.functional as F
+from IPython.display import Markdown, display
+from nbsetup import Figure, ran_for, show  # Agg backend, one torch thread, the notebook's clock
 from scipy.optimize import least_squares
 
 import neurons
@@ -452,4 +429,4 @@ display(
 )
 
 # %%
-print(f"notebook ran in {time.perf_counter() - NOTEBOOK_START:.1f} s")
+print(ran_for())
