@@ -3,9 +3,12 @@
 Built on the sibling packages ``neurons`` (spiking neurons) and ``energy`` (operation counting and
 energy estimates). Dependencies point one way: ``neurofeat -> energy -> neurons``.
 
-The networks live in :mod:`neurofeat.models` (``build_model("superevent" | "ann" | "snn")``),
-dataset readers and the event simulator in :mod:`neurofeat.data`, the command line's library
-functions in :mod:`neurofeat.workflows`.
+The folders are the stages of the pipeline: :mod:`neurofeat.input` (event validation, MCTS,
+recordings, crops), :mod:`neurofeat.data` (dataset readers, the simulator, labels),
+:mod:`neurofeat.models` (the networks, checkpoints and the one resolver ``load_model(name,
+weights="shipped" | "random" | PATH)``), :mod:`neurofeat.features` (keypoints, descriptors,
+matching), :mod:`neurofeat.training`, :mod:`neurofeat.evaluation` and :mod:`neurofeat.app` (the
+command line). :mod:`neurofeat.workflows` gathers the commands' library functions for notebooks.
 """
 
 from neurofeat.features.keypoints import (

@@ -6,6 +6,9 @@ sensor and ``resolution`` / ``crop`` for a network input. ``mcts`` itself stays 
 re-exporting it would hide the module ``neurofeat.input.mcts``.
 """
 
+import importlib
+from typing import Any
+
 from .crop import (
     SIZE_MULTIPLE,
     center_crop,
@@ -20,17 +23,6 @@ from .mcts import (
     MCTSAccumulator,
     mcts_batch,
     mcts_num_channels,
-)
-from .recording import (
-    Recording,
-    load_recording,
-    parse_resolution,
-)
-from .sample import (
-    load_sample,
-    make_sample,
-    sample_config,
-    sample_path,
 )
 from .validation import (
     TIME_UNITS,
@@ -67,3 +59,21 @@ __all__ = [
     "valid_crop_size",
     "validate_events",
 ]
+
+# Recordings and the sample read dataset files (h5py, OpenCV) and write through energy's writer;
+# they load on first use, so that ``import neurofeat`` stays as light as the MCTS it needs.
+_LAZY = {
+    "Recording": "recording",
+    "load_recording": "recording",
+    "parse_resolution": "recording",
+    "load_sample": "sample",
+    "make_sample": "sample",
+    "sample_config": "sample",
+    "sample_path": "sample",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
