@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
 
     from neurofeat.data import LabelStore, SimulatorConfig, simulate, write_ecd_sequence
-    from neurofeat.evaluation.sequences import EvalConfig, evaluate_sequences, load_eval_models
+    from neurofeat.evaluation import EvalConfig, evaluate_sequences, load_eval_models
     from neurofeat.models import convert_to_snn
     from neurofeat.models.checkpoint import save_checkpoint
     from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
@@ -189,8 +189,8 @@ def main(argv: list[str] | None = None) -> int:
         max_pairs_per_sequence=args.max_pairs,
         max_depth_ratio=1e4,
     )
-    models = load_eval_models(("ann",), {"ann": str(result.checkpoint)})
-    models["snn"] = snn
+    loaded = load_eval_models(("ann",), {"ann": str(result.checkpoint)})
+    models = {"ann": loaded["ann"].model, "snn": snn}
     res = evaluate_sequences(test_dirs, cfg, models)
     stamp("evaluated held-out sequences")
     print()
