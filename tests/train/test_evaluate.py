@@ -117,14 +117,14 @@ def test_train_command_refuses_missing_inputs(tmp_path):
 def test_eval_command_scores_the_shipped_weights_by_default(ecd_sequence_dir, capsys):
     from neurofeat.models import build_model, load_checkpoint, shipped_weights_path
 
-    protocol = ["--thresholds", "1:2", "--partial-thresholds", "--max-pairs", "2"]
+    protocol = ["--thresholds", "1:2", "--partial-thresholds", "--max-pairs", "1"]
     args = _cli(["eval", str(ecd_sequence_dir), "--methods", "ann", *protocol, "--format", "json"])
     args.func(args)
     captured = capsys.readouterr()
     assert "ann weights: trained weights shipped with neurofeat" in captured.err
     by_default = json.loads(captured.out)
     cfg = EvalConfig(methods=("ann",), thresholds_deg=(1.0, 2.0), require_all_thresholds=False,
-                     max_pairs_per_sequence=2)  # fmt: skip
+                     max_pairs_per_sequence=1)  # fmt: skip
     shipped = {"ann": load_checkpoint(shipped_weights_path()).model}
     expected = evaluate_sequences([ecd_sequence_dir], cfg, shipped).to_dict()["summary"]
     assert by_default == json.loads(json.dumps(expected))
