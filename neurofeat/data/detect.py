@@ -57,8 +57,13 @@ def _is_dsec_file(path: Path) -> bool:
         return False
 
 
-def detect_layout(path: str | Path) -> str:
+def detect_layout(path: str | Path, *, events_only: bool = False) -> str:
     """``"ecd"``, ``"eds"``, ``"tumvie"`` or ``"dsec"`` for the sequence folder ``path``.
+
+    The one place that tells a folder's format from its files, for the sequence readers
+    (:func:`open_sequence`) and for event recordings (:func:`neurofeat.input.load_recording`).
+    ``events_only``: the caller needs only the events, so an ``events.h5`` without EDS's
+    ground truth is read as EDS events.
 
     Raises:
         FileNotFoundError: ``path`` is not a folder.
@@ -78,6 +83,8 @@ def detect_layout(path: str | Path) -> str:
         return "dsec"
     if (root / "events.h5").is_file() and _is_dsec_file(root / "events.h5"):
         return "dsec"
+    if (root / "events.h5").is_file() and events_only:
+        return "eds"
     if (root / "events.h5").is_file():
         raise DatasetFormatError(
             f"{root}: has events.h5 but no stamped_groundtruth.txt (EDS needs both); {_EXPECTED}"
@@ -89,7 +96,7 @@ def open_sequence(
     path: str | Path,
     *,
     calibration: str | Path | None = None,
-    ecd_sensor_size: tuple[int, int] = (240, 180),
+    ecd_sensor_hw: tuple[int, int] = (180, 240),
     tumvie_side: str = "left",
     purpose: str = "evaluation",
 ) -> Sequence:
@@ -99,7 +106,7 @@ def open_sequence(
         path: the folder.
         calibration: calibration file of an EDS (Kalibr camchain) or TUM-VIE (Basalt JSON)
             folder; None = the reader's search. ECD folders always use their ``calib.txt``.
-        ecd_sensor_size: ``(width, height)`` of ECD folders (``calib.txt`` does not store it).
+        ecd_sensor_hw: ``(height, width)`` of ECD folders (``calib.txt`` does not store it).
         tumvie_side: event camera of TUM-VIE folders.
         purpose: what the caller wants the sequence for, used in the DSEC refusal.
 
@@ -109,7 +116,7 @@ def open_sequence(
     """
     layout = detect_layout(path)
     if layout == "ecd":
-        width, height = ecd_sensor_size
+        height, width = ecd_sensor_hw
         return ECDSequence(path, width=width, height=height)
     if layout == "eds":
         return EDSSequence(path, calibration=calibration)

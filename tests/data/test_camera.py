@@ -12,7 +12,7 @@ faery = pytest.importorskip("faery", reason="the camera extra (faery) is not ins
 
 from neurofeat.data import DatasetFormatError  # noqa: E402
 from neurofeat.data.camera import CameraFile, camera_format  # noqa: E402
-from neurofeat.recording import load_recording  # noqa: E402
+from neurofeat.input.recording import load_recording  # noqa: E402
 
 REALDATA = Path(__file__).resolve().parents[2].parent / "shared" / "realdata"
 

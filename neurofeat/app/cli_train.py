@@ -5,12 +5,12 @@
 ``FileNotFoundError`` with a one-line message for bad arguments or files (the main entry point
 turns them into exit code 2).
 
-* ``train``: :func:`neurofeat.train.train` on ECD or EDS folders (layout detected) and/or freshly
-  simulated sequences, labelled by the weight-free labeller unless labels already exist in the
-  label store.
-* ``eval``: :func:`neurofeat.evaluate.evaluate_sequences` on ECD, EDS or TUM-VIE folders (layout
-  detected; DSEC, without 6-DoF poses, is refused), prints the AUC table and writes the JSON and
-  the recall-curve plot.
+* ``train``: the trainer (:func:`neurofeat.training.train`) on ECD or EDS folders (layout
+  detected) and/or freshly simulated sequences, labelled by the weight-free labeller unless labels
+  already exist in the label store.
+* ``eval``: :func:`neurofeat.evaluation.evaluate_sequences` on ECD, EDS or TUM-VIE folders
+  (layout detected; DSEC, without 6-DoF poses, is refused), prints the AUC table and writes the
+  JSON and the recall-curve plot.
 """
 
 from __future__ import annotations
@@ -21,57 +21,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from neurofeat.app.options import network_size, non_negative_int, positive_int, size_hw, thresholds
+from neurofeat.models.loading import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
+
 __all__ = ["cmd_eval", "cmd_train", "register"]
-
-
-def _size(text: str) -> tuple[int, int]:
-    """``"HxW"`` -> ``(H, W)``."""
-    parts = text.lower().split("x")
-    try:
-        h, w = (int(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected HEIGHTxWIDTH such as 160x240, got {text!r}"
-        ) from None
-    if h <= 0 or w <= 0:
-        raise argparse.ArgumentTypeError(f"sizes must be positive, got {text!r}")
-    return h, w
-
-
-def _thresholds(text: str) -> tuple[float, ...]:
-    """``"1:45"`` (integers first..last) or ``"1,2,5,10"``."""
-    try:
-        if ":" in text:
-            lo, hi = (int(v) for v in text.split(":"))
-            values = tuple(float(v) for v in range(lo, hi + 1))
-        else:
-            values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected FIRST:LAST or a comma list of degrees, got {text!r}"
-        ) from None
-    if not values:
-        raise argparse.ArgumentTypeError(f"no thresholds in {text!r}")
-    return values
-
-
-def _int_at_least(minimum: int, expected: str) -> Any:
-    """An argparse type: an integer >= ``minimum``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {value}")
-        return value
-
-    return parse
-
-
-_positive_int = _int_at_least(1, "a positive integer")
-_non_negative_int = _int_at_least(0, "an integer >= 0")
 
 
 def register(subparsers: Any) -> None:
@@ -88,7 +41,7 @@ def register(subparsers: Any) -> None:
     )  # fmt: skip
     t.add_argument("--out", required=True, metavar="DIR", help="checkpoint, logs and plot go here")
     t.add_argument(
-        "--simulate", type=_non_negative_int, default=0, metavar="N",
+        "--simulate", type=non_negative_int, default=0, metavar="N",
         help="also train on N simulated sequences (seeds --sim-seed, --sim-seed+1, ...)",
     )  # fmt: skip
     t.add_argument("--sim-seed", type=int, default=100, help="first simulator seed (100)")
@@ -99,7 +52,7 @@ def register(subparsers: Any) -> None:
         "labels are made with the built-in labeller",
     )  # fmt: skip
     t.add_argument(
-        "--sensor-size", type=_size, default=(180, 240), metavar="HxW",
+        "--sensor-size", dest="sensor_hw", type=size_hw, default=(180, 240), metavar="HxW",
         help="sensor of the ECD-layout folders, height x width (180x240); EDS folders take "
         "theirs from the calibration",
     )  # fmt: skip
@@ -109,19 +62,26 @@ def register(subparsers: Any) -> None:
         "in the folder or its parent)",
     )  # fmt: skip
     t.add_argument("--model", choices=("ann", "superevent", "snn"), default="ann")
-    t.add_argument("--init", metavar="CKPT", help="start from these weights (snn: the ANN)")
-    t.add_argument("--epochs", type=_non_negative_int, default=10, help="0 with --model snn: "
+    t.add_argument(
+        "--init", metavar="CKPT", default=DEFAULT_WEIGHTS,
+        help="weights to start from: shipped (default: the trained E-S2Feat ANN that ships with "
+        "neurofeat; SuperEvent: seeded random), random (seeded by --seed), or a checkpoint "
+        "(snn: an SNN, or the ANN to convert)",
+    )  # fmt: skip
+    t.add_argument("--epochs", type=non_negative_int, default=10, help="0 with --model snn: "
                    "convert + calibrate only")  # fmt: skip
-    t.add_argument("--batch-size", type=_positive_int, default=4, help="pairs per step (4)")
+    t.add_argument("--batch-size", type=positive_int, default=4, help="pairs per step (4)")
     t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (1e-3)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    t.add_argument("--crop", type=_size, metavar="HxW", help="training crop (multiples of 40)")
+    t.add_argument(
+        "--crop", type=network_size, metavar="HxW", help="training crop (multiples of 40)"
+    )
     t.add_argument("--random-crop", action="store_true", help="random instead of centred crops")
     t.add_argument("--no-augment", action="store_true", help="no homography, no event noise")
-    t.add_argument("--max-steps-per-epoch", type=_positive_int, metavar="N")
+    t.add_argument("--max-steps-per-epoch", type=positive_int, metavar="N")
     t.add_argument("--time-budget", type=float, metavar="MIN", help="stop after MIN minutes")
-    t.add_argument("--workers", type=_non_negative_int, default=0, help="DataLoader workers")
+    t.add_argument("--workers", type=non_negative_int, default=0, help="DataLoader workers")
     t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
@@ -142,9 +102,14 @@ def register(subparsers: Any) -> None:
         "(default superevent,ann,snn,orb)",
     )  # fmt: skip
     for name in ("superevent", "ann", "snn"):
-        e.add_argument(f"--{name}-weights", metavar="CKPT", help=f"checkpoint of {name}")
+        e.add_argument(
+            f"--{name}-weights", metavar="CKPT",
+            help=f"weights of {name}: shipped (default; SuperEvent: seeded random), random, or a "
+            "checkpoint" + (" (an SNN, or an ANN to convert; default: --ann-weights converted)"
+                            if name == "snn" else ""),
+        )  # fmt: skip
     e.add_argument(
-        "--sensor-size", type=_size, default=(180, 240), metavar="HxW",
+        "--sensor-size", dest="sensor_hw", type=size_hw, default=(180, 240), metavar="HxW",
         help="sensor of the ECD-layout folders, height x width (180x240); EDS and TUM-VIE "
         "folders take theirs from the calibration",
     )  # fmt: skip
@@ -155,18 +120,20 @@ def register(subparsers: Any) -> None:
     )  # fmt: skip
     e.add_argument("--tumvie-side", choices=("left", "right"), default="left",
                    help="event camera of TUM-VIE folders (left)")  # fmt: skip
-    e.add_argument("--crop", type=_size, metavar="HxW", help="network input (default: largest)")
+    e.add_argument(
+        "--crop", type=network_size, metavar="HxW", help="network input (default: largest)"
+    )
     e.add_argument(
         "--ransac-threshold", type=float, default=None, metavar="PX",
         help="RANSAC threshold in pixels (default: the dataset's, ECD 1.0, EDS 3.0; TUM-VIE 1.0)",
     )  # fmt: skip
     e.add_argument("--max-depth-ratio", type=float, default=50.0, help="recoverPose distanceThresh")
-    e.add_argument("--thresholds", type=_thresholds, default=None, help="pair rotations, 1:45")
+    e.add_argument("--thresholds", type=thresholds, default=None, help="pair rotations, 1:45")
     e.add_argument("--partial-thresholds", action="store_true",
                    help="keep references that reach only some thresholds")  # fmt: skip
-    e.add_argument("--max-pairs", type=_positive_int, metavar="N", help="pairs per sequence")
-    e.add_argument("--top-k", type=_positive_int, metavar="K", help="default max(H, W) / 2")
-    e.add_argument("--calibration-samples", type=_positive_int, default=4)
+    e.add_argument("--max-pairs", type=positive_int, metavar="N", help="pairs per sequence")
+    e.add_argument("--top-k", type=positive_int, metavar="K", help="default max(H, W) / 2")
+    e.add_argument("--calibration-samples", type=positive_int, default=4)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--format", choices=("table", "json"), default="table")
     e.add_argument("--json", metavar="FILE", help="write the full results here")
@@ -186,8 +153,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         detect_layout,
         simulate,
     )
-    from neurofeat.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
-    from neurofeat.train import TrainConfig, train
+    from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
+    from neurofeat.training.trainer import TrainConfig, train
 
     if not args.sequences and args.simulate == 0:
         raise ValueError("nothing to train on: give SEQUENCE folders and/or --simulate N")
@@ -203,7 +170,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             )
     if args.calibration and not Path(args.calibration).is_file():
         raise FileNotFoundError(f"--calibration file not found: {args.calibration}")
-    if args.init and not Path(args.init).is_file():
+    if args.init not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS) and not Path(args.init).is_file():
         raise FileNotFoundError(f"--init checkpoint not found: {args.init}")
     config = TrainConfig(
         out_dir=args.out,
@@ -221,9 +188,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         device=args.device,
     )
     label_root = Path(args.labels) if args.labels else Path(args.out) / "labels"
-    height, width = args.sensor_size
     sources = [
-        SequenceSource.from_folder(s, ecd_sensor_size=(width, height), calibration=args.calibration)
+        SequenceSource.from_folder(s, ecd_sensor_hw=args.sensor_hw, calibration=args.calibration)
         for s in args.sequences
     ]
     for k in range(args.simulate):
@@ -235,7 +201,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         raise ValueError(f"sequence names must be unique (they name the label folders): {names}")
     stores = []
     for src in sources:
-        store = LabelStore(label_root / src.name, image_size=(src.width, src.height))
+        store = LabelStore(label_root / src.name, image_hw=(src.height, src.width))
         counts = label_source(src, store)
         if counts:
             print(f"labelled {src.name}: {counts} -> {store.root}", file=sys.stderr)
@@ -252,7 +218,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         loss = f", last epoch loss {last['total']:.4f}" if last else ""
         print(
             f"{config.model}: {result.epochs_done} epochs on {len(dataset)} pairs{loss}; "
-            f"checkpoint {result.checkpoint}"
+            f"started from {result.init_weights}; checkpoint {result.checkpoint}"
             + (" (stopped by the time budget)" if result.stopped_by_budget else "")
         )
 
@@ -260,7 +226,7 @@ def cmd_train(args: argparse.Namespace) -> None:
 def cmd_eval(args: argparse.Namespace) -> None:
     """Handler of ``neurofeat eval``."""
     from neurofeat.data import open_sequence
-    from neurofeat.evaluate import (
+    from neurofeat.evaluation.sequences import (
         METHODS,
         EvalConfig,
         calibration_surfaces,
@@ -274,10 +240,9 @@ def cmd_eval(args: argparse.Namespace) -> None:
         raise ValueError(f"--methods: unknown {bad}; choose from {', '.join(METHODS)}")
     if args.calibration and not Path(args.calibration).is_file():
         raise FileNotFoundError(f"--calibration file not found: {args.calibration}")
-    height, width = args.sensor_size
     sequences = [
         open_sequence(
-            path, calibration=args.calibration, ecd_sensor_size=(width, height),
+            path, calibration=args.calibration, ecd_sensor_hw=args.sensor_hw,
             tumvie_side=args.tumvie_side, purpose="evaluation",
         )
         for path in args.sequences
@@ -306,10 +271,13 @@ def cmd_eval(args: argparse.Namespace) -> None:
         for name in ("superevent", "ann", "snn")
         if getattr(args, f"{name}_weights")
     }
-    calibration = None
-    if "snn" in methods and "snn" not in weights:
-        calibration = calibration_surfaces(sequences[0], args.calibration_samples, args.crop)
-    models = load_eval_models(methods, weights, calibration, seed=args.seed)
+    loaded = load_eval_models(
+        methods,
+        weights,
+        lambda: calibration_surfaces(sequences[0], args.calibration_samples, args.crop),
+        seed=args.seed,
+    )
+    models = {name: m.model for name, m in loaded.items()}
     result = evaluate_sequences(sequences, config, models)
     if args.json:
         result.write_json(args.json)
@@ -318,9 +286,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
     if args.format == "json":
         print(json.dumps(result.to_dict()["summary"], indent=1))
     else:
-        untrained = [m for m in methods if m in ("superevent", "ann", "snn") and m not in weights]
-        if "snn" in untrained and "ann" in weights:
-            untrained.remove("snn")
         print(result.format_table())
-        if untrained:
-            print(f"note: {', '.join(untrained)} ran with seeded random weights (no checkpoint)")
+    for name, m in loaded.items():  # which weights each network scored with
+        print(f"{name} weights: {m.weights}" + (f"; neuron bounds: {m.calibration}"
+              if m.calibration else ""), file=sys.stderr)  # fmt: skip

@@ -1,43 +1,42 @@
 """End-to-end relative-pose evaluation: sequences -> pairs -> keypoints / matches -> AUC.
 
-The SuperEvent / E-S2Feat protocol (REFERENCE §4, :mod:`neurofeat.pose`), for several methods on
-the same pairs and the same MCTS views, on ECD, EDS and TUM-VIE sequences (folders are read by
-:func:`neurofeat.data.open_sequence`, which detects the layout; DSEC, without 6-DoF poses, is
-refused):
+The SuperEvent / E-S2Feat protocol (REFERENCE §4, :mod:`~neurofeat.evaluation.pose`), for several
+methods on the same pairs and the same MCTS views, on ECD, EDS and TUM-VIE sequences (folders are
+read by :func:`neurofeat.data.open_sequence`, which detects the layout; DSEC, without 6-DoF poses,
+is refused):
 
-1. pairs by ground-truth rotation (:func:`neurofeat.pose.select_pairs`: the first pose past
+1. pairs by ground-truth rotation (:func:`~neurofeat.evaluation.select_pairs`: the first pose past
    1°, 2°, ... within 2 s of a reference);
 2. the MCTS of every view at its pose time, streamed once through the events
-   (:class:`neurofeat.mcts.MCTSAccumulator`), centre-cropped to a multiple of 40
+   (:func:`neurofeat.input.mcts.surfaces_at_times`), centre-cropped to a multiple of 40
    (ECD 180x240 -> 160x240; EDS 480x640 stays; TUM-VIE 720x1280 -> 720x1280);
 3. per method, keypoints and matches:
 
    * ``superevent`` / ``ann`` / ``snn``: 5x5 NMS + top-k (``max(H, W) / 2``) on the network's
      probability, descriptors read at the keypoint pixels, mutual nearest neighbours (L2);
    * ``orb`` / ``sift``: OpenCV on the event frame (the sum of the MCTS channels), cross-check
-     brute-force matching (:mod:`neurofeat.classical`);
+     brute-force matching (:mod:`neurofeat.evaluation.classical`);
    * ``oracle``: ground-truth correspondences, for sequences with depth (simulated): pixels of
      the frame nearest the reference view are back-projected with its depth and pose and
      projected into both views. It measures the protocol itself: its error is the floor that
      RANSAC + ``recoverPose`` reach with perfect matches;
 
 4. ``cv2.recoverPose`` with RANSAC, rotation error, AUC@5/10/20 and inlier ratio
-   (:func:`neurofeat.pose.evaluate_pairs`), per sequence and pooled over all pairs. The RANSAC
-   threshold is the dataset's (ECD 1.0 px, EDS 3.0 px; REFERENCE §4) unless the configuration
+   (:func:`~neurofeat.evaluation.evaluate_pairs`), per sequence and pooled over all pairs. The
+   RANSAC threshold is the dataset's (ECD 1.0 px, EDS 3.0 px; REFERENCE §4) unless the configuration
    sets one; TUM-VIE, for which the protocol gives none, uses :data:`DEFAULT_RANSAC_THRESHOLD_PX`.
 
 Keypoints found in the crop are shifted back to full-frame pixels before pose estimation, so the
 sequence's camera matrix applies unchanged. Radial-tangential distortion (ECD, EDS) is removed by
-:func:`neurofeat.pose.estimate_relative_pose`; Kannala-Brandt cameras (TUM-VIE) map their points
-to the pinhole camera with the same ``K`` first. Coordinates are ``(x, y)`` = (column, row).
+:func:`~neurofeat.evaluation.estimate_relative_pose`; Kannala-Brandt cameras (TUM-VIE) map their
+points to the pinhole camera with the same ``K`` first. Coordinates are ``(x, y)`` = (column, row).
 """
 
 from __future__ import annotations
 
-import json
 import os
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -48,21 +47,30 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import nn
 
-from neurofeat.atomic import atomic_write_text
-from neurofeat.classical import ClassicalConfig, detect_and_describe, match_features
-from neurofeat.crop import check_size, crop_offset, valid_crop_size
-from neurofeat.data import ECDSequence, EDSSequence, EventChunk, TUMVIESequence, open_sequence
-from neurofeat.keypoints import DEFAULT_THRESHOLD, detect_keypoints_batch, sample_descriptors
-from neurofeat.matching import mutual_nearest_neighbours
-from neurofeat.mcts import MCTSAccumulator
-from neurofeat.pose import (
+from neurofeat.data import ECDSequence, EDSSequence, TUMVIESequence, open_sequence
+from neurofeat.evaluation.classical import ClassicalConfig, detect_and_describe, match_features
+from neurofeat.evaluation.config import (
+    CLASSICAL_METHODS,
+    DEFAULT_RANSAC_THRESHOLD_PX,
+    LEARNED_METHODS,
+    METHODS,
+    EvalConfig,
+)
+from neurofeat.evaluation.pose import (
     PairMatches,
     evaluate_pairs,
-    plot_recall_curves,
-    pose_auc,
     select_pairs,
     validate_poses,
 )
+from neurofeat.evaluation.results import EvalResult, _summary_row
+from neurofeat.features.keypoints import (
+    detect_keypoints_batch,
+    sample_descriptors,
+)
+from neurofeat.features.matching import mutual_nearest_neighbours
+from neurofeat.input.crop import crop_offset, valid_crop_size
+from neurofeat.input.mcts import surfaces_at_times
+from neurofeat.models import RANDOM_WEIGHTS, SHIPPED_WEIGHTS, LoadedModel, load_model
 
 __all__ = [
     "CLASSICAL_METHODS",
@@ -74,98 +82,10 @@ __all__ = [
     "evaluate_sequences",
     "calibration_surfaces",
     "load_eval_models",
-    "surfaces_at_times",
 ]
 
-LEARNED_METHODS = ("superevent", "ann", "snn")
-CLASSICAL_METHODS = ("orb", "sift")
-METHODS = LEARNED_METHODS + CLASSICAL_METHODS + ("oracle",)
-_SUMMARY_KEYS = ("auc@5", "auc@10", "auc@20", "mean_inlier_ratio", "failure_ratio", "num_pairs")
-#: RANSAC threshold for datasets without one in the protocol (TUM-VIE): ECD's.
-DEFAULT_RANSAC_THRESHOLD_PX = 1.0
 SequenceReader = ECDSequence | EDSSequence | TUMVIESequence
 _READERS = (ECDSequence, EDSSequence, TUMVIESequence)
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    """Settings of :func:`evaluate_sequences` (defaults: the SuperEvent protocol).
-
-    Attributes:
-        methods: which of :data:`METHODS` to run, in table order.
-        crop: ``(h, w)`` network input (multiples of 40); None = the largest valid crop.
-        ransac_threshold_px: RANSAC threshold in pixels; None = each sequence's dataset default
-            (ECD 1.0, EDS 3.0, others :data:`DEFAULT_RANSAC_THRESHOLD_PX`).
-        max_depth_ratio: ``cv2.recoverPose``'s ``distanceThresh`` (see
-            :func:`neurofeat.pose.estimate_relative_pose`).
-        top_k: keypoints per view; None = ``max(h, w) // 2``.
-        nms_size: NMS window (5).
-        detection_threshold: probability threshold before top-k.
-        thresholds_deg: pair-selection rotation thresholds (1..45°).
-        max_dt_s: pair-selection window (2 s).
-        require_all_thresholds: use a reference only if it reaches every threshold (SuperEvent);
-            False keeps the thresholds that are reached (short or slow sequences).
-        max_pairs_per_sequence: evenly subsample the pairs of each sequence; None = all.
-        skip_start_s: drop pairs whose reference lies within this time of the first pose: the
-            MCTS needs 100 ms of history before it is complete.
-        batch_size: views per network forward.
-        oracle_points: ground-truth correspondences per pair for ``oracle``.
-        classical: ORB / SIFT settings (the method name overrides ``classical.method``).
-        seed: RANSAC and oracle sampling seed.
-    """
-
-    methods: tuple[str, ...] = ("superevent", "ann", "snn", "orb")
-    crop: tuple[int, int] | None = None
-    ransac_threshold_px: float | None = None
-    max_depth_ratio: float = 50.0
-    top_k: int | None = None
-    nms_size: int = 5
-    detection_threshold: float = DEFAULT_THRESHOLD
-    thresholds_deg: tuple[float, ...] = tuple(float(k) for k in range(1, 46))
-    max_dt_s: float = 2.0
-    require_all_thresholds: bool = True
-    max_pairs_per_sequence: int | None = None
-    skip_start_s: float = 0.1
-    batch_size: int = 4
-    oracle_points: int = 300
-    classical: ClassicalConfig = field(default_factory=ClassicalConfig)
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        methods = tuple(self.methods)
-        object.__setattr__(self, "methods", methods)
-        object.__setattr__(self, "thresholds_deg", tuple(float(t) for t in self.thresholds_deg))
-        if not methods:
-            raise ValueError("EvalConfig.methods is empty; choose from " + ", ".join(METHODS))
-        bad = [m for m in methods if m not in METHODS]
-        if bad:
-            raise ValueError(
-                f"EvalConfig.methods has unknown method(s) {bad}; expected some of "
-                + ", ".join(METHODS)
-            )
-        if len(set(methods)) != len(methods):
-            raise ValueError(f"EvalConfig.methods lists a method twice: {list(methods)}")
-        if self.crop is not None:
-            if len(self.crop) != 2:
-                raise ValueError(f"EvalConfig.crop must be (height, width), got {self.crop!r}")
-            check_size(int(self.crop[0]), int(self.crop[1]), what="EvalConfig.crop")
-        for name in ("ransac_threshold_px", "max_depth_ratio", "max_dt_s"):
-            value = getattr(self, name)
-            if value is None and name == "ransac_threshold_px":
-                continue
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"EvalConfig.{name} must be > 0, got {value!r}")
-        if not (np.isfinite(self.skip_start_s) and self.skip_start_s >= 0):
-            raise ValueError(f"EvalConfig.skip_start_s must be >= 0, got {self.skip_start_s!r}")
-        for name in ("batch_size", "oracle_points"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"EvalConfig.{name} must be a positive int, got {value!r}")
-        if self.max_pairs_per_sequence is not None and self.max_pairs_per_sequence < 1:
-            raise ValueError(
-                "EvalConfig.max_pairs_per_sequence must be >= 1 or None, got "
-                f"{self.max_pairs_per_sequence!r}"
-            )
 
 
 # --------------------------------------------------------------------------- models
@@ -174,22 +94,21 @@ class EvalConfig:
 def load_eval_models(
     methods: Sequence[str],
     weights: Mapping[str, str | os.PathLike[str]] | None = None,
-    calibration_batches: Iterable[torch.Tensor] | None = None,
+    calibrate_on: Iterable[torch.Tensor] | Callable[[], Iterable[torch.Tensor]] | None = None,
     *,
     seed: int = 0,
     D: int = 32,
     gamma: float = 0.1,
-) -> dict[str, nn.Module]:
-    """The networks of the learned methods among ``methods``, in eval mode.
+) -> dict[str, LoadedModel]:
+    """The networks of the learned methods among ``methods``, from
+    :func:`~neurofeat.models.load_model`.
 
-    ``weights[method]`` is a checkpoint. Without one a network has seeded random weights (only
-    useful to exercise the pipeline). ``snn`` loads an SNN checkpoint as is; otherwise it is
-    converted from the ``ann`` (``weights["ann"]`` if given) and calibrated on
-    ``calibration_batches``.
+    ``weights[method]`` is ``"shipped"``, ``"random"`` or a checkpoint; a method without an entry
+    gets the resolver's default, the shipped weights (SuperEvent: seeded random, none ship).
+    ``snn`` without an entry converts ``weights["ann"]`` when that is given. An ``snn`` converted
+    here is calibrated on ``calibrate_on`` (batches, or a function returning them, e.g.
+    :func:`calibration_surfaces` of the first sequence). Each result says which weights it holds.
     """
-    from neurofeat.checkpoint import load_checkpoint
-    from neurofeat.models import build_model, convert_to_snn
-
     weights = dict(weights or {})
     unknown = [k for k in weights if k not in LEARNED_METHODS]
     if unknown:
@@ -197,60 +116,20 @@ def load_eval_models(
             f"weights given for {unknown}; only {', '.join(LEARNED_METHODS)} take weights"
         )
     for name, path in weights.items():
-        if not Path(path).is_file():
+        if str(path) not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS) and not Path(path).is_file():
             raise FileNotFoundError(f"checkpoint for {name!r} not found: {path}")
-    models: dict[str, nn.Module] = {}
-    for name in methods:
-        if name not in LEARNED_METHODS:
-            continue
-        if name in weights:
-            model = load_checkpoint(weights[name]).model
-            stored = getattr(model, "model_name", name)
-            if stored != name:
-                raise ValueError(
-                    f"checkpoint {weights[name]} holds a {stored!r} model, not {name!r}"
-                )
-        elif name == "snn":
-            ann = build_model("ann", seed=seed)
-            if "ann" in weights:
-                load_checkpoint(weights["ann"], ann)
-            if calibration_batches is None:
-                raise ValueError("snn without a checkpoint needs calibration batches")
-            model = convert_to_snn(ann, list(calibration_batches), D=D, gamma=gamma)
-        else:
-            model = build_model(name, seed=seed)
-        model.eval()
-        models[name] = model
-    return models
+    if "snn" not in weights and "ann" in weights:
+        weights["snn"] = weights["ann"]
+    return {
+        name: load_model(
+            name, weights.get(name), seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma
+        )
+        for name in methods
+        if name in LEARNED_METHODS
+    }
 
 
 # --------------------------------------------------------------------------- surfaces
-
-
-def surfaces_at_times(
-    chunks: Iterable[EventChunk], times_us: Sequence[int], height: int, width: int
-) -> Iterable[tuple[int, np.ndarray]]:
-    """Stream ``(t, MCTS [10, H, W])`` at increasing ``times_us`` from time-sorted chunks.
-
-    Each surface holds the events with ``t <= t_ref``, exactly ``mcts(..., t_ref=t)`` of the
-    whole stream (one pass, the accumulator keeps only the latest timestamps).
-    """
-    times = sorted({int(t) for t in times_us})
-    acc = MCTSAccumulator(height=height, width=width, time_unit="us")
-    k = 0
-    for chunk in chunks:
-        while k < len(times) and len(chunk) and int(chunk.t[-1]) > times[k]:
-            cut = int(np.searchsorted(chunk.t, times[k], side="right"))
-            acc.update_events(chunk.slice(0, cut))
-            chunk = chunk.slice(cut, len(chunk))
-            yield times[k], acc.surface(times[k])
-            k += 1
-        if k == len(times):
-            return
-        acc.update_events(chunk)
-    for t in times[k:]:
-        latest = acc.t_latest
-        yield t, acc.surface(max(t, latest) if latest is not None else t)
 
 
 def calibration_surfaces(
@@ -258,15 +137,15 @@ def calibration_surfaces(
     count: int = 4,
     crop: tuple[int, int] | None = None,
     *,
-    sensor_size: tuple[int, int] = (240, 180),
+    sensor_hw: tuple[int, int] = (180, 240),
     calibration: str | os.PathLike[str] | None = None,
 ) -> list[torch.Tensor]:
     """``count`` centre-cropped MCTS ``[1, 10, h, w]`` at evenly spaced ground-truth pose times
-    (skipping the first 100 ms), to calibrate an SNN converted for evaluation. ``sensor_size``
+    (skipping the first 100 ms), to calibrate an SNN converted for evaluation. ``sensor_hw``
     and ``calibration`` as in :func:`evaluate_sequences`."""
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
-    seq = _as_sequence(sequence, sensor_size, calibration)
+    seq = _as_sequence(sequence, sensor_hw, calibration)
     t_gt = seq.groundtruth.t_us
     t0 = int(t_gt[0]) + 100_000
     times = np.linspace(min(t0, int(t_gt[-1])), int(t_gt[-1]), count).round().astype(np.int64)
@@ -372,105 +251,18 @@ def _oracle_pair(
     return PairMatches(ref, query, xa[inside], xb[inside], np.stack([np.arange(n)] * 2, axis=1))
 
 
-# --------------------------------------------------------------------------- results
-
-
-@dataclass
-class EvalResult:
-    """Per-pair rows and summaries of :func:`evaluate_sequences`.
-
-    Attributes:
-        pairs: one row per (sequence, method, pair): the columns of
-            :func:`neurofeat.pose.evaluate_pairs` plus ``sequence`` and ``method``.
-        per_sequence: one row per (sequence, method) with ``auc@5/10/20``,
-            ``mean_inlier_ratio``, ``failure_ratio``, ``num_pairs``.
-        summary: one row per method, pooled over all pairs of all sequences.
-        config: the settings used.
-    """
-
-    pairs: pd.DataFrame
-    per_sequence: pd.DataFrame
-    summary: pd.DataFrame
-    config: EvalConfig
-
-    def errors(self) -> dict[str, np.ndarray]:
-        """Rotation errors (degrees) of every pair, per method."""
-        return {
-            m: self.pairs.loc[self.pairs["method"] == m, "rotation_error_deg"].to_numpy()
-            for m in self.summary["method"]
-        }
-
-    def format_table(self) -> str:
-        """The pooled summary as a fixed-width text table (AUC in %)."""
-        lines = [
-            f"{'method':<11}{'AUC@5':>8}{'AUC@10':>8}{'AUC@20':>8}{'inliers':>9}{'fail':>7}{'pairs':>7}"
-        ]
-        for _, r in self.summary.iterrows():
-            lines.append(
-                f"{r['method']:<11}{100 * r['auc@5']:>8.2f}{100 * r['auc@10']:>8.2f}"
-                f"{100 * r['auc@20']:>8.2f}{r['mean_inlier_ratio']:>9.3f}"
-                f"{r['failure_ratio']:>7.2f}{int(r['num_pairs']):>7d}"
-            )
-        return "\n".join(lines)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready document: config, pooled summary, per-sequence summary, per-pair rows."""
-        cfg = asdict(self.config)
-        return {
-            "protocol": "SuperEvent/E-S2Feat relative pose (neurofeat.evaluate)",
-            "config": cfg,
-            "summary": self.summary.to_dict(orient="records"),
-            "per_sequence": self.per_sequence.to_dict(orient="records"),
-            "pairs": self.pairs.to_dict(orient="records"),
-        }
-
-    def write_json(self, path: str | os.PathLike[str]) -> Path:
-        """Write :meth:`to_dict` atomically."""
-        out = Path(path)
-        if not out.parent.is_dir():
-            raise FileNotFoundError(f"folder of the JSON output does not exist: {out.parent}")
-        text = json.dumps(self.to_dict(), indent=1, default=_json_default) + "\n"
-        return atomic_write_text(out, text)
-
-    def plot(self, path: str | os.PathLike[str]) -> Path:
-        """Recall curves of all methods (:func:`neurofeat.pose.plot_recall_curves`)."""
-        return plot_recall_curves(self.errors(), path)
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.floating,)):
-        return float(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    raise TypeError(f"cannot write {type(value).__name__} to JSON")
-
-
-def _summary_row(table: pd.DataFrame) -> dict[str, float]:
-    auc = pose_auc(table["rotation_error_deg"].to_numpy())
-    return {
-        "auc@5": auc[5.0],
-        "auc@10": auc[10.0],
-        "auc@20": auc[20.0],
-        "mean_inlier_ratio": float(table["inlier_ratio"].mean()),
-        "failure_ratio": float((~table["success"].astype(bool)).mean()),
-        "num_pairs": int(len(table)),
-    }
-
-
 # --------------------------------------------------------------------------- pipeline
 
 
 def _as_sequence(
     item: SequenceReader | str | os.PathLike[str],
-    sensor_size: tuple[int, int],
+    sensor_hw: tuple[int, int],
     calibration: str | os.PathLike[str] | None = None,
 ) -> SequenceReader:
     if isinstance(item, _READERS):
         return item
     return open_sequence(
-        item, calibration=calibration, ecd_sensor_size=sensor_size, purpose="evaluation"
+        item, calibration=calibration, ecd_sensor_hw=sensor_hw, purpose="evaluation"
     )
 
 
@@ -507,9 +299,9 @@ def _select(seq: SequenceReader, poses: np.ndarray, cfg: EvalConfig) -> pd.DataF
 def evaluate_sequences(
     sequences: Sequence[SequenceReader | str | os.PathLike[str]],
     config: EvalConfig | None = None,
-    models: Mapping[str, nn.Module] | None = None,
+    models: Mapping[str, nn.Module | LoadedModel] | None = None,
     *,
-    sensor_size: tuple[int, int] = (240, 180),
+    sensor_hw: tuple[int, int] = (180, 240),
     calibration: str | os.PathLike[str] | None = None,
 ) -> EvalResult:
     """Run the protocol (module docstring) on sequences for ``config.methods``.
@@ -520,9 +312,10 @@ def evaluate_sequences(
             (:class:`~neurofeat.data.ECDSequence`, :class:`~neurofeat.data.EDSSequence`,
             :class:`~neurofeat.data.TUMVIESequence`).
         config: the settings.
-        models: networks for the learned methods (:func:`load_eval_models`); every learned
-            method in ``config.methods`` needs one.
-        sensor_size: ``(width, height)`` of ECD folders given as paths (ECD: 240 x 180); EDS and
+        models: networks (or :class:`~neurofeat.models.LoadedModel`, as
+            :func:`load_eval_models` returns them) for the learned methods; every learned method
+            in ``config.methods`` needs one.
+        sensor_hw: ``(height, width)`` of ECD folders given as paths (ECD: 180 x 240); EDS and
             TUM-VIE take theirs from their calibration.
         calibration: calibration file for EDS / TUM-VIE folders given as paths; None = each
             reader's search.
@@ -534,13 +327,15 @@ def evaluate_sequences(
             folder (:class:`neurofeat.data.UnsupportedSequenceError`).
     """
     cfg = config or EvalConfig()
-    models = dict(models or {})
+    models = {
+        name: m.model if isinstance(m, LoadedModel) else m for name, m in (models or {}).items()
+    }
     missing = [m for m in cfg.methods if m in LEARNED_METHODS and m not in models]
     if missing:
         raise ValueError(f"no model given for method(s) {missing}; see load_eval_models")
     if not sequences:
         raise ValueError("no sequences given")
-    seqs = [_as_sequence(s, sensor_size, calibration) for s in sequences]
+    seqs = [_as_sequence(s, sensor_hw, calibration) for s in sequences]
     names = _unique_names(seqs)
     tables = []
     thresholds: dict[str, float] = {}

@@ -1,0 +1,111 @@
+"""The documents the ``neurofeat`` commands print or write, built from library results.
+
+* :func:`energy_document` — the ``neurofeat energy`` JSON (counts, firing statistics, pJ/mJ),
+  with :func:`compare_document` for ``--compare``;
+* :func:`firing_rate_table` — the ``neurofeat firing-rates`` report;
+* :func:`model_info` — parameters per part and the spiking sites (``neurofeat info``).
+
+Markdown tables are :func:`energy.markdown_table`, the one table writer of every report.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pandas as pd
+
+import energy
+from neurofeat.models import LoadedModel, parameter_breakdown, spiking_sites
+
+__all__ = [
+    "DEFAULT_RESOLUTION",
+    "compare_document",
+    "energy_document",
+    "firing_rate_table",
+    "model_info",
+]
+
+DEFAULT_RESOLUTION: tuple[int, int] = (480, 640)
+"""``neurofeat energy``'s default input size (EDS / DSEC sensors), height x width."""
+
+
+def model_info(prepared: LoadedModel) -> dict[str, Any]:
+    """Parameters per part and the spiking sites with their levels, step and bound."""
+    sites = spiking_sites(prepared.model)
+    return {
+        "model": prepared.name,
+        "weights": prepared.weights,
+        "calibration": prepared.calibration,
+        "params": parameter_breakdown(prepared.model),
+        "spiking_sites": sites.astype(object).where(sites.notna(), None).to_dict("records"),
+        "spiking_sites_by_type": sites["type"].value_counts().to_dict() if len(sites) else {},
+    }
+
+
+def energy_document(
+    prepared: LoadedModel,
+    report: energy.EnergyReport,
+    resolution: tuple[int, int],
+    cost_preset: str,
+    source: str,
+) -> dict[str, Any]:
+    """The ``neurofeat energy`` JSON: model metadata, totals, per-layer counts and energy.
+
+    ``layers`` has one row per module (qualified name) with its summed counts and energy;
+    ``ops`` keeps the finer rows (module, operator, category, input kind) of the report.
+    """
+    doc = report.to_dict()
+    by_layer = report.by_layer()
+    layers = by_layer.astype(object).where(by_layer.notna(), None).to_dict("records")
+    return {
+        "model": prepared.name,
+        "resolution": [int(resolution[0]), int(resolution[1])],
+        "params": prepared.params,
+        "weights": prepared.weights,
+        "calibration": prepared.calibration,
+        "input": source,
+        "cost_preset": cost_preset,
+        "recipe": report.recipe,
+        "convention": report.convention,
+        "include": doc["include"],
+        "costs": doc["costs"],
+        "totals": doc["totals"],
+        "layers": layers,
+        "ops": doc["layers"],
+        "firing": doc["firing"],
+        "unknown_ops": doc["unknown_ops"],
+        "analog_sources": doc["analog_sources"],
+    }
+
+
+def firing_rate_table(report: energy.EnergyReport) -> pd.DataFrame:
+    """Per neuron layer: count range, mean count, mean count per level, fraction fired."""
+    cols = [
+        "name",
+        "neuron_type",
+        "count_min",
+        "count_max",
+        "elements",
+        "mean_count",
+        "mean_abs_count",
+        "mean_count_per_level",
+        "fired_fraction",
+    ]
+    return report.firing[[c for c in cols if c in report.firing.columns]].copy()
+
+
+def compare_document(
+    report: energy.EnergyReport,
+    other: LoadedModel,
+    other_report: energy.EnergyReport,
+) -> dict[str, Any]:
+    """The ``compare`` entry of :func:`energy_document`: the other model, its weights and totals,
+    and the energy ratio ``report / other_report`` (None when the other's energy is 0)."""
+    ratio = (report.energy_pj / other_report.energy_pj) if other_report.energy_pj else None
+    return {
+        "model": other.name,
+        "params": other.params,
+        "weights": other.weights,
+        "totals": other_report.totals,
+        "energy_ratio": ratio,
+    }
