@@ -40,13 +40,10 @@ from neurons.kernels import _grid_histogram_served, count_histogram_fused, serve
 
 __all__ = [
     "SpikeInfo",
-    "bit_length_table",
-    "bitplane_count",
     "count_histogram",
     "grid_histogram",
     "element_costs",
     "level_tables",
-    "num_planes",
     "popcount_table",
     "spike_preserving_ops",
 ]
@@ -158,40 +155,11 @@ class SpikeInfo:
         return max(1, (self.count_max - self.count_min).bit_length())
 
 
-def num_planes(level_max: int) -> int:
-    """Number of bit planes P for counts of magnitude up to ``level_max``.
-
-    ``P = bit_length(level_max)``, e.g. 6 for an MSF neuron with D = 32, 1 for binary spikes.
-    """
-    return max(1, int(level_max).bit_length())
-
-
 def popcount_table(level_max: int, device: torch.device) -> torch.Tensor:
     """``table[k] = popcount(k)`` for ``k = 0..level_max``, float64 on ``device``."""
     return torch.tensor(
         [bin(k).count("1") for k in range(level_max + 1)], dtype=torch.float64, device=device
     )
-
-
-def bit_length_table(level_max: int, device: torch.device) -> torch.Tensor:
-    """``table[k] = bit_length(k)`` for ``k = 0..level_max``, float64 on ``device``."""
-    return torch.tensor(
-        [k.bit_length() for k in range(level_max + 1)], dtype=torch.float64, device=device
-    )
-
-
-def bitplane_count(counts: torch.Tensor, level_max: int) -> torch.Tensor:
-    """Accumulations per element under the bit-plane convention: ``popcount(|n|)``.
-
-    Args:
-        counts: integer-valued counts, any shape.
-        level_max: largest magnitude the counts can reach.
-
-    Returns:
-        float64 tensor of the same shape.
-    """
-    table = popcount_table(level_max, counts.device)
-    return table[counts.abs().clamp_max(level_max).long()]
 
 
 def level_tables(

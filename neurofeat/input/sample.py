@@ -74,8 +74,12 @@ def make_sample(path: str | Path) -> Recording:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 1:
-        print("usage: python -m neurofeat.input.sample OUT.npz", file=sys.stderr)
+    usage = "usage: python -m neurofeat.input.sample OUT.npz"
+    if len(argv) == 1 and argv[0] in ("-h", "--help"):
+        print(usage)
+        return 0
+    if len(argv) != 1 or argv[0].startswith("-"):
+        print(usage, file=sys.stderr)
         return 2
     rec = make_sample(argv[0])
     size = Path(argv[0]).stat().st_size

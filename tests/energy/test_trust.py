@@ -13,6 +13,7 @@ from spikingjelly.activation_based import neuron, surrogate
 from torch import nn
 
 import energy
+import neurons
 
 from .test_counting import Then, integer_source, linear_rows, ones_conv_synops
 
@@ -101,7 +102,6 @@ def test_spikes_masked_in_place_are_billed_after_the_masking(conv):
 
 
 def test_neurons_output_masked_in_place_is_billed_after_the_masking():
-    neurons = pytest.importorskip("neurons")
     node = neurons.MSFNode(D=8, x_max=2.0)
 
     def body(m, s):
