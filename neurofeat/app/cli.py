@@ -18,7 +18,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from neurofeat.app.options import Parser, UsageError, network_size, positive_int
+from neurofeat.app.options import (
+    Parser,
+    UsageError,
+    network_size,
+    non_negative_int,
+    positive_int,
+    size_hw,
+)
 
 __all__ = ["main"]
 
@@ -29,7 +36,35 @@ FORMATS = ("table", "json", "csv", "markdown")
 RECIPE_CHOICES = ("operator", "rate", "all-ac", "all")
 
 
-def _add_model_options(p: argparse.ArgumentParser, *, default_model: str = "snn") -> None:
+EVENTS_HELP = (
+    "event recording: .npz, ECD folder/events.txt, EDS folder/events.h5, DSEC or TUM-VIE .h5, "
+    "or a camera file: Prophesee .raw (EVT 2/2.1/3) or .dat, .aedat4, Event Stream .es, CSV "
+    "(t,x,y,on)"
+)
+
+
+def _add_events_options(p: argparse.ArgumentParser, *, positional: bool = False) -> None:
+    if positional:
+        p.add_argument("events", metavar="EVENTS", help=EVENTS_HELP)
+    else:
+        p.add_argument(
+            "--events",
+            metavar="PATH",
+            help=EVENTS_HELP + " (default: the sample recording shipped with neurofeat)",
+        )
+    p.add_argument(
+        "--sensor-size",
+        type=size_hw,
+        metavar="HxW",
+        help="sensor height x width, for recordings that do not store it (CSV, ECD text, a "
+        "Prophesee file of an unknown sensor; ECD default 180x240); a file that stores its "
+        "size refuses a different one",
+    )
+
+
+def _add_model_options(
+    p: argparse.ArgumentParser, *, default_model: str = "snn", events: bool = True
+) -> None:
     p.add_argument(
         "--model",
         choices=("snn", "ann", "superevent"),
@@ -44,12 +79,8 @@ def _add_model_options(p: argparse.ArgumentParser, *, default_model: str = "snn"
         "SuperEvent: seeded random, none ship), random (seeded by --seed), or a checkpoint",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of --weights random (default 0)")
-    p.add_argument(
-        "--events",
-        metavar="PATH",
-        help="event recording: .npz, ECD folder/events.txt, EDS folder/events.h5, DSEC or "
-        "TUM-VIE .h5 (default: the sample recording shipped with neurofeat)",
-    )
+    if events:
+        _add_events_options(p)
     p.add_argument(
         "--calibration-samples",
         type=positive_int,
@@ -83,9 +114,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--resolution",
         type=network_size,
-        default="480x640",
         metavar="HxW",
-        help="input size, multiples of 40 (default 480x640)",
+        help=RESOLUTION_HELP,
     )
     e.add_argument("--preset", default="fp32-45nm", help="cost preset (default fp32-45nm)")
     e.add_argument(
@@ -136,7 +166,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Mean count, mean count per level and fraction fired for every neuron layer.",
     )
     _add_model_options(f)
-    f.add_argument("--resolution", type=network_size, default="480x640", metavar="HxW")
+    f.add_argument("--resolution", type=network_size, metavar="HxW", help=RESOLUTION_HELP)
     _add_output_options(f)
 
     i = sub.add_parser(
@@ -145,7 +175,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Parameters per part and each spiking site with its levels, step and bound.",
     )
     _add_model_options(i)
-    i.add_argument("--resolution", type=network_size, default="480x640", metavar="HxW")
+    i.add_argument("--resolution", type=network_size, metavar="HxW", help=RESOLUTION_HELP)
     i.add_argument("--format", choices=("table", "json"), default="table")
     i.add_argument("--out", metavar="FILE")
 
@@ -154,13 +184,27 @@ def _parser() -> argparse.ArgumentParser:
         help="keypoints and matches between two times of a recording",
         description="Detect keypoints at two times of a recording, match them, draw both.",
     )
-    d.add_argument("events", metavar="EVENTS", help="event recording (see energy --events)")
+    _add_events_options(d, positional=True)
     d.add_argument("--out", required=True, metavar="FILE.png", help="image to write")
-    _add_model_options(d, default_model="ann")
+    _add_model_options(d, default_model="ann", events=False)
     d.add_argument("--t0", type=float, metavar="S", help="first time, s from the start")
     d.add_argument("--t1", type=float, metavar="S", help="second time, s (default: last event)")
     d.add_argument("--resolution", type=network_size, metavar="HxW", help="crop (default: sensor)")
     d.add_argument("--top-k", type=int, metavar="K", help="keypoints per image")
+    d.add_argument(
+        "--border",
+        type=non_negative_int,
+        default=4,
+        metavar="PX",
+        help="pixels at the image edge without keypoints (default 4, SuperPoint's; the pose "
+        "protocol of eval uses 0)",
+    )
+    d.add_argument(
+        "--allow-event-free",
+        action="store_true",
+        help="keep keypoints on 5x5 patches with no event in the last 100 ms (dropped by "
+        "default: they carry no information)",
+    )
 
     from neurofeat.app import cli_train
 
@@ -206,7 +250,31 @@ def _recording(args: argparse.Namespace, path: str | None = None) -> Any:
     from neurofeat.input.sample import load_sample
 
     path = path if path is not None else args.events
-    return load_sample() if path is None else load_recording(path)
+    if path is None:
+        if args.sensor_size is not None:
+            raise UsageError("--sensor-size needs --events (the sample stores its size)")
+        return load_sample()
+    return load_recording(path, sensor_hw=args.sensor_size)
+
+
+def _resolution(args: argparse.Namespace, rec: Any) -> tuple[int, int]:
+    """``--resolution``, else the default 480x640 where it fits the sensor, else the largest
+    centred crop in multiples of 40 that fits (said on stderr, the output's first line)."""
+    from neurofeat.input.crop import valid_crop_size
+
+    if args.resolution is not None:
+        return args.resolution
+    if rec is None or (rec.height >= DEFAULT_HW[0] and rec.width >= DEFAULT_HW[1]):
+        return DEFAULT_HW
+    h, w = valid_crop_size(rec.height, rec.width)
+    res = (min(h, DEFAULT_HW[0]), min(w, DEFAULT_HW[1]))
+    print(
+        f"# resolution {res[0]}x{res[1]}: the default {DEFAULT_HW[0]}x{DEFAULT_HW[1]} does not "
+        f"fit the {rec.height}x{rec.width} sensor, so the largest centred crop in multiples of "
+        "40 (--resolution to choose)",
+        file=sys.stderr,
+    )
+    return res
 
 
 def _profiled_input(args: argparse.Namespace) -> tuple[Any, Any, str]:
@@ -214,7 +282,7 @@ def _profiled_input(args: argparse.Namespace) -> tuple[Any, Any, str]:
     import torch
 
     rec = _recording(args)
-    res = args.resolution
+    args.resolution = res = _resolution(args, rec)
     t_ref = rec.reference_times(1)[0]
     x = torch.from_numpy(rec.surface(t_ref, res))[None]
     return rec, x, f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
@@ -298,6 +366,11 @@ def _table(df: Any, columns: Sequence[str]) -> str:
     return df[list(columns)].to_string(index=False, float_format=lambda v: f"{v:.4g}")
 
 
+DEFAULT_HW = (480, 640)
+RESOLUTION_HELP = (
+    "network input size HxW, multiples of 40 (default 480x640, or the largest centred crop "
+    "that fits a smaller sensor)"
+)
 LAYER_COLUMNS = ("name", "macs", "synops", "acs", "neuron_updates", "energy_pj", "share")
 
 
@@ -440,7 +513,8 @@ def _cmd_info(args: argparse.Namespace) -> None:
 
     _check_outputs(args.out)
     # An SNN converted here is calibrated on the recording; an SNN checkpoint brings its bounds.
-    rec = _recording(args) if args.model == "snn" else None
+    rec = _recording(args) if args.model == "snn" or args.events else None
+    args.resolution = _resolution(args, rec)
     prepared = _prepare(args, args.model, rec, args.resolution)
     info = model_info(prepared)
     if args.format == "json":
@@ -475,6 +549,12 @@ def _cmd_detect(args: argparse.Namespace) -> None:
         raise UsageError(f"--out {args.out}: expected a .png, .jpg or .jpeg file name")
     rec = _recording(args, args.events)
     res = args.resolution or valid_crop_size(rec.height, rec.width)
+    if args.resolution is None and res != (rec.height, rec.width):
+        print(
+            f"# resolution {res[0]}x{res[1]}: the largest centred crop in multiples of 40 of the "
+            f"{rec.height}x{rec.width} sensor (--resolution to choose)",
+            file=sys.stderr,
+        )
     t_start, t_end = rec.t_range_us
 
     def at(seconds: float | None, default: int) -> int:
@@ -489,12 +569,29 @@ def _cmd_detect(args: argparse.Namespace) -> None:
 
     t0 = at(args.t0, rec.reference_times(2)[0])
     t1 = at(args.t1, t_end)
+    if t0 == t1:
+        raise UsageError(
+            f"both times are t={t0} us, so detect would match a surface against itself; "
+            + (
+                "the recording spans one timestamp"
+                if t_start == t_end
+                else "give --t0 and --t1 that differ"
+            )
+        )
     import torch
 
     s0 = torch.from_numpy(rec.surface(t0, res))
     s1 = torch.from_numpy(rec.surface(t1, res))
     prepared = _prepare(args, args.model, rec, res)
-    matches = detect_and_match(prepared.model, s0, s1, top_k=args.top_k, t_ref_us=(t0, t1))
+    matches = detect_and_match(
+        prepared.model,
+        s0,
+        s1,
+        top_k=args.top_k,
+        t_ref_us=(t0, t1),
+        border=args.border,
+        require_events=not args.allow_event_free,
+    )
     image = draw_matches(s0, s1, matches)
     ok, encoded = cv2.imencode(suffix, image)
     if not ok:

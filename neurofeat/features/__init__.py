@@ -12,11 +12,13 @@ from .keypoints import (
     default_top_k,
     detect_keypoints,
     detect_keypoints_batch,
+    event_support,
     nms_mask,
     sample_descriptors,
     sample_descriptors_bilinear,
 )
 from .matching import (
+    DETECT_BORDER,
     Matches,
     detect_and_match,
     mutual_nearest_neighbours,
@@ -25,6 +27,7 @@ from .matching import (
 
 __all__ = [
     "DEFAULT_THRESHOLD",
+    "DETECT_BORDER",
     "Keypoints",
     "Matches",
     "default_top_k",
@@ -33,6 +36,7 @@ __all__ = [
     "detect_keypoints_batch",
     "draw_matches",
     "event_frame",
+    "event_support",
     "mutual_nearest_neighbours",
     "nms_mask",
     "pairwise_l2",

@@ -6,7 +6,9 @@ The evaluation protocol of SuperEvent, followed by E-S2Feat (REFERENCE §4):
    ``prob == max_pool2d(prob, 5, stride=1, padding=2)``);
 2. keep those with ``prob > threshold`` (SuperEvent uses ``1e-6`` when a top-k is taken, which only
    drops the zero plateaus; the default here);
-3. optionally drop points within ``border`` pixels of the image edge;
+3. optionally drop points within ``border`` pixels of the image edge, and points whose
+   neighbourhood saw no event (``support``, e.g. :func:`event_support` of the MCTS: on sparse real
+   scenes a network fires on empty patches, where a keypoint carries no information);
 4. keep the ``top_k`` highest (default ``max(H, W) // 2``);
 5. read the descriptor at each keypoint pixel from the full-resolution L2-normalised map.
 
@@ -27,6 +29,7 @@ __all__ = [
     "default_top_k",
     "detect_keypoints",
     "detect_keypoints_batch",
+    "event_support",
     "nms_mask",
     "sample_descriptors",
     "sample_descriptors_bilinear",
@@ -124,6 +127,16 @@ def _candidates(prob: torch.Tensor, threshold: float, nms_size: int, border: int
     return candidate
 
 
+def event_support(surface: torch.Tensor, patch: int = 5) -> torch.Tensor:
+    """``[H, W]`` bool: pixels whose ``patch x patch`` neighbourhood holds an event within the
+    surface's longest window (any MCTS channel > 0), from an MCTS ``[C, H, W]``."""
+    if surface.ndim != 3:
+        raise ValueError(f"event_support takes an MCTS [C, H, W], got shape {tuple(surface.shape)}")
+    _check_nms_size(patch)
+    active = (surface > 0).any(dim=0).to(torch.float32)[None, None]
+    return F.max_pool2d(active, patch, stride=1, padding=patch // 2)[0, 0] > 0
+
+
 def _resolve_top_k(top_k: int | None, height: int, width: int) -> int:
     if top_k is None:
         return default_top_k(height, width)
@@ -139,6 +152,7 @@ def detect_keypoints(
     nms_size: int = 5,
     top_k: int | None = None,
     border: int = 0,
+    support: torch.Tensor | None = None,
 ) -> Keypoints:
     """Keypoints of one full-resolution probability map.
 
@@ -148,6 +162,7 @@ def detect_keypoints(
         nms_size: odd NMS window side (pixels).
         top_k: keep at most this many, highest first; default ``max(H, W) // 2``.
         border: drop keypoints closer than ``border`` pixels to the image edge (0 keeps all).
+        support: ``[H, W]`` bool, keep keypoints only where True (:func:`event_support`).
 
     Returns:
         :class:`Keypoints`, sorted by decreasing score; equal scores keep raster (row-major)
@@ -163,7 +178,15 @@ def detect_keypoints(
         )
     height, width = prob.shape
     k = _resolve_top_k(top_k, height, width)
-    return _select(prob, _candidates(prob, threshold, nms_size, border), k)
+    candidate = _candidates(prob, threshold, nms_size, border)
+    if support is not None:
+        if support.shape != prob.shape or support.dtype != torch.bool:
+            raise ValueError(
+                f"support must be a bool map of the probability's shape {tuple(prob.shape)}, "
+                f"got {support.dtype} {tuple(support.shape)}"
+            )
+        candidate &= support.to(candidate.device)
+    return _select(prob, candidate, k)
 
 
 def detect_keypoints_batch(

@@ -21,9 +21,19 @@ import numpy as np
 import torch
 from torch import nn
 
-from neurofeat.features.keypoints import detect_keypoints, sample_descriptors
+from neurofeat.features.keypoints import detect_keypoints, event_support, sample_descriptors
 
-__all__ = ["Matches", "detect_and_match", "mutual_nearest_neighbours", "pairwise_l2"]
+__all__ = [
+    "DETECT_BORDER",
+    "Matches",
+    "detect_and_match",
+    "mutual_nearest_neighbours",
+    "pairwise_l2",
+]
+
+#: Pixels at the image edge without keypoints in ``detect`` (SuperPoint / SuperGlue's
+#: ``remove_borders``). The pose protocol (REFERENCE §4) removes none: EvalConfig.border = 0.
+DETECT_BORDER = 4
 
 
 def _check_descriptors(name: str, desc: torch.Tensor) -> None:
@@ -126,13 +136,21 @@ def detect_and_match(
     *,
     top_k: int | None = None,
     t_ref_us: tuple[int, int] = (0, 0),
+    border: int = DETECT_BORDER,
+    require_events: bool = True,
 ) -> Matches:
-    """Keypoints (5x5 NMS, top-k) and mutual-NN matches between two MCTS surfaces ``[10, H, W]``."""
+    """Keypoints (5x5 NMS, top-k) and mutual-NN matches between two MCTS surfaces ``[10, H, W]``.
+
+    ``border`` pixels at the image edge hold no keypoint (SuperPoint's ``remove_borders``, 4);
+    with ``require_events`` a keypoint needs an event in its 5x5 patch within the longest MCTS
+    window (:func:`event_support`).
+    """
     with torch.no_grad():
         out = model(torch.stack([surface0, surface1]))
     kps, descs = [], []
-    for i in range(2):
-        kp = detect_keypoints(out["prob"][i], top_k=top_k)
+    for i, surface in enumerate((surface0, surface1)):
+        support = event_support(surface) if require_events else None
+        kp = detect_keypoints(out["prob"][i], top_k=top_k, border=border, support=support)
         kps.append(kp.xy)
         descs.append(sample_descriptors(out["desc"][i], kp.xy))
     pairs = mutual_nearest_neighbours(descs[0], descs[1])

@@ -101,15 +101,23 @@ class Recording:
             )
 
     def reference_times(self, count: int) -> list[int]:
-        """``count`` reference times spread evenly from 100 ms after the first event to the last
-        (from the first event if the recording is shorter than that)."""
+        """``count`` reference times spread evenly up to the last event, from 100 ms (the
+        longest MCTS window) after the first event; a recording shorter than that starts
+        halfway through, so that the times still differ (they coincide only where every event
+        has one timestamp)."""
         if count < 1:
             raise ValueError(f"count must be >= 1, got {count}")
         t0, t1 = self.t_range_us
-        start = min(t0 + int(max(DEFAULT_WINDOWS_MS) * 1000), t1)
+        settle = int(max(DEFAULT_WINDOWS_MS) * 1000)
+        start = t0 + settle if t1 - t0 > settle else t0 + (t1 - t0) // 2
         if count == 1:
             return [t1]
         return [int(round(v)) for v in np.linspace(start, t1, count)]
+
+    def calibration_times(self, count: int) -> list[int]:
+        """The times of :meth:`calibration_surfaces`: ``count`` reference times before the last
+        event (equal to it only where the recording spans one timestamp)."""
+        return self.reference_times(count + 1)[:-1]
 
     def surfaces(self, count: int, resolution: tuple[int, int] | None = None) -> torch.Tensor:
         """``[count, 10, h, w]`` float32 tensor of surfaces at :meth:`reference_times`."""
@@ -120,7 +128,7 @@ class Recording:
     ) -> torch.Tensor:
         """``count`` surfaces spread over the recording but none at its last event, the time the
         commands profile and detect at, so that a report's input was not seen in calibration."""
-        return self.surfaces_at(self.reference_times(count + 1)[:-1], resolution)
+        return self.surfaces_at(self.calibration_times(count), resolution)
 
     def surfaces_at(
         self, times_us: list[int], resolution: tuple[int, int] | None = None

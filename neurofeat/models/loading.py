@@ -23,6 +23,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -194,10 +195,8 @@ def prepare_model(
 
     note = None
     if recording is not None:
-        note = (
-            f"{calibration_method} over {calibration_samples} MCTS surfaces of "
-            f"{recording.source} at {resolution[0]}x{resolution[1]}, before its last event "  # type: ignore[attr-defined]
-            "(the profiled input is not among them)"
+        note = f"{calibration_method} over {calibration_samples} MCTS surfaces of " + (
+            _calibration_place(recording, calibration_samples, resolution)
         )
     return load_model(
         name,
@@ -209,3 +208,18 @@ def prepare_model(
         calibration_method=calibration_method,
         calibration_note=note,
     )
+
+
+def _calibration_place(recording: Any, count: int, resolution: tuple[int, int]) -> str:
+    """Where the calibration surfaces lie, said plainly when they coincide with the profiled
+    one (the last event's)."""
+    times = recording.calibration_times(count)
+    t_last = recording.t_range_us[1]
+    where = f"{recording.source} at {resolution[0]}x{resolution[1]}"
+    if all(t == t_last for t in times):
+        return (
+            f"{where}, all at t={t_last} us: the recording spans one timestamp, so they "
+            "coincide with the profiled input"
+        )
+    span = f"t={times[0]}" if len(times) == 1 else f"t={times[0]}..{times[-1]}"
+    return f"{where}, at {span} us, before the profiled input at its last event (t={t_last} us)"
