@@ -246,6 +246,7 @@ def _emit(text: str, out: str | None) -> None:
 
 
 def _recording(args: argparse.Namespace, path: str | None = None) -> Any:
+    from neurofeat.data.camera import camera_format
     from neurofeat.input.recording import load_recording
     from neurofeat.input.sample import load_sample
 
@@ -254,7 +255,31 @@ def _recording(args: argparse.Namespace, path: str | None = None) -> Any:
         if args.sensor_size is not None:
             raise UsageError("--sensor-size needs --events (the sample stores its size)")
         return load_sample()
+    if camera_format(path) is not None and Path(path).is_file():
+        return _camera_windows(args, path)
     return load_recording(path, sensor_hw=args.sensor_size)
+
+
+def _camera_windows(args: argparse.Namespace, path: str) -> Any:
+    """A camera file read as the surfaces of the command need it: one pass for its time range,
+    one for the 100 ms before each time the command takes a surface at (the last event, the
+    calibration times, detect's two times), so memory holds those windows, not the file."""
+    from neurofeat.data.camera import CameraFile
+    from neurofeat.input.recording import load_windows, reference_times
+
+    camera = CameraFile(path, sensor_hw=args.sensor_size)
+    scan = camera.scan()
+    t_first, t_last = scan.t_first_us, scan.t_last_us
+    n = args.calibration_samples
+    times = [t_last, *reference_times(t_first, t_last, n + 1)[:-1]]
+    times += reference_times(t_first, t_last, 2)
+    for name in ("t0", "t1"):
+        seconds = getattr(args, name, None)
+        if seconds is not None:
+            t = t_first + int(round(seconds * 1e6))
+            if t_first <= t <= t_last:
+                times.append(t)
+    return load_windows(camera, times)
 
 
 def _resolution(args: argparse.Namespace, rec: Any) -> tuple[int, int]:

@@ -338,6 +338,20 @@ class CameraFile:
         """The events with ``t_start_us <= t < t_end_us`` as one chunk (only those are kept)."""
         return concatenate_events(list(self.iter_events(t_start_us, t_end_us)))
 
+    def read_spans(self, spans_us: list[tuple[int, int]]) -> EventChunk:
+        """The events inside the closed time spans ``[(start, end), ...]`` (sorted, disjoint),
+        in one streaming pass that stops after the last span; only those events are kept."""
+        spans = sorted((int(a), int(b)) for a, b in spans_us)
+        if not spans:
+            return EventChunk.empty()
+        kept: list[EventChunk] = []
+        for chunk in self.iter_events(spans[0][0], spans[-1][1] + 1):
+            for a, b in spans:
+                lo, hi = np.searchsorted(chunk.t, [a, b + 1], side="left")
+                if hi > lo:
+                    kept.append(chunk.slice(int(lo), int(hi)))
+        return concatenate_events(kept)
+
     def scan(self) -> CameraScan:
         """Event count and first/last time, from one streaming pass (cached)."""
         if self._scan is None:

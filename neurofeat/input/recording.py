@@ -40,7 +40,7 @@ from neurofeat.input.crop import center_crop, check_size
 from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, window_surface
 from neurofeat.input.validation import validate_events
 
-__all__ = ["Recording", "load_recording", "parse_resolution"]
+__all__ = ["Recording", "load_recording", "load_windows", "parse_resolution", "reference_times"]
 
 NPZ_FIELDS = ("t", "x", "y", "p", "height", "width")
 
@@ -53,12 +53,18 @@ class Recording:
         events: the time-sorted events.
         height, width: sensor size in pixels.
         source: where they came from (a path, or a description).
+        spans_us: where ``events`` holds only parts of a longer file (:func:`load_windows`):
+            the ``[start, end]`` spans it holds in full, and ``time_range_us`` the file's first
+            and last event; None where ``events`` is the whole recording.
+        time_range_us: see ``spans_us``.
     """
 
     events: EventChunk
     height: int
     width: int
     source: str
+    spans_us: tuple[tuple[int, int], ...] | None = None
+    time_range_us: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         if len(self.events) == 0:
@@ -67,6 +73,8 @@ class Recording:
     @property
     def t_range_us(self) -> tuple[int, int]:
         """First and last event time, µs."""
+        if self.time_range_us is not None:
+            return self.time_range_us
         return int(self.events.t[0]), int(self.events.t[-1])
 
     def surface(
@@ -85,11 +93,21 @@ class Recording:
             raise ValueError(
                 f"{self.source}: t_ref={t_ref_us} us is outside the recording [{t0}, {t1}] us"
             )
+        if self.spans_us is not None:
+            need = t_ref_us - int(max(windows_ms) * 1000)
+            if not any(a <= max(need, t0) and t_ref_us <= b for a, b in self.spans_us):
+                raise ValueError(
+                    f"{self.source}: only the windows before {self._span_text()} were read, "
+                    f"not the {max(windows_ms):g} ms before t_ref={t_ref_us} us"
+                )
         surf = window_surface(self.events, t_ref_us, self.height, self.width, windows_ms)
         if resolution is None or tuple(resolution) == (self.height, self.width):
             return surf
         self._check_fits(resolution)
         return center_crop(surf, tuple(resolution))
+
+    def _span_text(self) -> str:
+        return ", ".join(f"t={b}" for _, b in self.spans_us or ())
 
     def _check_fits(self, resolution: tuple[int, int]) -> None:
         h, w = resolution
@@ -105,14 +123,7 @@ class Recording:
         longest MCTS window) after the first event; a recording shorter than that starts
         halfway through, so that the times still differ (they coincide only where every event
         has one timestamp)."""
-        if count < 1:
-            raise ValueError(f"count must be >= 1, got {count}")
-        t0, t1 = self.t_range_us
-        settle = int(max(DEFAULT_WINDOWS_MS) * 1000)
-        start = t0 + settle if t1 - t0 > settle else t0 + (t1 - t0) // 2
-        if count == 1:
-            return [t1]
-        return [int(round(v)) for v in np.linspace(start, t1, count)]
+        return reference_times(*self.t_range_us, count)
 
     def calibration_times(self, count: int) -> list[int]:
         """The times of :meth:`calibration_surfaces`: ``count`` reference times before the last
@@ -138,6 +149,43 @@ class Recording:
             check_size(*resolution, what="resolution")
             self._check_fits(resolution)
         return torch.from_numpy(np.stack([self.surface(t, resolution) for t in times_us]))
+
+
+def reference_times(t_first_us: int, t_last_us: int, count: int) -> list[int]:
+    """:meth:`Recording.reference_times` of a recording from ``t_first_us`` to ``t_last_us``."""
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    t0, t1 = t_first_us, t_last_us
+    settle = int(max(DEFAULT_WINDOWS_MS) * 1000)
+    start = t0 + settle if t1 - t0 > settle else t0 + (t1 - t0) // 2
+    if count == 1:
+        return [t1]
+    return [int(round(v)) for v in np.linspace(start, t1, count)]
+
+
+def load_windows(
+    camera: CameraFile, times_us: list[int], windows_ms: tuple[float, ...] = DEFAULT_WINDOWS_MS
+) -> Recording:
+    """The events of a camera file that the MCTS surfaces at ``times_us`` need (the longest
+    window before each), in one streaming pass after :meth:`CameraFile.scan`: memory holds
+    those windows only, whatever the file's length. Surfaces at other times are refused."""
+    scan = camera.scan()
+    reach = int(max(windows_ms) * 1000)
+    spans: list[list[int]] = []
+    for t in sorted(set(times_us)):
+        lo = max(t - reach, scan.t_first_us)
+        if spans and lo <= spans[-1][1] + 1:
+            spans[-1][1] = max(spans[-1][1], t)
+        else:
+            spans.append([lo, t])
+    events = camera.read_spans([(a, b) for a, b in spans])
+    return Recording(
+        events,
+        *camera.sensor_hw,
+        str(camera.path),
+        spans_us=tuple((a, b) for a, b in spans),
+        time_range_us=(scan.t_first_us, scan.t_last_us),
+    )
 
 
 def parse_resolution(text: str) -> tuple[int, int]:

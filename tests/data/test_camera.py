@@ -171,3 +171,27 @@ def test_camera_format_by_suffix():
     assert camera_format("a.aedat4") == "aedat"
     assert camera_format("a.es") == "es"
     assert camera_format("a.npz") is None
+
+
+def test_windows_hold_only_the_events_the_surfaces_need_and_give_the_same_surfaces(tmp_path):
+    from neurofeat.input.recording import load_windows
+
+    width, height = 64, 48
+    n = 400_000  # 20 s of events: the windows keep ~5 x 100 ms of them
+    events = np.zeros(n, dtype=faery.EVENTS_DTYPE)
+    rng = np.random.default_rng(3)
+    events["t"] = np.sort(rng.integers(0, 20_000_000, n))
+    events["x"], events["y"] = rng.integers(0, width, n), rng.integers(0, height, n)
+    events["on"] = rng.random(n) < 0.5
+    path = tmp_path / "long.es"
+    faery.events_stream_from_array(events, (width, height)).to_file(path)
+    camera = CameraFile(path)
+    whole = load_recording(path)
+    times = whole.reference_times(5)
+    windowed = load_windows(camera, times)
+    assert windowed.t_range_us == whole.t_range_us
+    assert len(windowed.events) < n // 30
+    for t in times:
+        np.testing.assert_array_equal(windowed.surface(t), whole.surface(t))
+    with pytest.raises(ValueError, match="only the windows before"):
+        windowed.surface(times[1] - 500_000)  # inside the file, between two windows
