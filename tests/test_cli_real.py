@@ -137,3 +137,19 @@ def test_keypoints_need_an_event_in_their_patch_when_support_is_given():
     assert bool((bordered.xy >= 4).all() and (bordered.xy < 36).all())
     with pytest.raises(ValueError, match="support must be a bool map"):
         detect_keypoints(prob, support=support.float())
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "message"),
+    [
+        ("g.raw", b"garbage\n", "g.raw: no Prophesee header"),
+        ("g.es", b"garbage", "g.es: cannot be read as Event Stream"),
+        ("g.csv", b"t,x,y,on\n1,2,3,1\n", "g.csv: the file does not store its sensor size"),
+    ],
+)
+def test_broken_camera_files_are_one_line_exit_2(name, content, message, tmp_path, capsys):
+    path = tmp_path / name
+    path.write_bytes(content)
+    code, out, err = run(capsys, "energy", "--events", path)
+    assert code == 2 and out == ""
+    assert message in err and len(err.strip().splitlines()) == 1
