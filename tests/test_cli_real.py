@@ -41,7 +41,7 @@ def run(capsys, *argv):
 
 
 @pytest.mark.parametrize("name", CAMERA_FILES)
-def test_energy_and_detect_run_on_every_real_file_in_its_native_format(name, tmp_path, capsys):
+def test_every_command_runs_on_every_real_file_in_its_native_format(name, tmp_path, capsys):
     path = _real(name)
     code, out, _ = run(
         capsys, "energy", "--model", "ann", "--events", path, "--resolution", "160x240",
@@ -54,6 +54,12 @@ def test_energy_and_detect_run_on_every_real_file_in_its_native_format(name, tmp
     code, out, _ = run(capsys, "detect", path, "--out", image, "--resolution", "160x240")
     assert code == 0 and image.stat().st_size > 0
     assert "mutual-NN matches" in out
+    code, out, _ = run(
+        capsys, "firing-rates", "--events", path, "--resolution", "160x240", "--format", "json"
+    )
+    assert code == 0 and json.loads(out)["layers"]
+    code, out, _ = run(capsys, "info", "--model", "ann", "--events", path)
+    assert code == 0 and "parameters:" in out
 
 
 def test_firing_rates_and_info_on_a_small_sensor_use_the_largest_crop_and_say_so(capsys):
