@@ -55,8 +55,9 @@ def test_every_command_runs_on_every_real_file_in_its_native_format(name, tmp_pa
     assert code == 0 and image.stat().st_size > 0
     assert "mutual-NN matches" in out
     code, out, _ = run(
-        capsys, "firing-rates", "--events", path, "--resolution", "160x240", "--format", "json"
-    )
+        capsys, "firing-rates", "--events", path, "--resolution", "160x240", "--format", "json",
+        "--calibration-samples", "1",
+    )  # fmt: skip
     assert code == 0 and json.loads(out)["layers"]
     code, out, _ = run(capsys, "info", "--model", "ann", "--events", path)
     assert code == 0 and "parameters:" in out
