@@ -18,13 +18,19 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from neurofeat.app.inputs import (
+    RESOLUTION_HELP,
+    add_events_options,
+    profiled_input,
+    recording,
+    resolution,
+)
 from neurofeat.app.options import (
     Parser,
     UsageError,
     network_size,
     non_negative_int,
     positive_int,
-    size_hw,
 )
 
 __all__ = ["main"]
@@ -34,32 +40,6 @@ FORMATS = ("table", "json", "csv", "markdown")
 
 #: ``energy.RECIPES`` and ``all`` (spelled out: importing energy here would load torch for --help).
 RECIPE_CHOICES = ("operator", "rate", "all-ac", "all")
-
-
-EVENTS_HELP = (
-    "event recording: .npz, ECD folder/events.txt, EDS folder/events.h5, DSEC or TUM-VIE .h5, "
-    "or a camera file: Prophesee .raw (EVT 2/2.1/3) or .dat, .aedat4, Event Stream .es, CSV "
-    "(t,x,y,on)"
-)
-
-
-def _add_events_options(p: argparse.ArgumentParser, *, positional: bool = False) -> None:
-    if positional:
-        p.add_argument("events", metavar="EVENTS", help=EVENTS_HELP)
-    else:
-        p.add_argument(
-            "--events",
-            metavar="PATH",
-            help=EVENTS_HELP + " (default: the sample recording shipped with neurofeat)",
-        )
-    p.add_argument(
-        "--sensor-size",
-        type=size_hw,
-        metavar="HxW",
-        help="sensor height x width, for recordings that do not store it (CSV, ECD text, a "
-        "Prophesee file of an unknown sensor; ECD default 180x240); a file that stores its "
-        "size refuses a different one",
-    )
 
 
 def _add_model_options(
@@ -80,7 +60,7 @@ def _add_model_options(
     )
     p.add_argument("--seed", type=int, default=0, help="seed of --weights random (default 0)")
     if events:
-        _add_events_options(p)
+        add_events_options(p)
     p.add_argument(
         "--calibration-samples",
         type=positive_int,
@@ -184,7 +164,7 @@ def _parser() -> argparse.ArgumentParser:
         help="keypoints and matches between two times of a recording",
         description="Detect keypoints at two times of a recording, match them, draw both.",
     )
-    _add_events_options(d, positional=True)
+    add_events_options(d, positional=True)
     d.add_argument("--out", required=True, metavar="FILE.png", help="image to write")
     _add_model_options(d, default_model="ann", events=False)
     d.add_argument("--t0", type=float, metavar="S", help="first time, s from the start")
@@ -243,74 +223,6 @@ def _emit(text: str, out: str | None) -> None:
         print(f"wrote {out}", file=sys.stderr)
     else:
         print(text, end="" if text.endswith("\n") else "\n")
-
-
-def _recording(args: argparse.Namespace, path: str | None = None) -> Any:
-    from neurofeat.data.camera import camera_format
-    from neurofeat.input.recording import load_recording
-    from neurofeat.input.sample import load_sample
-
-    path = path if path is not None else args.events
-    if path is None:
-        if args.sensor_size is not None:
-            raise UsageError("--sensor-size needs --events (the sample stores its size)")
-        return load_sample()
-    if camera_format(path) is not None and Path(path).is_file():
-        return _camera_windows(args, path)
-    return load_recording(path, sensor_hw=args.sensor_size)
-
-
-def _camera_windows(args: argparse.Namespace, path: str) -> Any:
-    """A camera file read as the surfaces of the command need it: one pass for its time range,
-    one for the 100 ms before each time the command takes a surface at (the last event, the
-    calibration times, detect's two times), so memory holds those windows, not the file."""
-    from neurofeat.data.camera import CameraFile
-    from neurofeat.input.recording import load_windows, reference_times
-
-    camera = CameraFile(path, sensor_hw=args.sensor_size)
-    scan = camera.scan()
-    t_first, t_last = scan.t_first_us, scan.t_last_us
-    n = args.calibration_samples
-    times = [t_last, *reference_times(t_first, t_last, n + 1)[:-1]]
-    times += reference_times(t_first, t_last, 2)
-    for name in ("t0", "t1"):
-        seconds = getattr(args, name, None)
-        if seconds is not None:
-            t = t_first + int(round(seconds * 1e6))
-            if t_first <= t <= t_last:
-                times.append(t)
-    return load_windows(camera, times)
-
-
-def _resolution(args: argparse.Namespace, rec: Any) -> tuple[int, int]:
-    """``--resolution``, else the default 480x640 where it fits the sensor, else the largest
-    centred crop in multiples of 40 that fits (said on stderr, the output's first line)."""
-    from neurofeat.input.crop import valid_crop_size
-
-    if args.resolution is not None:
-        return args.resolution
-    if rec is None or (rec.height >= DEFAULT_HW[0] and rec.width >= DEFAULT_HW[1]):
-        return DEFAULT_HW
-    h, w = valid_crop_size(rec.height, rec.width)
-    res = (min(h, DEFAULT_HW[0]), min(w, DEFAULT_HW[1]))
-    print(
-        f"# resolution {res[0]}x{res[1]}: the default {DEFAULT_HW[0]}x{DEFAULT_HW[1]} does not "
-        f"fit the {rec.height}x{rec.width} sensor, so the largest centred crop in multiples of "
-        "40 (--resolution to choose)",
-        file=sys.stderr,
-    )
-    return res
-
-
-def _profiled_input(args: argparse.Namespace) -> tuple[Any, Any, str]:
-    """The recording, the MCTS batch ``[1, 10, H, W]`` at its last event, and a description."""
-    import torch
-
-    rec = _recording(args)
-    args.resolution = res = _resolution(args, rec)
-    t_ref = rec.reference_times(1)[0]
-    x = torch.from_numpy(rec.surface(t_ref, res))[None]
-    return rec, x, f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
 
 
 def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: Any) -> Any:
@@ -391,11 +303,6 @@ def _table(df: Any, columns: Sequence[str]) -> str:
     return df[list(columns)].to_string(index=False, float_format=lambda v: f"{v:.4g}")
 
 
-DEFAULT_HW = (480, 640)
-RESOLUTION_HELP = (
-    "network input size HxW, multiples of 40 (default 480x640, or the largest centred crop "
-    "that fits a smaller sensor)"
-)
 LAYER_COLUMNS = ("name", "macs", "synops", "acs", "neuron_updates", "energy_pj", "share")
 
 
@@ -406,7 +313,7 @@ def _cmd_energy(args: argparse.Namespace) -> None:
 
     _check_outputs(args.out, args.plot)
     _include(args)  # a bad --include is refused before any work
-    rec, x, source = _profiled_input(args)
+    rec, x, source = profiled_input(args)
     res = args.resolution
     try:
         energy.get_costs(args.preset)
@@ -516,7 +423,7 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
     if args.model != "snn":
         raise UsageError(f"--model {args.model} has no spiking neurons; use --model snn")
     _check_outputs(args.out, args.plot)
-    rec, x, source = _profiled_input(args)
+    rec, x, source = profiled_input(args)
     prepared = _prepare(args, "snn", rec, args.resolution)
     report = energy.profile(prepared.model, x)
     table = firing_rate_table(report)
@@ -538,8 +445,8 @@ def _cmd_info(args: argparse.Namespace) -> None:
 
     _check_outputs(args.out)
     # An SNN converted here is calibrated on the recording; an SNN checkpoint brings its bounds.
-    rec = _recording(args) if args.model == "snn" or args.events else None
-    args.resolution = _resolution(args, rec)
+    rec = recording(args) if args.model == "snn" or args.events else None
+    args.resolution = resolution(args, rec)
     prepared = _prepare(args, args.model, rec, args.resolution)
     info = model_info(prepared)
     if args.format == "json":
@@ -572,7 +479,7 @@ def _cmd_detect(args: argparse.Namespace) -> None:
     suffix = Path(args.out).suffix.lower()
     if suffix not in (".png", ".jpg", ".jpeg"):
         raise UsageError(f"--out {args.out}: expected a .png, .jpg or .jpeg file name")
-    rec = _recording(args, args.events)
+    rec = recording(args, args.events)
     res = args.resolution or valid_crop_size(rec.height, rec.width)
     if args.resolution is None and res != (rec.height, rec.width):
         print(

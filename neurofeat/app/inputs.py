@@ -1,0 +1,119 @@
+"""What a command reads: the recording (the sample, a file, or the windows of a camera file the
+surfaces need), the network input size, and the one MCTS batch it profiles."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from neurofeat.app.options import UsageError, size_hw
+
+__all__ = [
+    "DEFAULT_HW",
+    "RESOLUTION_HELP",
+    "add_events_options",
+    "profiled_input",
+    "recording",
+    "resolution",
+]
+
+DEFAULT_HW = (480, 640)
+RESOLUTION_HELP = (
+    "network input size HxW, multiples of 40 (default 480x640, or the largest centred crop "
+    "that fits a smaller sensor)"
+)
+
+EVENTS_HELP = (
+    "event recording: .npz, ECD folder/events.txt, EDS folder/events.h5, DSEC or TUM-VIE .h5, "
+    "or a camera file: Prophesee .raw (EVT 2/2.1/3) or .dat, .aedat4, Event Stream .es, CSV "
+    "(t,x,y,on)"
+)
+
+
+def add_events_options(p: argparse.ArgumentParser, *, positional: bool = False) -> None:
+    if positional:
+        p.add_argument("events", metavar="EVENTS", help=EVENTS_HELP)
+    else:
+        p.add_argument(
+            "--events",
+            metavar="PATH",
+            help=EVENTS_HELP + " (default: the sample recording shipped with neurofeat)",
+        )
+    p.add_argument(
+        "--sensor-size",
+        type=size_hw,
+        metavar="HxW",
+        help="sensor height x width, for recordings that do not store it (CSV, ECD text, a "
+        "Prophesee file of an unknown sensor; ECD default 180x240); a file that stores its "
+        "size refuses a different one",
+    )
+
+
+def recording(args: argparse.Namespace, path: str | None = None) -> Any:
+    from neurofeat.data.camera import camera_format
+    from neurofeat.input.recording import load_recording
+    from neurofeat.input.sample import load_sample
+
+    path = path if path is not None else args.events
+    if path is None:
+        if args.sensor_size is not None:
+            raise UsageError("--sensor-size needs --events (the sample stores its size)")
+        return load_sample()
+    if camera_format(path) is not None and Path(path).is_file():
+        return _camera_windows(args, path)
+    return load_recording(path, sensor_hw=args.sensor_size)
+
+
+def _camera_windows(args: argparse.Namespace, path: str) -> Any:
+    """A camera file read as the surfaces of the command need it: one pass for its time range,
+    one for the 100 ms before each time the command takes a surface at (the last event, the
+    calibration times, detect's two times), so memory holds those windows, not the file."""
+    from neurofeat.data.camera import CameraFile
+    from neurofeat.input.recording import load_windows, reference_times
+
+    camera = CameraFile(path, sensor_hw=args.sensor_size)
+    scan = camera.scan()
+    t_first, t_last = scan.t_first_us, scan.t_last_us
+    n = args.calibration_samples
+    times = [t_last, *reference_times(t_first, t_last, n + 1)[:-1]]
+    times += reference_times(t_first, t_last, 2)
+    for name in ("t0", "t1"):
+        seconds = getattr(args, name, None)
+        if seconds is not None:
+            t = t_first + int(round(seconds * 1e6))
+            if t_first <= t <= t_last:
+                times.append(t)
+    return load_windows(camera, times)
+
+
+def resolution(args: argparse.Namespace, rec: Any) -> tuple[int, int]:
+    """``--resolution``, else the default 480x640 where it fits the sensor, else the largest
+    centred crop in multiples of 40 that fits (said on stderr, the output's first line)."""
+    from neurofeat.input.crop import valid_crop_size
+
+    if args.resolution is not None:
+        return args.resolution
+    if rec is None or (rec.height >= DEFAULT_HW[0] and rec.width >= DEFAULT_HW[1]):
+        return DEFAULT_HW
+    h, w = valid_crop_size(rec.height, rec.width)
+    res = (min(h, DEFAULT_HW[0]), min(w, DEFAULT_HW[1]))
+    print(
+        f"# resolution {res[0]}x{res[1]}: the default {DEFAULT_HW[0]}x{DEFAULT_HW[1]} does not "
+        f"fit the {rec.height}x{rec.width} sensor, so the largest centred crop in multiples of "
+        "40 (--resolution to choose)",
+        file=sys.stderr,
+    )
+    return res
+
+
+def profiled_input(args: argparse.Namespace) -> tuple[Any, Any, str]:
+    """The recording, the MCTS batch ``[1, 10, H, W]`` at its last event, and a description."""
+    import torch
+
+    rec = recording(args)
+    args.resolution = res = resolution(args, rec)
+    t_ref = rec.reference_times(1)[0]
+    x = torch.from_numpy(rec.surface(t_ref, res))[None]
+    return rec, x, f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
