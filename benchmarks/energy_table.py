@@ -1,12 +1,12 @@
 """Energy of superevent, ann and snn at 160x240 and 480x640, next to the paper's figures.
 
 Each model runs on an MCTS surface of the shipped sample recording (the input of
-``neurofeat energy``), the SNN calibrated on four surfaces of it; weights are seeded random, as
-in ``neurofeat energy``. Printed per model and size: MACs of the linear operators (conv, linear,
-attention matmuls), synaptic operations, all accumulations, the paper's recipe
-(``include="linear"``:
-E_MAC·MACs + E_AC·(synops + other accumulations of linear ops)) and every category, under both
-spike conventions, with the counts behind each figure.
+``neurofeat energy``), the SNN calibrated on four surfaces of it; weights as in ``neurofeat
+energy``: the shipped trained ANN for ann and snn, seeded random for superevent (none ship).
+Printed per model and size: MACs of the linear operators (conv, linear, attention matmuls),
+synaptic operations, all accumulations, the paper's recipe (``include="linear"``: E_MAC·MACs +
+E_AC·(synops + other accumulations of linear ops)) and every category, under both spike
+conventions, with the counts behind each figure.
 
 Usage::
 
@@ -45,7 +45,10 @@ def main() -> None:
         f"{'model':<11}{'size':>9}{'GMAC':>9}{'Gsynop':>9}{'G acc':>8}{'linear mJ':>11}"
         f"{'all mJ':>9}{'all mJ count':>14}{'paper mJ':>10}"
     )
-    print(f"torch {torch.__version__}, {args.preset}, input: {rec.source}, seeded random weights")
+    print(
+        f"torch {torch.__version__}, {args.preset}, input: {rec.source}, weights: shipped "
+        "(ann, snn), seeded random (superevent)"
+    )
     print(header)
     for size in args.sizes:
         res = parse_resolution(size)
