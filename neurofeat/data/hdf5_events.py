@@ -159,6 +159,32 @@ class H5EventFile:
         self._ms_to_idx = None
         if layout.ms_to_idx is not None and layout.ms_to_idx in self._file:
             self._ms_to_idx = self._load_ms_to_idx(layout.ms_to_idx)
+        self._order_checked = False
+
+    def _check_order(self) -> None:
+        """One chunked pass over the timestamps, once per opened file, before the first time
+        lookup: a lookup bisects (or trusts ``ms_to_idx``), which on unsorted data returns a
+        wrong index silently; only the slices later read would otherwise be checked."""
+        if self._order_checked:
+            return
+        last = None
+        for start in range(0, self.num_events, self.chunk_events):
+            t = self._read(self._t, self.layout.t, slice(start, start + self.chunk_events))
+            t = t.astype(np.int64)
+            if not len(t):
+                continue
+            steps = np.diff(t, prepend=t[0] if last is None else last)
+            down = np.flatnonzero(steps < 0)
+            if len(down):
+                i = int(down[0])
+                before = int(t[i - 1]) if i else int(last)  # type: ignore[arg-type]
+                raise DatasetFormatError(
+                    f"{self.path}: dataset '{self.layout.t}' decreases at index {start + i} "
+                    f"({before} -> {int(t[i])}); events must be time-sorted (time lookups "
+                    "bisect)"
+                )
+            last = int(t[-1])
+        self._order_checked = True
 
     def _load_ms_to_idx(self, name: str) -> np.ndarray:
         ds = self._dataset(name)
@@ -269,6 +295,7 @@ class H5EventFile:
 
     def index_at(self, t_us: int) -> int:
         """Index of the first event with ``t >= t_us`` (``t_us`` in the output clock)."""
+        self._check_order()
         t_rel = int(t_us) - self.t_offset_us
         if self._ms_to_idx is not None:
             ms = t_rel // 1000
@@ -311,6 +338,7 @@ class H5EventFile:
                 f"{self.path}: dataset {self.layout.t!r} is not sorted in time (first event at "
                 f"{first} us, last at {last} us)"
             )
+        self._check_order()  # first <= last, but not necessarily sorted in between
         return first, last
 
     def iter_windows(

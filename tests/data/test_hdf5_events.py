@@ -192,3 +192,25 @@ def test_time_reversed_file_is_refused_not_read_as_empty(tmp_path):
     seq = EDSSequence(tmp_path)
     with seq.open_events() as events, pytest.raises(DatasetFormatError, match="not sorted in time"):
         _ = events.t_range_us
+
+
+def test_a_file_sorted_only_at_its_start_is_refused_before_any_lookup(tmp_path, capsys):
+    # issue 16: sorted for 100 events, reversed after; the last event is early, so a bisection
+    # found "t=594 us" and read a partial window with exit 0
+    from neurofeat.app.cli import main
+
+    n = 5000
+    rng = np.random.default_rng(1)
+    t = np.concatenate([np.arange(100) * 6, np.arange(n - 100, 0, -1) * 120 + 594])
+    with h5py.File(tmp_path / "events.h5", "w") as f:
+        f["t"] = t.astype(np.int64)
+        f["x"] = rng.integers(0, 640, n).astype(np.uint16)
+        f["y"] = rng.integers(0, 480, n).astype(np.uint16)
+        f["p"] = rng.integers(0, 2, n).astype(np.uint8)
+    seq = EDSSequence(tmp_path)
+    with seq.open_events() as events, pytest.raises(DatasetFormatError, match="decreases at index"):
+        events.index_at(1000)
+    assert main(["energy", "--model", "ann", "--events", str(tmp_path / "events.h5")]) == 2
+    err = capsys.readouterr().err
+    assert "'t' decreases at index 101 (588594 -> 588474)" in err
+    assert len(err.strip().splitlines()) == 1
