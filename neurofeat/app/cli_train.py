@@ -7,7 +7,9 @@ turns them into exit code 2).
 
 * ``train``: the trainer (:func:`neurofeat.training.train`) on ECD or EDS folders (layout
   detected) and/or freshly simulated sequences, labelled by the weight-free labeller unless labels
-  already exist in the label store.
+  already exist in the label store; or on SuperEvent's prepared data (any folder at or under a
+  SEQUENCE with ``time_surfaces/`` and ``sg_matches/``; of a data root, its ``train/`` split),
+  SuperGlue's matches as the labels (:class:`neurofeat.training.PreparedPairDataset`).
 * ``eval``: :func:`neurofeat.evaluation.evaluate_sequences` on ECD, EDS or TUM-VIE folders
   (layout detected; DSEC, without 6-DoF poses, is refused), prints the AUC table and writes the
   JSON and the recall-curve plot.
@@ -37,7 +39,9 @@ def register(subparsers: Any) -> None:
     )
     t.add_argument(
         "sequences", nargs="*", metavar="SEQUENCE",
-        help="sequence folders, ECD or EDS layout (detected from their files)",
+        help="sequence folders, ECD or EDS layout (detected from their files), or SuperEvent "
+        "prepared data (folders with time_surfaces/ and sg_matches/, at or under SEQUENCE; a "
+        "data root trains on its train/ split)",
     )  # fmt: skip
     t.add_argument("--out", required=True, metavar="DIR", help="checkpoint, logs and plot go here")
     t.add_argument(
@@ -154,13 +158,21 @@ def cmd_train(args: argparse.Namespace) -> None:
         simulate,
     )
     from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
-    from neurofeat.training.trainer import TrainConfig, train
+    from neurofeat.training.prepared import PreparedPairDataset
+    from neurofeat.training.trainer import TrainConfig
 
     if not args.sequences and args.simulate == 0:
         raise ValueError("nothing to train on: give SEQUENCE folders and/or --simulate N")
     if args.time_budget is not None and not args.time_budget > 0:
         raise ValueError(f"--time-budget must be > 0 minutes, got {args.time_budget}")
-    for seq in args.sequences:
+    prepared, folders = _sort_sequences(args.sequences, "train")
+    if prepared and (folders or args.simulate):
+        raise ValueError(
+            "train takes SuperEvent prepared data, or ECD/EDS folders and --simulate, not both "
+            f"in one run (prepared: {prepared[0].folder}; other: "
+            f"{folders[0] if folders else '--simulate'})"
+        )
+    for seq in folders:
         layout = detect_layout(seq)
         if layout not in ("ecd", "eds"):
             raise UnsupportedSequenceError(
@@ -187,10 +199,27 @@ def cmd_train(args: argparse.Namespace) -> None:
         progress=not args.no_progress,
         device=args.device,
     )
+    dcfg = (
+        DatasetConfig.no_augmentation(crop=args.crop, seed=args.seed)
+        if args.no_augment
+        else DatasetConfig(crop=args.crop, random_crop=args.random_crop, seed=args.seed)
+    )
+    if prepared:
+        if args.labels:
+            raise ValueError("--labels: prepared data brings its labels (sg_matches/)")
+        dataset: PairDataset | PreparedPairDataset = PreparedPairDataset(prepared, dcfg)
+        print(
+            f"SuperEvent prepared data: {len(prepared)} sequence(s), {len(dataset)} SuperGlue "
+            f"pairs, crop {dataset.crop[0]}x{dataset.crop[1]}; labels: SuperGlue's keypoints "
+            "and matches",
+            file=sys.stderr,
+        )
+        _train_and_report(config, dataset)
+        return
     label_root = Path(args.labels) if args.labels else Path(args.out) / "labels"
     sources = [
         SequenceSource.from_folder(s, ecd_sensor_hw=args.sensor_hw, calibration=args.calibration)
-        for s in args.sequences
+        for s in folders
     ]
     for k in range(args.simulate):
         seed = args.sim_seed + k
@@ -206,12 +235,12 @@ def cmd_train(args: argparse.Namespace) -> None:
         if counts:
             print(f"labelled {src.name}: {counts} -> {store.root}", file=sys.stderr)
         stores.append(store)
-    dcfg = (
-        DatasetConfig.no_augmentation(crop=args.crop, seed=args.seed)
-        if args.no_augment
-        else DatasetConfig(crop=args.crop, random_crop=args.random_crop, seed=args.seed)
-    )
-    dataset = PairDataset(sources, stores, dcfg)
+    _train_and_report(config, PairDataset(sources, stores, dcfg))
+
+
+def _train_and_report(config: Any, dataset: Any) -> None:
+    from neurofeat.training.trainer import train
+
     result = train(config, dataset)
     if result.checkpoint is not None:
         last = result.history["epochs"][-1] if result.history["epochs"] else None
@@ -290,3 +319,42 @@ def cmd_eval(args: argparse.Namespace) -> None:
     for name, m in loaded.items():  # which weights each network scored with
         print(f"{name} weights: {m.weights}" + (f"; neuron bounds: {m.calibration}"
               if m.calibration else ""), file=sys.stderr)  # fmt: skip
+
+
+def _holds_prepared(path: str | Path) -> bool:
+    """Whether SuperEvent prepared data lies at or under ``path``."""
+    from neurofeat.data.prepared import is_prepared_sequence
+
+    root = Path(path)
+    return is_prepared_sequence(root) or any(p.is_dir() for p in root.rglob("sg_matches"))
+
+
+def _sort_sequences(paths: list[str], split: str) -> tuple[list[Any], list[str]]:
+    """``(prepared sequences, other folders)`` of the SEQUENCE arguments: a folder that no
+    dataset layout recognises but that holds SuperEvent prepared data (at or under it; of a
+    data root, only ``split``) gives its prepared sequences."""
+    from neurofeat.data import DatasetFormatError, detect_layout
+    from neurofeat.data.prepared import PreparedSequence, find_prepared_sequences
+
+    prepared: list[PreparedSequence] = []
+    folders: list[str] = []
+    for path in paths:
+        if not Path(path).is_dir():
+            raise FileNotFoundError(f"sequence folder not found: {path}")
+        if not _holds_prepared(path):
+            folders.append(path)
+            continue
+        try:
+            detect_layout(path)
+        except DatasetFormatError:
+            found = list(find_prepared_sequences(path, split))
+            if not found:
+                raise DatasetFormatError(
+                    f"{path}: no SuperEvent prepared sequence (time_surfaces/ and sg_matches/) "
+                    f"at or under it" + (f" in its {split}/ split" if (Path(path) / split).is_dir()
+                                         else "")
+                ) from None  # fmt: skip
+            prepared.extend(found)
+        else:
+            folders.append(path)
+    return prepared, folders

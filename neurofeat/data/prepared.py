@@ -159,7 +159,11 @@ def read_time_surface(path: str | Path) -> np.ndarray:
     height, width = shapes[0]
     out = np.zeros((MCTS_CHANNELS, height, width), np.float32)
     for c in range(MCTS_CHANNELS):
-        ptr, idx, val = indptr[c].astype(np.int64), indices[c].astype(np.int64), data[c]
+        try:  # equal-length channels come back as rows of a 2-D object array
+            ptr, idx = indptr[c].astype(np.int64), indices[c].astype(np.int64)
+            val = data[c].astype(np.float64)
+        except (TypeError, ValueError) as exc:
+            raise DatasetFormatError(f"{path}: channel {c}: not numeric CSR parts ({exc})") from exc
         problem = None
         if ptr.shape != (height + 1,) or ptr[0] != 0 or bool((np.diff(ptr) < 0).any()):
             problem = f"indptr must be {height + 1} non-decreasing offsets from 0"
@@ -186,6 +190,8 @@ class SuperGlueMatches:
         matches1: ``[N1]`` int64, the matched index in ``keypoints0`` or -1.
         matching_scores0: ``[N0]`` float32 (0 where unmatched).
         image_id0, image_id1: the ids of the two frames / time surfaces.
+        scores0, scores1: ``[N0]``, ``[N1]`` float32 detection scores of the keypoints
+            (SuperPoint's), or None where the file has none.
     """
 
     keypoints0: np.ndarray
@@ -195,6 +201,8 @@ class SuperGlueMatches:
     matching_scores0: np.ndarray
     image_id0: str
     image_id1: str
+    scores0: np.ndarray | None = None
+    scores1: np.ndarray | None = None
 
     def pairs(self) -> np.ndarray:
         """``[M, 2]`` int64 index pairs (i0, i1) of the matched keypoints."""
@@ -239,10 +247,23 @@ def read_sg_matches(path: str | Path) -> SuperGlueMatches:
     scores = np.asarray(arrays.get("matching_scores0", (m0 >= 0).astype(np.float32)))
     if scores.shape != m0.shape:
         raise DatasetFormatError(f"{path}: matching_scores0 has shape {scores.shape}")
+    detection = []
+    for name, own in (("scores0", kp[0]), ("scores1", kp[1])):
+        value = arrays.get(name)
+        if value is not None:
+            value = np.asarray(value, dtype=np.float64)
+            if value.shape != (len(own),) or not np.isfinite(value).all():
+                raise DatasetFormatError(
+                    f"{path}: {name} must be {len(own)} finite scores, got shape {value.shape}"
+                )
+            value = value.astype(np.float32)
+        detection.append(value)
     ids = path.stem.split("_")
     id0 = _image_id(path, arrays["image_id0"], "image_id0") if "image_id0" in arrays else ids[0]
     id1 = _image_id(path, arrays["image_id1"], "image_id1") if "image_id1" in arrays else ids[-1]
-    return SuperGlueMatches(kp[0], kp[1], m0, m1, scores.astype(np.float32), id0, id1)
+    return SuperGlueMatches(
+        kp[0], kp[1], m0, m1, scores.astype(np.float32), id0, id1, detection[0], detection[1]
+    )
 
 
 _PAIR = re.compile(r"^(?P<id0>[^_]+)_(?P<id1>[^_]+)\.npz$")
@@ -320,9 +341,21 @@ class PreparedSequence:
         return f"PreparedSequence({str(self.folder)!r}, pairs={len(self.pairs)})"
 
 
-def find_prepared_sequences(root: str | Path) -> Iterator[PreparedSequence]:
-    """Every prepared sequence folder at or under ``root`` (sorted by path)."""
+def find_prepared_sequences(
+    root: str | Path, split: str | None = None
+) -> Iterator[PreparedSequence]:
+    """Every prepared sequence folder at or under ``root`` (sorted by path).
+
+    Args:
+        root: a sequence folder, or any folder above some.
+        split: ``"train"``, ``"val"`` or ``"test"``: where ``root`` holds a folder of that name
+            (a SuperEvent data root, ``<root>/<split>/<dataset>/<sequence>``), only that folder
+            is searched, so training never sees the test split and evaluation never sees the
+            training one. None searches everything.
+    """
     root = Path(root)
+    if split is not None and (root / split).is_dir():
+        root = root / split
     if is_prepared_sequence(root):
         yield PreparedSequence(root)
         return

@@ -46,6 +46,7 @@ from .losses import (
     semantic_loss,
     total_loss,
 )
+from .prepared import PreparedPairDataset
 from .trainer import (
     CHECKPOINT_NAME,
     TrainConfig,
@@ -66,6 +67,7 @@ __all__ = [
     "LossConfig",
     "PairDataset",
     "PairTargets",
+    "PreparedPairDataset",
     "SequenceSource",
     "TrainConfig",
     "TrainResult",

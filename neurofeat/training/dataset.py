@@ -30,6 +30,7 @@ descriptor-loss correspondences of :func:`neurofeat.training.losses.corresponden
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -380,41 +381,9 @@ class PairDataset(Dataset):
                 events, cfg.event_noise, h_full, w_full, rng, t_ref - WINDOW_US, t_ref
             )
         surface = window_surface(events, t_ref, h_full, w_full)
-        h, w = self.crop
-        if cfg.random_crop:
-            x_off = int(rng.integers(0, w_full - w + 1))
-            y_off = int(rng.integers(0, h_full - h + 1))
-        else:
-            x_off, y_off = crop_offset((h_full, w_full), (h, w))
-        shift = np.array([[1.0, 0, -x_off], [0, 1.0, -y_off], [0, 0, 1.0]])
-        hom = np.eye(3) if cfg.homography is None else sample_homography(h, w, cfg.homography, rng)
-        full_to_sample = hom @ shift
-        x = torch.from_numpy(np.ascontiguousarray(surface[:, y_off : y_off + h, x_off : x_off + w]))
-        sem = torch.zeros(1, h, w)
-        has_sem = frame in labels.semantic
-        if has_sem:
-            mask = labels.semantic[frame][y_off : y_off + h, x_off : x_off + w]
-            sem = torch.from_numpy(mask.astype(np.float32))[None]
-        if cfg.homography is not None:
-            x, valid = warp_image(x, hom, "bilinear")
-            sem, _ = warp_image(sem, hom, "nearest")
-        else:
-            valid = torch.ones(h, w, dtype=torch.bool)
-        kp_map = np.zeros((h, w), np.float32)
-        if frame in labels.keypoints:
-            xy, score = labels.keypoints[frame]
-            pts = warp_points(xy, full_to_sample)
-            cols, rows, ok = _pixels(pts, h, w)
-            np.maximum.at(kp_map, (rows[ok], cols[ok]), score[ok])
-        kp = torch.from_numpy(kp_map) * valid
-        view = {
-            "mcts": x.float(),
-            "keypoints": kp,
-            "valid": valid,
-            "semantic": sem[0],
-            "semantic_valid": valid & has_sem,
-        }
-        return view, full_to_sample, valid.numpy()
+        return sample_view(
+            surface, self.crop, cfg, rng, labels.keypoints.get(frame), labels.semantic.get(frame)
+        )
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         if not 0 <= index < len(self.items):
@@ -423,35 +392,119 @@ class PairDataset(Dataset):
         rng = np.random.default_rng([int(self.config.seed), self.epoch, int(index)])
         view_a, hom_a, valid_a = self._view(s_idx, a, rng)
         view_b, hom_b, valid_b = self._view(s_idx, b, rng)
-        h, w = self.crop
         xy0, xy1 = self.labels[s_idx].matches[(a, b)]
-        pa, pb = warp_points(xy0, hom_a), warp_points(xy1, hom_b)
-        ca, ra, ok_a = _pixels(pa, h, w)
-        cb, rb, ok_b = _pixels(pb, h, w)
-        ok = ok_a & ok_b
-        ok[ok] &= valid_a[ra[ok], ca[ok]] & valid_b[rb[ok], cb[ok]]
-        item: dict[str, Any] = {f"{k}_a": v for k, v in view_a.items()}
-        item.update({f"{k}_b": v for k, v in view_b.items()})
-        item["match_xy_a"] = torch.from_numpy(pa[ok].astype(np.float32))
-        item["match_xy_b"] = torch.from_numpy(pb[ok].astype(np.float32))
-        item["index"] = int(index)
-        return item
+        return pair_item(view_a, view_b, xy0, xy1, (hom_a, hom_b), (valid_a, valid_b), index)
 
     def calibration_batches(self, count: int, batch_size: int = 2) -> list[torch.Tensor]:
         """MCTS batches ``[B, 10, h, w]`` of the first ``count`` views, without augmentation
         (for :func:`neurofeat.models.convert_to_snn`)."""
-        if count < 1:
-            raise ValueError(f"count must be >= 1, got {count}")
-        plain = PairDataset.__new__(PairDataset)
-        plain.__dict__.update(self.__dict__)
-        plain.config = DatasetConfig.no_augmentation(self.crop, self.config.seed)
-        plain.epoch = 0
-        views = []
-        for k in range(min(len(self), (count + 1) // 2)):
-            item = plain[k]
-            views.extend([item["mcts_a"], item["mcts_b"]])
-        views = views[:count]
-        return [torch.stack(views[i : i + batch_size]) for i in range(0, len(views), batch_size)]
+        return plain_view_batches(self, count, batch_size)
+
+
+def sample_view(
+    surface: np.ndarray,
+    crop: tuple[int, int],
+    config: DatasetConfig,
+    rng: np.random.Generator,
+    keypoints: tuple[np.ndarray, np.ndarray] | None = None,
+    semantic: np.ndarray | None = None,
+) -> tuple[dict[str, torch.Tensor], np.ndarray, np.ndarray]:
+    """One training view from a full-frame MCTS and its labels: crop (centred, or placed at
+    random with ``config.random_crop``), then ``config.homography``; labels move with it.
+
+    Args:
+        surface: ``[10, H, W]`` float32 MCTS of the whole sensor frame.
+        crop: ``(h, w)`` of the sample (fits inside ``H x W``).
+        config: crop placement and homography (``event_noise`` acts on events, before this).
+        rng: the item's generator (drawn from: crop offsets, then the homography).
+        keypoints: full-frame ``(xy [N, 2], score [N])`` of the keypoint label, or None.
+        semantic: full-frame ``[H, W]`` semantic mask, or None (``semantic_valid`` all False).
+
+    Returns:
+        ``(view, full_to_sample, valid)``: the tensors ``mcts``, ``keypoints`` (``[h, w]``, the
+        score at each label keypoint that lands inside, 0 elsewhere), ``valid``, ``semantic``,
+        ``semantic_valid``; the ``[3, 3]`` full-frame -> sample homography; ``valid`` as numpy.
+    """
+    h_full, w_full = surface.shape[-2:]
+    h, w = crop
+    if config.random_crop:
+        x_off = int(rng.integers(0, w_full - w + 1))
+        y_off = int(rng.integers(0, h_full - h + 1))
+    else:
+        x_off, y_off = crop_offset((h_full, w_full), (h, w))
+    shift = np.array([[1.0, 0, -x_off], [0, 1.0, -y_off], [0, 0, 1.0]])
+    hom = (
+        np.eye(3) if config.homography is None else sample_homography(h, w, config.homography, rng)
+    )
+    full_to_sample = hom @ shift
+    x = torch.from_numpy(np.ascontiguousarray(surface[:, y_off : y_off + h, x_off : x_off + w]))
+    sem = torch.zeros(1, h, w)
+    has_sem = semantic is not None
+    if semantic is not None:
+        mask = semantic[y_off : y_off + h, x_off : x_off + w]
+        sem = torch.from_numpy(mask.astype(np.float32))[None]
+    if config.homography is not None:
+        x, valid = warp_image(x, hom, "bilinear")
+        sem, _ = warp_image(sem, hom, "nearest")
+    else:
+        valid = torch.ones(h, w, dtype=torch.bool)
+    kp_map = np.zeros((h, w), np.float32)
+    if keypoints is not None:
+        xy, score = keypoints
+        pts = warp_points(xy, full_to_sample)
+        cols, rows, ok = _pixels(pts, h, w)
+        np.maximum.at(kp_map, (rows[ok], cols[ok]), score[ok])
+    kp = torch.from_numpy(kp_map) * valid
+    view = {
+        "mcts": x.float(),
+        "keypoints": kp,
+        "valid": valid,
+        "semantic": sem[0],
+        "semantic_valid": valid & has_sem,
+    }
+    return view, full_to_sample, valid.numpy()
+
+
+def pair_item(
+    view_a: dict[str, torch.Tensor],
+    view_b: dict[str, torch.Tensor],
+    xy_a: np.ndarray,
+    xy_b: np.ndarray,
+    full_to_sample: tuple[np.ndarray, np.ndarray],
+    valid: tuple[np.ndarray, np.ndarray],
+    index: int,
+) -> dict[str, Any]:
+    """A dataset item from two :func:`sample_view` views and the full-frame matches
+    ``xy_a[m] <-> xy_b[m]``: matches are moved into both samples, and kept only where both ends
+    land inside and on valid pixels."""
+    h, w = view_a["mcts"].shape[-2:]
+    pa, pb = warp_points(xy_a, full_to_sample[0]), warp_points(xy_b, full_to_sample[1])
+    ca, ra, ok_a = _pixels(pa, h, w)
+    cb, rb, ok_b = _pixels(pb, h, w)
+    ok = ok_a & ok_b
+    ok[ok] &= valid[0][ra[ok], ca[ok]] & valid[1][rb[ok], cb[ok]]
+    item: dict[str, Any] = {f"{k}_a": v for k, v in view_a.items()}
+    item.update({f"{k}_b": v for k, v in view_b.items()})
+    item["match_xy_a"] = torch.from_numpy(pa[ok].astype(np.float32))
+    item["match_xy_b"] = torch.from_numpy(pb[ok].astype(np.float32))
+    item["index"] = int(index)
+    return item
+
+
+def plain_view_batches(dataset: Any, count: int, batch_size: int = 2) -> list[torch.Tensor]:
+    """MCTS batches ``[B, 10, h, w]`` of the first ``count`` views of a pair dataset (anything
+    with ``config``, ``crop`` and ``__getitem__``), without augmentation."""
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    plain = copy.copy(dataset)
+    plain.config = DatasetConfig.no_augmentation(dataset.crop, dataset.config.seed)
+    plain.epoch = 0
+    views = []
+    for k in range(min(len(dataset), (count + 1) // 2)):
+        item = plain[k]
+        views.extend([item["mcts_a"], item["mcts_b"]])
+    views = views[:count]
+    return [torch.stack(views[i : i + batch_size]) for i in range(0, len(views), batch_size)]
 
 
 def _pixels(pts: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -65,6 +65,7 @@ from neurofeat.training.distributed import (
     wrap_model,
 )
 from neurofeat.training.losses import LossComponents, LossConfig, PairTargets, pair_loss
+from neurofeat.training.prepared import PreparedPairDataset
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -211,7 +212,10 @@ def _reset_states(model: nn.Module) -> None:
 
 
 def build_training_model(
-    config: TrainConfig, dataset: PairDataset | None = None, *, for_resume: bool = False
+    config: TrainConfig,
+    dataset: PairDataset | PreparedPairDataset | None = None,
+    *,
+    for_resume: bool = False,
 ) -> LoadedModel:
     """The network to train, from ``config.init_checkpoint`` by :func:`neurofeat.models.load_model`.
 
@@ -409,13 +413,16 @@ def _agree(flag: bool, ctx: DistributedContext) -> bool:
 
 
 def train(
-    config: TrainConfig, dataset: PairDataset, ctx: DistributedContext | None = None
+    config: TrainConfig,
+    dataset: PairDataset | PreparedPairDataset,
+    ctx: DistributedContext | None = None,
 ) -> TrainResult:
     """Train (or fine-tune) a network on ``dataset``; see the module docstring.
 
     Args:
         config: the settings.
-        dataset: labelled pairs (:class:`neurofeat.training.dataset.PairDataset`).
+        dataset: labelled pairs (:class:`neurofeat.training.dataset.PairDataset`, or
+            :class:`neurofeat.training.prepared.PreparedPairDataset` on SuperEvent's data).
         ctx: distributed context; default :func:`neurofeat.training.distributed.init_distributed`
             (reads ``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK``; single process without them).
 

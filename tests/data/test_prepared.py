@@ -7,10 +7,8 @@ import os
 import pickle
 import zipfile
 
-import cv2
 import numpy as np
 import pytest
-from scipy.sparse import csr_matrix
 
 from neurofeat.data import DatasetFormatError
 from neurofeat.data.prepared import (
@@ -21,59 +19,9 @@ from neurofeat.data.prepared import (
     read_time_surface,
 )
 
-
-def save_time_surface(path, surface_hwc: np.ndarray) -> None:
-    """What SuperEvent's data_preparation/util/data_io.py save_ts_sparse writes."""
-    csrs = [csr_matrix(surface_hwc[:, :, i]) for i in range(surface_hwc.shape[2])]
-    np.savez_compressed(
-        path,
-        data=np.array([c.data for c in csrs], dtype=object),
-        indices=np.array([c.indices for c in csrs], dtype=object),
-        indptr=np.array([c.indptr for c in csrs], dtype=object),
-        shapes=np.array([c.shape for c in csrs], dtype=object),
-    )
-
-
-def _surface(h: int, w: int, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    s = rng.random((h, w, 10))
-    s[rng.random((h, w, 10)) < 0.8] = 0  # sparse, as an MCTS of a real scene
-    return s
-
-
-def _write_sequence(folder, h=24, w=32, ids=("00000010", "00000011", "00000012")):
-    for sub in ("time_surfaces", "frames", "sg_matches"):
-        (folder / sub).mkdir(parents=True)
-    surfaces = {}
-    for k, i in enumerate(ids):
-        surfaces[i] = _surface(h, w, k)
-        save_time_surface(folder / "time_surfaces" / f"{i}.npz", surfaces[i])
-        cv2.imwrite(
-            str(folder / "frames" / f"{i}.png"), (surfaces[i][:, :, 4] * 255).astype(np.uint8)
-        )
-    rng = np.random.default_rng(7)
-    for a, b in zip(ids[:-1], ids[1:], strict=True):
-        n0, n1 = 9, 7
-        m0 = np.full(n0, -1)
-        m1 = np.full(n1, -1)
-        for i0, i1 in ((0, 3), (2, 1), (5, 6), (8, 0)):
-            m0[i0], m1[i1] = i1, i0
-        np.savez(
-            folder / "sg_matches" / f"{a}_{b}.npz",
-            keypoints0=rng.random((n0, 2)) * [w, h],
-            keypoints1=rng.random((n1, 2)) * [w, h],
-            matches0=m0,
-            matches1=m1,
-            scores0=rng.random(n0),
-            scores1=rng.random(n1),
-            matching_scores0=np.where(m0 >= 0, 0.9, 0.0),
-            matching_scores1=np.where(m1 >= 0, 0.9, 0.0),
-            descriptors0=rng.random((256, n0)),
-            descriptors1=rng.random((256, n1)),
-            image_id0=np.array(a),
-            image_id1=np.array(b),
-        )
-    return surfaces
+from ..prepared_layout import random_surface as _surface
+from ..prepared_layout import save_time_surface
+from ..prepared_layout import write_sequence as _write_sequence
 
 
 def test_time_surface_reads_back_as_mcts_channels_first(tmp_path):
@@ -151,3 +99,30 @@ def test_broken_prepared_files_end_in_one_line(tmp_path):
     (seq_dir / "time_surfaces" / "00000012.npz").unlink()
     with pytest.raises(DatasetFormatError, match="pair 00000011_00000012 needs"):
         PreparedSequence(seq_dir)
+
+
+def test_channels_with_equal_numbers_of_values_read(tmp_path):
+    # every channel nonzero at the same pixels: np.array(..., dtype=object) of the CSR parts
+    # becomes a 2-D object array, whose rows are object arrays, not float ones
+    s = np.zeros((6, 5, 10))
+    s[2, 3, :] = np.linspace(0.1, 1.0, 10)
+    s[4, 0, :] = 0.5
+    save_time_surface(tmp_path / "same.npz", s)
+    np.testing.assert_array_equal(
+        read_time_surface(tmp_path / "same.npz"), s.transpose(2, 0, 1).astype(np.float32)
+    )
+
+
+def test_detection_scores_are_read_where_present(tmp_path):
+    _write_sequence(tmp_path / "seq")
+    m = PreparedSequence(tmp_path / "seq").matches("00000010", "00000011")
+    assert m.scores0.shape == (9,) and m.scores1.shape == (7,) and m.scores0.dtype == np.float32
+
+
+def test_a_data_root_is_searched_in_its_split_only(tmp_path):
+    _write_sequence(tmp_path / "train" / "mvsec" / "a")
+    _write_sequence(tmp_path / "test" / "ddd20" / "b")
+    assert [s.name for s in find_prepared_sequences(tmp_path, "train")] == ["a"]
+    assert [s.name for s in find_prepared_sequences(tmp_path, "test")] == ["b"]
+    assert [s.name for s in find_prepared_sequences(tmp_path)] == ["b", "a"]  # sorted by path
+    assert [s.name for s in find_prepared_sequences(tmp_path / "test", "train")] == ["b"]
