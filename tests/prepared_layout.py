@@ -83,16 +83,22 @@ def write_sequence(folder, h=24, w=32, ids=("00000010", "00000011", "00000012"))
 def lateral_scene(n: int, h: int, w: int, seed: int = 0, baseline: float = 0.2):
     """``n`` points of a 3-D scene (depth 2-6, not planar) seen by two pinhole cameras
     (f = 100 px, centred) that differ by a sideways translation ``baseline``: ``(xy0, xy1)``
-    ``[n, 2]`` float64, both inside ``w x h`` with a 4 px margin. Epipolar lines are the image
-    rows (``y1 = y0``), so ``F`` is known up to scale."""
+    ``[n, 2]`` float64, both inside ``w x h`` with a 4 px margin and the points of view 0 at
+    least 8 px apart. Epipolar lines are the image rows (``y1 = y0``), so ``F`` is known up to
+    scale."""
     rng = np.random.default_rng(seed)
     f = 100.0  # x1 = x0 - f * baseline / z: the principal point cancels
     out0, out1 = [], []
-    while len(out0) < n:
+    for _ in range(100 * n):
+        if len(out0) == n:
+            break
         z = rng.uniform(2.0, 6.0)
         x0 = np.array([rng.uniform(4, w - 5), rng.uniform(4, h - 5)])
         x1 = x0 - [f * baseline / z, 0.0]
-        if 4 <= x1[0] <= w - 5:
+        far = all(np.hypot(*(x0 - p)) >= 8 for p in out0)
+        if far and 4 <= x1[0] <= w - 5:
             out0.append(x0)
             out1.append(x1)
+    if len(out0) < n:
+        raise ValueError(f"{n} points 8 px apart do not fit {w}x{h}")
     return np.array(out0), np.array(out1)

@@ -10,9 +10,11 @@ turns them into exit code 2).
   already exist in the label store; or on SuperEvent's prepared data (any folder at or under a
   SEQUENCE with ``time_surfaces/`` and ``sg_matches/``; of a data root, its ``train/`` split),
   SuperGlue's matches as the labels (:class:`neurofeat.training.PreparedPairDataset`).
-* ``eval``: :func:`neurofeat.evaluation.evaluate_sequences` on ECD, EDS or TUM-VIE folders
-  (layout detected; DSEC, without 6-DoF poses, is refused), prints the AUC table and writes the
-  JSON and the recall-curve plot.
+* ``eval``: ``--protocol pose`` (default): :func:`neurofeat.evaluation.evaluate_sequences` on
+  ECD, EDS or TUM-VIE folders (layout detected; DSEC, without 6-DoF poses, is refused), prints the
+  AUC table and writes the JSON and the recall-curve plot. ``--protocol matches``:
+  :func:`neurofeat.evaluation.evaluate_prepared` on SuperEvent's prepared data (of a data root,
+  its ``test/`` split): epipolar and SuperGlue-agreement shares and match counts, table and JSON.
 """
 
 from __future__ import annotations
@@ -98,12 +100,18 @@ def register(subparsers: Any) -> None:
     )
     e.add_argument(
         "sequences", nargs="+", metavar="SEQUENCE",
-        help="sequence folders, ECD, EDS or TUM-VIE layout (detected from their files)",
+        help="sequence folders, ECD, EDS or TUM-VIE layout (detected from their files); with "
+        "--protocol matches, SuperEvent prepared data (a data root: its test/ split)",
     )  # fmt: skip
     e.add_argument(
-        "--methods", default="superevent,ann,snn,orb",
-        help="comma list of superevent, ann, snn, orb, sift, oracle "
-        "(default superevent,ann,snn,orb)",
+        "--protocol", choices=("pose", "matches"), default="pose",
+        help="pose: relative-pose AUC on sequences with ground-truth poses (default); matches: "
+        "match quality against SuperGlue's pseudo ground truth on SuperEvent prepared data",
+    )  # fmt: skip
+    e.add_argument(
+        "--methods", default=None,
+        help="comma list of superevent, ann, snn, orb, sift, oracle (default: pose "
+        "superevent,ann,snn,orb; matches ann,snn,orb)",
     )  # fmt: skip
     for name in ("superevent", "ann", "snn"):
         e.add_argument(
@@ -139,6 +147,14 @@ def register(subparsers: Any) -> None:
     e.add_argument("--top-k", type=positive_int, metavar="K", help="default max(H, W) / 2")
     e.add_argument("--calibration-samples", type=positive_int, default=4)
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument(
+        "--epipolar-threshold", type=float, default=2.0, metavar="PX",
+        help="matches: Sampson distance below which a match fits the SuperGlue F (2.0)",
+    )  # fmt: skip
+    e.add_argument(
+        "--agreement-threshold", type=float, default=3.0, metavar="PX",
+        help="matches: distance of both ends to a SuperGlue match's (3.0)",
+    )  # fmt: skip
     e.add_argument("--format", choices=("table", "json"), default="table")
     e.add_argument("--json", metavar="FILE", help="write the full results here")
     e.add_argument("--plot", metavar="FILE.png", help="write the recall curves here")
@@ -254,7 +270,7 @@ def _train_and_report(config: Any, dataset: Any) -> None:
 
 def cmd_eval(args: argparse.Namespace) -> None:
     """Handler of ``neurofeat eval``."""
-    from neurofeat.data import open_sequence
+    from neurofeat.data import DatasetFormatError, open_sequence
     from neurofeat.evaluation.sequences import (
         METHODS,
         EvalConfig,
@@ -263,19 +279,30 @@ def cmd_eval(args: argparse.Namespace) -> None:
         load_eval_models,
     )
 
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    default = "superevent,ann,snn,orb" if args.protocol == "pose" else "ann,snn,orb"
+    methods = tuple(m.strip() for m in (args.methods or default).split(",") if m.strip())
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise ValueError(f"--methods: unknown {bad}; choose from {', '.join(METHODS)}")
+    if args.protocol == "matches":
+        _eval_matches(args, methods)
+        return
     if args.calibration and not Path(args.calibration).is_file():
         raise FileNotFoundError(f"--calibration file not found: {args.calibration}")
-    sequences = [
-        open_sequence(
-            path, calibration=args.calibration, ecd_sensor_hw=args.sensor_hw,
-            tumvie_side=args.tumvie_side, purpose="evaluation",
-        )
-        for path in args.sequences
-    ]  # fmt: skip
+    sequences = []
+    for path in args.sequences:
+        try:
+            sequences.append(open_sequence(
+                path, calibration=args.calibration, ecd_sensor_hw=args.sensor_hw,
+                tumvie_side=args.tumvie_side, purpose="evaluation",
+            ))  # fmt: skip
+        except DatasetFormatError:
+            if _holds_prepared(path):
+                raise ValueError(
+                    f"{path} holds SuperEvent prepared data, which has no poses: evaluate it "
+                    "with --protocol matches"
+                ) from None
+            raise
     for out in (args.json, args.plot):
         if out and not Path(out).resolve().parent.is_dir():
             raise FileNotFoundError(f"folder of {out} does not exist")
@@ -358,3 +385,63 @@ def _sort_sequences(paths: list[str], split: str) -> tuple[list[Any], list[str]]
         else:
             folders.append(path)
     return prepared, folders
+
+
+def _eval_matches(args: argparse.Namespace, methods: tuple[str, ...]) -> None:
+    """``neurofeat eval --protocol matches``: SuperGlue pseudo ground truth on prepared data."""
+    from neurofeat.data.prepared import PreparedSequence, find_prepared_sequences
+    from neurofeat.evaluation.config import MatchesConfig
+    from neurofeat.evaluation.matches import evaluate_prepared, prepared_calibration_surfaces
+    from neurofeat.evaluation.sequences import load_eval_models
+
+    pose_only = {
+        "--plot": args.plot, "--thresholds": args.thresholds,
+        "--partial-thresholds": args.partial_thresholds,
+        "--ransac-threshold": args.ransac_threshold, "--calibration": args.calibration,
+    }  # fmt: skip
+    given = [flag for flag, value in pose_only.items() if value]
+    if given:
+        raise ValueError(f"{', '.join(given)}: pose protocol only (not with --protocol matches)")
+    if "oracle" in methods:
+        raise ValueError("--methods: oracle needs ground-truth depth, which prepared data lacks")
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        raise FileNotFoundError(f"folder of {args.json} does not exist")
+    sequences: list[PreparedSequence] = []
+    for path in args.sequences:
+        if not Path(path).is_dir():
+            raise FileNotFoundError(f"sequence folder not found: {path}")
+        found = list(find_prepared_sequences(path, "test"))
+        if not found:
+            raise ValueError(
+                f"{path}: no SuperEvent prepared sequence (time_surfaces/ and sg_matches/) at "
+                "or under it; --protocol matches evaluates that layout"
+            )
+        sequences.extend(found)
+    config = MatchesConfig(
+        methods=methods, crop=args.crop, top_k=args.top_k, seed=args.seed,
+        max_pairs_per_sequence=args.max_pairs, sampson_threshold_px=args.epipolar_threshold,
+        agreement_px=args.agreement_threshold,
+    )  # fmt: skip
+    weights = {
+        name: getattr(args, f"{name}_weights")
+        for name in ("superevent", "ann", "snn")
+        if getattr(args, f"{name}_weights")
+    }
+    loaded = load_eval_models(
+        methods,
+        weights,
+        lambda: prepared_calibration_surfaces(sequences[0], args.calibration_samples, args.crop),
+        seed=args.seed,
+    )
+    result = evaluate_prepared(sequences, config, {n: m.model for n, m in loaded.items()})
+    if args.json:
+        result.write_json(args.json)
+    if args.format == "json":
+        print(json.dumps(result.to_dict()["summary"], indent=1))
+    else:
+        print(result.format_table())
+    print(f"{len(sequences)} prepared sequence(s), {result.summary['num_pairs'].iloc[0]} "
+          "SuperGlue pairs each method", file=sys.stderr)  # fmt: skip
+    for name, m in loaded.items():
+        print(f"{name} weights: {m.weights}" + (f"; neuron bounds: {m.calibration}"
+              if m.calibration else ""), file=sys.stderr)  # fmt: skip

@@ -1,4 +1,5 @@
-"""Evaluation: the relative-pose protocol, the sequence evaluator, the classical baselines."""
+"""Evaluation: the relative-pose protocol, the sequence evaluator, match quality on prepared data,
+the classical baselines."""
 
 from .classical import (
     ClassicalConfig,
@@ -7,6 +8,15 @@ from .classical import (
     detect_and_describe,
     event_frame_to_uint8,
     match_features,
+)
+from .matches import (
+    MatchesConfig,
+    MatchesResult,
+    evaluate_prepared,
+    fit_fundamental,
+    prepared_calibration_surfaces,
+    sampson_distance,
+    score_matches,
 )
 from .pose import (
     FAILURE_ERROR_DEG,
@@ -47,6 +57,8 @@ __all__ = [
     "FAILURE_ERROR_DEG",
     "LEARNED_METHODS",
     "METHODS",
+    "MatchesConfig",
+    "MatchesResult",
     "POSE_COLUMNS",
     "PairMatches",
     "RelativePose",
@@ -56,15 +68,20 @@ __all__ = [
     "detect_and_describe",
     "estimate_relative_pose",
     "evaluate_pairs",
+    "evaluate_prepared",
     "evaluate_sequences",
     "event_frame_to_uint8",
+    "fit_fundamental",
     "load_eval_models",
     "match_features",
     "plot_recall_curves",
     "pose_auc",
+    "prepared_calibration_surfaces",
     "recall_curve",
     "relative_pose",
     "rotation_error_deg",
+    "sampson_distance",
+    "score_matches",
     "select_pairs",
     "surfaces_at_times",
     "validate_poses",

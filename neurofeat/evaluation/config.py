@@ -1,5 +1,5 @@
-"""The settings of the sequence evaluator (:class:`EvalConfig`, defaults: the SuperEvent protocol)
-and the methods it knows.
+"""The settings of the sequence evaluator (:class:`EvalConfig`, defaults: the SuperEvent protocol),
+of the match-quality protocol on prepared data (:class:`MatchesConfig`), and the methods they know.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ __all__ = [
     "LEARNED_METHODS",
     "METHODS",
     "EvalConfig",
+    "MatchesConfig",
 ]
 
 LEARNED_METHODS = ("superevent", "ann", "snn")
@@ -106,3 +107,81 @@ class EvalConfig:
                 "EvalConfig.max_pairs_per_sequence must be >= 1 or None, got "
                 f"{self.max_pairs_per_sequence!r}"
             )
+
+
+@dataclass(frozen=True)
+class MatchesConfig:
+    """Settings of :func:`neurofeat.evaluation.matches.evaluate_prepared`, the match-quality
+    protocol on SuperEvent's prepared data (SuperGlue's matches as the pseudo ground truth).
+
+    Keypoints and matches are made as in the pose protocol (:class:`EvalConfig`'s ``crop``,
+    ``top_k``, ``nms_size``, ``detection_threshold``, ``classical``); then per pair:
+
+    Attributes:
+        methods: which of :data:`LEARNED_METHODS` and :data:`CLASSICAL_METHODS` to score.
+        crop, top_k, nms_size, detection_threshold, batch_size, classical: as in
+            :class:`EvalConfig`.
+        max_pairs_per_sequence: evenly subsample each sequence's pairs; None = all.
+        sampson_threshold_px: a match is epipolar-consistent when its Sampson distance under
+            the pseudo-ground-truth fundamental matrix is below this (2 px).
+        agreement_px: a match agrees with a SuperGlue match when both ends lie within this
+            distance of that match's ends (3 px).
+        fundamental_ransac_px: RANSAC threshold of ``cv2.findFundamentalMat(FM_RANSAC)`` when
+            fitting F to SuperGlue's matches (1 px).
+        fundamental_confidence: its confidence (0.999).
+        min_sg_matches: pairs with fewer SuperGlue matches get no F (8: the 8-point minimum).
+        seed: seed of OpenCV's RNG for the RANSAC fits (results are reproducible).
+    """
+
+    methods: tuple[str, ...] = ("ann", "snn", "orb")
+    crop: tuple[int, int] | None = None
+    top_k: int | None = None
+    nms_size: int = 5
+    detection_threshold: float = DEFAULT_THRESHOLD
+    batch_size: int = 4
+    classical: ClassicalConfig = field(default_factory=ClassicalConfig)
+    max_pairs_per_sequence: int | None = None
+    sampson_threshold_px: float = 2.0
+    agreement_px: float = 3.0
+    fundamental_ransac_px: float = 1.0
+    fundamental_confidence: float = 0.999
+    min_sg_matches: int = 8
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        methods = tuple(self.methods)
+        object.__setattr__(self, "methods", methods)
+        allowed = LEARNED_METHODS + CLASSICAL_METHODS
+        bad = [m for m in methods if m not in allowed]
+        if not methods or bad:
+            raise ValueError(
+                f"MatchesConfig.methods must be some of {', '.join(allowed)} (oracle needs "
+                f"depth, which prepared data lacks); got {list(methods)}"
+            )
+        if len(set(methods)) != len(methods):
+            raise ValueError(f"MatchesConfig.methods lists a method twice: {list(methods)}")
+        for name in ("sampson_threshold_px", "agreement_px", "fundamental_ransac_px"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"MatchesConfig.{name} must be > 0, got {value!r}")
+        if not 0 < self.fundamental_confidence < 1:
+            raise ValueError(
+                f"MatchesConfig.fundamental_confidence must be in (0, 1), got "
+                f"{self.fundamental_confidence!r}"
+            )
+        if self.min_sg_matches < 8:
+            raise ValueError(
+                f"MatchesConfig.min_sg_matches must be >= 8 (F needs 8 matches), got "
+                f"{self.min_sg_matches!r}"
+            )
+        if self.max_pairs_per_sequence is not None and self.max_pairs_per_sequence < 1:
+            raise ValueError("MatchesConfig.max_pairs_per_sequence must be >= 1 or None")
+        self.detection()  # crop, top_k, batch_size checked as EvalConfig checks them
+
+    def detection(self) -> EvalConfig:
+        """The keypoint and matching settings as the pose protocol's :class:`EvalConfig`."""
+        return EvalConfig(
+            methods=self.methods, crop=self.crop, top_k=self.top_k, nms_size=self.nms_size,
+            detection_threshold=self.detection_threshold, batch_size=self.batch_size,
+            classical=self.classical, seed=self.seed,
+        )  # fmt: skip
