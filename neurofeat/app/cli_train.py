@@ -94,9 +94,12 @@ def register(subparsers: Any) -> None:
 
     e = subparsers.add_parser(
         "eval",
-        help="relative-pose AUC of superevent / ann / snn / ORB on sequences",
+        help="relative-pose AUC of superevent / ann / snn / ORB on sequences, or match quality "
+        "on SuperEvent prepared data",
         description="SuperEvent/E-S2Feat pose protocol: pairs by ground-truth rotation, NMS + "
-        "top-k, mutual NN, recoverPose RANSAC, AUC@5/10/20.",
+        "top-k, mutual NN, recoverPose RANSAC, AUC@5/10/20. --protocol matches, on SuperEvent "
+        "prepared data: the same keypoints and matches, scored against SuperGlue's (Sampson "
+        "distance under its RANSAC F, agreement within 3 px, match counts).",
     )
     e.add_argument(
         "sequences", nargs="+", metavar="SEQUENCE",

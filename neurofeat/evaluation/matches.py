@@ -305,11 +305,11 @@ def _features(
     def flush() -> None:
         if not pending:
             return
-        # one batch per crop offset: surfaces of one sequence normally share a size
-        by_offset: dict[tuple[int, int], list[tuple[str, torch.Tensor]]] = {}
+        # one batch per crop box: surfaces of one sequence normally share a size
+        by_box: dict[tuple[Any, ...], list[tuple[str, torch.Tensor]]] = {}
         for image_id, offset, view in pending:
-            by_offset.setdefault(offset, []).append((image_id, view))
-        for offset, group in by_offset.items():
+            by_box.setdefault((offset, tuple(view.shape)), []).append((image_id, view))
+        for (offset, _), group in by_box.items():
             batch = torch.stack([v for _, v in group])
             for m in cfg.methods:
                 if m in LEARNED_METHODS:
