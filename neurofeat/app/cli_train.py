@@ -7,10 +7,14 @@ turns them into exit code 2).
 
 * ``train``: the trainer (:func:`neurofeat.training.train`) on ECD or EDS folders (layout
   detected) and/or freshly simulated sequences, labelled by the weight-free labeller unless labels
-  already exist in the label store.
-* ``eval``: :func:`neurofeat.evaluation.evaluate_sequences` on ECD, EDS or TUM-VIE folders
-  (layout detected; DSEC, without 6-DoF poses, is refused), prints the AUC table and writes the
-  JSON and the recall-curve plot.
+  already exist in the label store; or on SuperEvent's prepared data (any folder at or under a
+  SEQUENCE with ``time_surfaces/`` and ``sg_matches/``; of a data root, its ``train/`` split),
+  SuperGlue's matches as the labels (:class:`neurofeat.training.PreparedPairDataset`).
+* ``eval``: ``--protocol pose`` (default): :func:`neurofeat.evaluation.evaluate_sequences` on
+  ECD, EDS or TUM-VIE folders (layout detected; DSEC, without 6-DoF poses, is refused), prints the
+  AUC table and writes the JSON and the recall-curve plot. ``--protocol matches``:
+  :func:`neurofeat.evaluation.evaluate_prepared` on SuperEvent's prepared data (of a data root,
+  its ``test/`` split): epipolar and SuperGlue-agreement shares and match counts, table and JSON.
 """
 
 from __future__ import annotations
@@ -37,7 +41,9 @@ def register(subparsers: Any) -> None:
     )
     t.add_argument(
         "sequences", nargs="*", metavar="SEQUENCE",
-        help="sequence folders, ECD or EDS layout (detected from their files)",
+        help="sequence folders, ECD or EDS layout (detected from their files), or SuperEvent "
+        "prepared data (folders with time_surfaces/ and sg_matches/, at or under SEQUENCE; a "
+        "data root trains on its train/ split)",
     )  # fmt: skip
     t.add_argument("--out", required=True, metavar="DIR", help="checkpoint, logs and plot go here")
     t.add_argument(
@@ -88,18 +94,27 @@ def register(subparsers: Any) -> None:
 
     e = subparsers.add_parser(
         "eval",
-        help="relative-pose AUC of superevent / ann / snn / ORB on sequences",
+        help="relative-pose AUC of superevent / ann / snn / ORB on sequences, or match quality "
+        "on SuperEvent prepared data",
         description="SuperEvent/E-S2Feat pose protocol: pairs by ground-truth rotation, NMS + "
-        "top-k, mutual NN, recoverPose RANSAC, AUC@5/10/20.",
+        "top-k, mutual NN, recoverPose RANSAC, AUC@5/10/20. --protocol matches, on SuperEvent "
+        "prepared data: the same keypoints and matches, scored against SuperGlue's (Sampson "
+        "distance under its RANSAC F, agreement within 3 px, match counts).",
     )
     e.add_argument(
         "sequences", nargs="+", metavar="SEQUENCE",
-        help="sequence folders, ECD, EDS or TUM-VIE layout (detected from their files)",
+        help="sequence folders, ECD, EDS or TUM-VIE layout (detected from their files); with "
+        "--protocol matches, SuperEvent prepared data (a data root: its test/ split)",
     )  # fmt: skip
     e.add_argument(
-        "--methods", default="superevent,ann,snn,orb",
-        help="comma list of superevent, ann, snn, orb, sift, oracle "
-        "(default superevent,ann,snn,orb)",
+        "--protocol", choices=("pose", "matches"), default="pose",
+        help="pose: relative-pose AUC on sequences with ground-truth poses (default); matches: "
+        "match quality against SuperGlue's pseudo ground truth on SuperEvent prepared data",
+    )  # fmt: skip
+    e.add_argument(
+        "--methods", default=None,
+        help="comma list of superevent, ann, snn, orb, sift, oracle (default: pose "
+        "superevent,ann,snn,orb; matches ann,snn,orb)",
     )  # fmt: skip
     for name in ("superevent", "ann", "snn"):
         e.add_argument(
@@ -135,6 +150,14 @@ def register(subparsers: Any) -> None:
     e.add_argument("--top-k", type=positive_int, metavar="K", help="default max(H, W) / 2")
     e.add_argument("--calibration-samples", type=positive_int, default=4)
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument(
+        "--epipolar-threshold", type=float, default=2.0, metavar="PX",
+        help="matches: Sampson distance below which a match fits the SuperGlue F (2.0)",
+    )  # fmt: skip
+    e.add_argument(
+        "--agreement-threshold", type=float, default=3.0, metavar="PX",
+        help="matches: distance of both ends to a SuperGlue match's (3.0)",
+    )  # fmt: skip
     e.add_argument("--format", choices=("table", "json"), default="table")
     e.add_argument("--json", metavar="FILE", help="write the full results here")
     e.add_argument("--plot", metavar="FILE.png", help="write the recall curves here")
@@ -154,13 +177,21 @@ def cmd_train(args: argparse.Namespace) -> None:
         simulate,
     )
     from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
-    from neurofeat.training.trainer import TrainConfig, train
+    from neurofeat.training.prepared import PreparedPairDataset
+    from neurofeat.training.trainer import TrainConfig
 
     if not args.sequences and args.simulate == 0:
         raise ValueError("nothing to train on: give SEQUENCE folders and/or --simulate N")
     if args.time_budget is not None and not args.time_budget > 0:
         raise ValueError(f"--time-budget must be > 0 minutes, got {args.time_budget}")
-    for seq in args.sequences:
+    prepared, folders = _sort_sequences(args.sequences, "train")
+    if prepared and (folders or args.simulate):
+        raise ValueError(
+            "train takes SuperEvent prepared data, or ECD/EDS folders and --simulate, not both "
+            f"in one run (prepared: {prepared[0].folder}; other: "
+            f"{folders[0] if folders else '--simulate'})"
+        )
+    for seq in folders:
         layout = detect_layout(seq)
         if layout not in ("ecd", "eds"):
             raise UnsupportedSequenceError(
@@ -187,10 +218,27 @@ def cmd_train(args: argparse.Namespace) -> None:
         progress=not args.no_progress,
         device=args.device,
     )
+    dcfg = (
+        DatasetConfig.no_augmentation(crop=args.crop, seed=args.seed)
+        if args.no_augment
+        else DatasetConfig(crop=args.crop, random_crop=args.random_crop, seed=args.seed)
+    )
+    if prepared:
+        if args.labels:
+            raise ValueError("--labels: prepared data brings its labels (sg_matches/)")
+        dataset: PairDataset | PreparedPairDataset = PreparedPairDataset(prepared, dcfg)
+        print(
+            f"SuperEvent prepared data: {len(prepared)} sequence(s), {len(dataset)} SuperGlue "
+            f"pairs, crop {dataset.crop[0]}x{dataset.crop[1]}; labels: SuperGlue's keypoints "
+            "and matches",
+            file=sys.stderr,
+        )
+        _train_and_report(config, dataset)
+        return
     label_root = Path(args.labels) if args.labels else Path(args.out) / "labels"
     sources = [
         SequenceSource.from_folder(s, ecd_sensor_hw=args.sensor_hw, calibration=args.calibration)
-        for s in args.sequences
+        for s in folders
     ]
     for k in range(args.simulate):
         seed = args.sim_seed + k
@@ -206,12 +254,12 @@ def cmd_train(args: argparse.Namespace) -> None:
         if counts:
             print(f"labelled {src.name}: {counts} -> {store.root}", file=sys.stderr)
         stores.append(store)
-    dcfg = (
-        DatasetConfig.no_augmentation(crop=args.crop, seed=args.seed)
-        if args.no_augment
-        else DatasetConfig(crop=args.crop, random_crop=args.random_crop, seed=args.seed)
-    )
-    dataset = PairDataset(sources, stores, dcfg)
+    _train_and_report(config, PairDataset(sources, stores, dcfg))
+
+
+def _train_and_report(config: Any, dataset: Any) -> None:
+    from neurofeat.training.trainer import train
+
     result = train(config, dataset)
     if result.checkpoint is not None:
         last = result.history["epochs"][-1] if result.history["epochs"] else None
@@ -225,7 +273,7 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 def cmd_eval(args: argparse.Namespace) -> None:
     """Handler of ``neurofeat eval``."""
-    from neurofeat.data import open_sequence
+    from neurofeat.data import DatasetFormatError, open_sequence
     from neurofeat.evaluation.sequences import (
         METHODS,
         EvalConfig,
@@ -234,19 +282,30 @@ def cmd_eval(args: argparse.Namespace) -> None:
         load_eval_models,
     )
 
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    default = "superevent,ann,snn,orb" if args.protocol == "pose" else "ann,snn,orb"
+    methods = tuple(m.strip() for m in (args.methods or default).split(",") if m.strip())
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise ValueError(f"--methods: unknown {bad}; choose from {', '.join(METHODS)}")
+    if args.protocol == "matches":
+        _eval_matches(args, methods)
+        return
     if args.calibration and not Path(args.calibration).is_file():
         raise FileNotFoundError(f"--calibration file not found: {args.calibration}")
-    sequences = [
-        open_sequence(
-            path, calibration=args.calibration, ecd_sensor_hw=args.sensor_hw,
-            tumvie_side=args.tumvie_side, purpose="evaluation",
-        )
-        for path in args.sequences
-    ]  # fmt: skip
+    sequences = []
+    for path in args.sequences:
+        try:
+            sequences.append(open_sequence(
+                path, calibration=args.calibration, ecd_sensor_hw=args.sensor_hw,
+                tumvie_side=args.tumvie_side, purpose="evaluation",
+            ))  # fmt: skip
+        except DatasetFormatError:
+            if _holds_prepared(path):
+                raise ValueError(
+                    f"{path} holds SuperEvent prepared data, which has no poses: evaluate it "
+                    "with --protocol matches"
+                ) from None
+            raise
     for out in (args.json, args.plot):
         if out and not Path(out).resolve().parent.is_dir():
             raise FileNotFoundError(f"folder of {out} does not exist")
@@ -288,5 +347,104 @@ def cmd_eval(args: argparse.Namespace) -> None:
     else:
         print(result.format_table())
     for name, m in loaded.items():  # which weights each network scored with
+        print(f"{name} weights: {m.weights}" + (f"; neuron bounds: {m.calibration}"
+              if m.calibration else ""), file=sys.stderr)  # fmt: skip
+
+
+def _holds_prepared(path: str | Path) -> bool:
+    """Whether SuperEvent prepared data lies at or under ``path``."""
+    from neurofeat.data.prepared import is_prepared_sequence
+
+    root = Path(path)
+    return is_prepared_sequence(root) or any(p.is_dir() for p in root.rglob("sg_matches"))
+
+
+def _sort_sequences(paths: list[str], split: str) -> tuple[list[Any], list[str]]:
+    """``(prepared sequences, other folders)`` of the SEQUENCE arguments: a folder that no
+    dataset layout recognises but that holds SuperEvent prepared data (at or under it; of a
+    data root, only ``split``) gives its prepared sequences."""
+    from neurofeat.data import DatasetFormatError, detect_layout
+    from neurofeat.data.prepared import PreparedSequence, find_prepared_sequences
+
+    prepared: list[PreparedSequence] = []
+    folders: list[str] = []
+    for path in paths:
+        if not Path(path).is_dir():
+            raise FileNotFoundError(f"sequence folder not found: {path}")
+        if not _holds_prepared(path):
+            folders.append(path)
+            continue
+        try:
+            detect_layout(path)
+        except DatasetFormatError:
+            found = list(find_prepared_sequences(path, split))
+            if not found:
+                raise DatasetFormatError(
+                    f"{path}: no SuperEvent prepared sequence (time_surfaces/ and sg_matches/) "
+                    f"at or under it" + (f" in its {split}/ split" if (Path(path) / split).is_dir()
+                                         else "")
+                ) from None  # fmt: skip
+            prepared.extend(found)
+        else:
+            folders.append(path)
+    return prepared, folders
+
+
+def _eval_matches(args: argparse.Namespace, methods: tuple[str, ...]) -> None:
+    """``neurofeat eval --protocol matches``: SuperGlue pseudo ground truth on prepared data."""
+    from neurofeat.data.prepared import PreparedSequence, find_prepared_sequences
+    from neurofeat.evaluation.config import MatchesConfig
+    from neurofeat.evaluation.matches import evaluate_prepared, prepared_calibration_surfaces
+    from neurofeat.evaluation.sequences import load_eval_models
+
+    pose_only = {
+        "--plot": args.plot, "--thresholds": args.thresholds,
+        "--partial-thresholds": args.partial_thresholds,
+        "--ransac-threshold": args.ransac_threshold, "--calibration": args.calibration,
+    }  # fmt: skip
+    given = [flag for flag, value in pose_only.items() if value]
+    if given:
+        raise ValueError(f"{', '.join(given)}: pose protocol only (not with --protocol matches)")
+    if "oracle" in methods:
+        raise ValueError("--methods: oracle needs ground-truth depth, which prepared data lacks")
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        raise FileNotFoundError(f"folder of {args.json} does not exist")
+    sequences: list[PreparedSequence] = []
+    for path in args.sequences:
+        if not Path(path).is_dir():
+            raise FileNotFoundError(f"sequence folder not found: {path}")
+        found = list(find_prepared_sequences(path, "test"))
+        if not found:
+            raise ValueError(
+                f"{path}: no SuperEvent prepared sequence (time_surfaces/ and sg_matches/) at "
+                "or under it; --protocol matches evaluates that layout"
+            )
+        sequences.extend(found)
+    config = MatchesConfig(
+        methods=methods, crop=args.crop, top_k=args.top_k, seed=args.seed,
+        max_pairs_per_sequence=args.max_pairs, sampson_threshold_px=args.epipolar_threshold,
+        agreement_px=args.agreement_threshold,
+    )  # fmt: skip
+    weights = {
+        name: getattr(args, f"{name}_weights")
+        for name in ("superevent", "ann", "snn")
+        if getattr(args, f"{name}_weights")
+    }
+    loaded = load_eval_models(
+        methods,
+        weights,
+        lambda: prepared_calibration_surfaces(sequences[0], args.calibration_samples, args.crop),
+        seed=args.seed,
+    )
+    result = evaluate_prepared(sequences, config, {n: m.model for n, m in loaded.items()})
+    if args.json:
+        result.write_json(args.json)
+    if args.format == "json":
+        print(json.dumps(result.to_dict()["summary"], indent=1))
+    else:
+        print(result.format_table())
+    print(f"{len(sequences)} prepared sequence(s), {result.summary['num_pairs'].iloc[0]} "
+          "SuperGlue pairs each method", file=sys.stderr)  # fmt: skip
+    for name, m in loaded.items():
         print(f"{name} weights: {m.weights}" + (f"; neuron bounds: {m.calibration}"
               if m.calibration else ""), file=sys.stderr)  # fmt: skip
