@@ -334,3 +334,25 @@ def test_cli_recipe_choices_are_the_library_recipes_and_all():
     from neurofeat.app.cli import RECIPE_CHOICES
 
     assert RECIPE_CHOICES == (*energy.RECIPES, "all")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["detect", "EVENTS", "--out", "x.png", "--t0", "inf"], "expected a finite number"),
+        (["detect", "EVENTS", "--out", "x.png", "--t1", "nan"], "expected a finite number"),
+        (["energy", "--plot", "x.xyz"], "unknown picture format '.xyz'"),
+        (["energy", "--seed", str(2**70), "--weights", "random"], "expected a seed below 2**63"),
+    ],
+)
+def test_bad_times_seeds_and_plot_formats_are_refused_before_any_work(
+    argv, message, recording, tmp_path, capsys, monkeypatch
+):
+    # issue 16, item 7: these were a traceback (inf), a torch message (seed) or a matplotlib
+    # error after the whole computation (--plot x.xyz)
+    monkeypatch.chdir(tmp_path)
+    argv = [str(recording) if a == "EVENTS" else a for a in argv]
+    assert exit_code(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())

@@ -28,9 +28,12 @@ from neurofeat.app.inputs import (
 from neurofeat.app.options import (
     Parser,
     UsageError,
+    check_plot_path,
+    finite_seconds,
     network_size,
     non_negative_int,
     positive_int,
+    seed,
 )
 
 __all__ = ["main"]
@@ -58,7 +61,7 @@ def _add_model_options(
         help="shipped (default: the trained E-S2Feat ANN weights that ship with neurofeat; "
         "SuperEvent: seeded random, none ship), random (seeded by --seed), or a checkpoint",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of --weights random (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of --weights random (default 0)")
     if events:
         add_events_options(p)
     p.add_argument(
@@ -167,8 +170,10 @@ def _parser() -> argparse.ArgumentParser:
     add_events_options(d, positional=True)
     d.add_argument("--out", required=True, metavar="FILE.png", help="image to write")
     _add_model_options(d, default_model="ann", events=False)
-    d.add_argument("--t0", type=float, metavar="S", help="first time, s from the start")
-    d.add_argument("--t1", type=float, metavar="S", help="second time, s (default: last event)")
+    d.add_argument("--t0", type=finite_seconds, metavar="S", help="first time, s from the start")
+    d.add_argument(
+        "--t1", type=finite_seconds, metavar="S", help="second time, s (default: last event)"
+    )
     d.add_argument("--resolution", type=network_size, metavar="HxW", help="crop (default: sensor)")
     d.add_argument("--top-k", type=int, metavar="K", help="keypoints per image")
     d.add_argument(
@@ -312,6 +317,7 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     from neurofeat.app.reports import compare_document, energy_document
 
     _check_outputs(args.out, args.plot)
+    check_plot_path(args.plot)
     _include(args)  # a bad --include is refused before any work
     rec, x, source = profiled_input(args)
     res = args.resolution
@@ -423,6 +429,7 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
     if args.model != "snn":
         raise UsageError(f"--model {args.model} has no spiking neurons; use --model snn")
     _check_outputs(args.out, args.plot)
+    check_plot_path(args.plot)
     rec, x, source = profiled_input(args)
     prepared = _prepare(args, "snn", rec, args.resolution)
     report = energy.profile(prepared.model, x)

@@ -25,7 +25,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from neurofeat.app.options import network_size, non_negative_int, positive_int, size_hw, thresholds
+from neurofeat.app.options import (
+    network_size,
+    non_negative_int,
+    positive_int,
+    seed,
+    size_hw,
+    thresholds,
+)
 from neurofeat.models.loading import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
 
 __all__ = ["cmd_eval", "cmd_train", "register"]
@@ -78,7 +85,7 @@ def register(subparsers: Any) -> None:
                    "convert + calibrate only")  # fmt: skip
     t.add_argument("--batch-size", type=positive_int, default=4, help="pairs per step (4)")
     t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (1e-3)")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=seed, default=0)
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument(
         "--crop", type=network_size, metavar="HxW", help="training crop (multiples of 40)"
@@ -149,7 +156,7 @@ def register(subparsers: Any) -> None:
     e.add_argument("--max-pairs", type=positive_int, metavar="N", help="pairs per sequence")
     e.add_argument("--top-k", type=positive_int, metavar="K", help="default max(H, W) / 2")
     e.add_argument("--calibration-samples", type=positive_int, default=4)
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--seed", type=seed, default=0)
     e.add_argument(
         "--epipolar-threshold", type=float, default=2.0, metavar="PX",
         help="matches: Sampson distance below which a match fits the SuperGlue F (2.0)",

@@ -14,12 +14,16 @@ import argparse
 from collections.abc import Callable
 
 __all__ = [
+    "PLOT_SUFFIXES",
     "Parser",
+    "check_plot_path",
+    "finite_seconds",
     "UsageError",
     "int_at_least",
     "network_size",
     "non_negative_int",
     "positive_int",
+    "seed",
     "size_hw",
     "thresholds",
 ]
@@ -94,3 +98,38 @@ def int_at_least(minimum: int, expected: str) -> Callable[[str], int]:
 
 positive_int = int_at_least(1, "a positive integer")
 non_negative_int = int_at_least(0, "an integer >= 0")
+
+
+def finite_seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds (not inf or NaN)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds, got {text!r}")
+    return value
+
+
+def seed(text: str) -> int:
+    """An argparse type: a seed torch and numpy accept, 0 <= seed < 2**63."""
+    value = int_at_least(0, "a seed >= 0")(text)
+    if value >= 2**63:
+        raise argparse.ArgumentTypeError(f"expected a seed below 2**63, got {value}")
+    return value
+
+
+#: Picture formats ``--plot`` writes (matplotlib's Agg canvas).
+PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff", ".webp")
+
+
+def check_plot_path(path: str | None) -> None:
+    """Refuse a ``--plot`` file whose suffix names no picture format, before any computation."""
+    if path is None:
+        return
+    suffix = "." + path.rsplit(".", 1)[-1].lower() if "." in path else ""
+    if suffix not in PLOT_SUFFIXES:
+        raise UsageError(
+            f"--plot {path}: unknown picture format {suffix or '(no suffix)'!r}; expected one of "
+            + ", ".join(PLOT_SUFFIXES)
+        )
