@@ -145,6 +145,7 @@ def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> I
     )
     seen = 0
     t_prev = None
+    encoding: str | None = None
     with reader:
         while True:
             try:
@@ -153,6 +154,8 @@ def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> I
                 return
             except (ValueError, pd.errors.ParserError):
                 raise DatasetFormatError(_first_malformed_line(path, EVENT_COLUMNS)) from None
+            if not isinstance(frame.index, pd.RangeIndex):  # extra columns became the index
+                raise DatasetFormatError(_first_malformed_line(path, EVENT_COLUMNS))
             values = frame.to_numpy(dtype=np.float64, copy=False)
             if len(values) == 0:  # an empty file or a chunk of comment lines only
                 continue
@@ -162,6 +165,7 @@ def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> I
             t = seconds_to_us(values[:, 0])
             x, y, p = values[:, 1], values[:, 2], values[:, 3]
             checks = (
+                (values[:, 0] < 0, "t must be >= 0 (seconds from the recording's start)"),
                 (
                     (x != np.floor(x)) | (x < 0) | (x >= width),
                     f"x must be an integer in [0, {width})",
@@ -176,6 +180,19 @@ def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> I
                 if mask.any():
                     number, text = _line_of_event(path, seen + int(np.argmax(mask)))
                     raise DatasetFormatError(f"{path}, line {number}: {expectation}: {text[:80]!r}")
+            # One polarity encoding per file: {0, 1} or {-1, 1}, never both.
+            zero, minus = np.flatnonzero(p == 0), np.flatnonzero(p == -1)
+            if encoding is None and len(zero) and len(minus):
+                encoding = "0/1" if zero[0] < minus[0] else "-1/1"
+            elif encoding is None and (len(zero) or len(minus)):
+                encoding = "0/1" if len(zero) else "-1/1"
+            clash = minus if encoding == "0/1" else zero
+            if len(clash):
+                number, text = _line_of_event(path, seen + int(clash[0]))
+                raise DatasetFormatError(
+                    f"{path}, line {number}: p mixes encodings: the file uses {encoding} for "
+                    f"OFF/ON earlier, this line {'-1' if encoding == '0/1' else '0'}: {text[:80]!r}"
+                )
             decreasing = np.diff(t, prepend=t[0] if t_prev is None else t_prev) < 0
             if decreasing.any():
                 number, text = _line_of_event(path, seen + int(np.argmax(decreasing)))

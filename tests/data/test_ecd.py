@@ -160,3 +160,22 @@ def test_missing_folder_and_files_raise_file_not_found(tmp_path, ecd_root):
     (ecd_root / "events.txt").unlink()
     with pytest.raises(FileNotFoundError, match="events file not found"):
         list(ECDSequence(ecd_root).iter_events())
+
+
+@pytest.mark.parametrize(
+    ("lines", "message"),
+    [
+        # issue 16, item 8: each of these was accepted silently
+        (["0.1 1 2 1 0\n", "0.2 3 4 0 1\n"], r"events\.txt, line 1: expected 4 columns"),
+        (["-0.1 1 2 1\n", "0.2 3 4 0\n"], r"events\.txt, line 1: t must be >= 0"),
+        (["0.1 1 2 0\n", "0.2 3 4 1\n", "0.3 3 4 -1\n"], r"line 3: p mixes encodings: .* 0/1"),
+        (["0.1 1 2 -1\n", "0.2 3 4 1\n", "0.3 3 4 0\n"], r"line 3: p mixes encodings: .* -1/1"),
+    ],
+)
+@pytest.mark.parametrize("chunk_events", [1, 1000])
+def test_extra_columns_negative_times_and_mixed_polarities_are_refused(
+    tmp_path, lines, message, chunk_events
+):
+    seq = ECDSequence(_write_sequence(tmp_path / "bad", lines), chunk_events=chunk_events)
+    with pytest.raises(DatasetFormatError, match=message):
+        list(seq.iter_events())
