@@ -47,6 +47,8 @@ from neurofeat.evaluation.sequences import (
     _Features,
     _learned_features,
     _match,
+    _networks,
+    _unique_names,
 )
 from neurofeat.input.crop import crop_offset, valid_crop_size
 from neurofeat.models import LoadedModel
@@ -357,22 +359,13 @@ def evaluate_prepared(
         DatasetFormatError: a prepared file that cannot be read (the message names it).
     """
     cfg = config or MatchesConfig()
-    models = {
-        name: m.model if isinstance(m, LoadedModel) else m for name, m in (models or {}).items()
-    }
-    missing = [m for m in cfg.methods if m in LEARNED_METHODS and m not in models]
-    if missing:
-        raise ValueError(f"no model given for method(s) {missing}; see load_eval_models")
+    models = _networks(models, cfg.methods)
     if not sequences:
         raise ValueError("no prepared sequences given")
     seqs = [s if isinstance(s, PreparedSequence) else PreparedSequence(s) for s in sequences]
-    names: list[str] = []
+    names = _unique_names([seq.name or str(seq.folder) for seq in seqs])
     rows: list[dict[str, Any]] = []
-    for seq in seqs:
-        name, k = seq.name or str(seq.folder), 2
-        while name in names:
-            name, k = f"{seq.name}#{k}", k + 1
-        names.append(name)
+    for seq, name in zip(seqs, names, strict=True):
         pairs = _pairs_of(seq, cfg)
         ids = sorted({i for pair in pairs for i in pair})
         feats = _features(seq, ids, models, cfg)

@@ -327,16 +327,11 @@ def evaluate_sequences(
             folder (:class:`neurofeat.data.UnsupportedSequenceError`).
     """
     cfg = config or EvalConfig()
-    models = {
-        name: m.model if isinstance(m, LoadedModel) else m for name, m in (models or {}).items()
-    }
-    missing = [m for m in cfg.methods if m in LEARNED_METHODS and m not in models]
-    if missing:
-        raise ValueError(f"no model given for method(s) {missing}; see load_eval_models")
+    models = _networks(models, cfg.methods)
     if not sequences:
         raise ValueError("no sequences given")
     seqs = [_as_sequence(s, sensor_hw, calibration) for s in sequences]
-    names = _unique_names(seqs)
+    names = _unique_names([s.root.name or str(s.root) for s in seqs])
     tables = []
     thresholds: dict[str, float] = {}
     for name, seq in zip(names, seqs, strict=True):
@@ -430,10 +425,22 @@ def _flush(
     pending.clear()
 
 
-def _unique_names(seqs: Sequence[SequenceReader]) -> list[str]:
+def _networks(models: Mapping[str, Any] | None, methods: Sequence[str]) -> dict[str, nn.Module]:
+    """The networks of ``models`` (a :class:`LoadedModel` gives its ``.model``), checked to
+    cover every learned method of ``methods``."""
+    networks = {
+        name: m.model if isinstance(m, LoadedModel) else m for name, m in (models or {}).items()
+    }
+    missing = [m for m in methods if m in LEARNED_METHODS and m not in networks]
+    if missing:
+        raise ValueError(f"no model given for method(s) {missing}; see load_eval_models")
+    return networks
+
+
+def _unique_names(bases: Sequence[str]) -> list[str]:
+    """``bases`` with ``#2``, ``#3``, ... added to repeats, so that every name is unique."""
     names: list[str] = []
-    for s in seqs:
-        base = s.root.name or str(s.root)
+    for base in bases:
         name, k = base, 2
         while name in names:
             name, k = f"{base}#{k}", k + 1
