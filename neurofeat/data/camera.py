@@ -185,7 +185,8 @@ class CameraFile:
             if not (isinstance(h, int) and isinstance(w, int) and h > 0 and w > 0):
                 raise ValueError(f"{self.path}: sensor_hw={sensor_hw!r}; expected (height, width)")
         self.kind = kind
-        self._faery = _faery()
+        self._faery = None if kind == "csv" else _faery()  # CSV is read by pandas
+        self._evt_version: str | None = None  # the RAW header's encoding, read once
         stored, source = self._stored_size()
         if stored is not None and sensor_hw is not None and tuple(sensor_hw) != stored:
             raise DatasetFormatError(
@@ -211,7 +212,8 @@ class CameraFile:
                 raise DatasetFormatError(
                     f"{self.path}: no Prophesee header (a RAW/DAT file starts with '%' lines)"
                 )
-            if self.kind == "evt" and not _evt_version(fields):
+            self._evt_version = _evt_version(fields) if self.kind == "evt" else None
+            if self.kind == "evt" and not self._evt_version:
                 raise DatasetFormatError(
                     f"{self.path}: the header names no EVT encoding ('% evt 2.0', '% evt 3.0' "
                     "or '% format EVT3;...'), so its words cannot be decoded"
@@ -230,10 +232,8 @@ class CameraFile:
         kwargs: dict = {"file_type": self.kind}
         if fallback_hw is not None and self.kind in ("evt", "dat"):
             kwargs["dimensions_fallback"] = (fallback_hw[1], fallback_hw[0])
-        if self.kind == "evt":
-            version = _evt_version(_prophesee_header(self.path))
-            if version:
-                kwargs["version_fallback"] = version
+        if self._evt_version:
+            kwargs["version_fallback"] = self._evt_version
         try:
             return self._faery.events_stream_from_file(self.path, **kwargs)
         except Exception as exc:
