@@ -13,6 +13,7 @@ from .convert import convert, default_mapping
 from .functional import msf_counts, symmetric_round, z_tcw, z_wide
 from .gelu import SpikingGELU
 from .msf import MSFNode
+from .signed_msf import SignedMSFNode
 from .silu import SpikingSiLU
 from .surrogate import msf_surrogate_grad
 from .wavelet_params import (
@@ -26,6 +27,7 @@ __all__ = [
     "MultiLevelNode",
     "NotCalibratedError",
     "MSFNode",
+    "SignedMSFNode",
     "SpikingGELU",
     "SpikingSiLU",
     "calibrate",

@@ -121,6 +121,10 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
     def ann_activation(self, x: torch.Tensor) -> torch.Tensor:
         """The ANN activation this neuron replaces (used in calibration mode)."""
 
+    def calibration_values(self, y: torch.Tensor) -> torch.Tensor:
+        """The values whose statistic sets the bound (the ANN output ``y`` itself by default)."""
+        return y
+
     @property
     def last_counts(self) -> torch.Tensor | None:
         if self._last_counts is None and self._last_output is not None:
@@ -193,7 +197,7 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
         if self.calibrating:
             y = self.ann_activation(x)
             if self.calibration_record is not None:
-                self.calibration_record.record(y)
+                self.calibration_record.record(self.calibration_values(y))
             return y
         if self.bound is None:
             raise NotCalibratedError(
