@@ -28,6 +28,7 @@ from neurofeat.app.inputs import (
 from neurofeat.app.options import (
     Parser,
     UsageError,
+    add_spiking_options,
     check_plot_path,
     finite_seconds,
     network_size,
@@ -71,6 +72,7 @@ def _add_model_options(
         metavar="N",
         help="MCTS surfaces to calibrate an SNN on (default 4)",
     )
+    add_spiking_options(p)
 
 
 def _add_output_options(p: argparse.ArgumentParser) -> None:
@@ -243,6 +245,8 @@ def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: An
         else DEFAULT_WEIGHTS,
         seed=args.seed,
         calibration_samples=args.calibration_samples,
+        D=args.levels,
+        sites=args.spiking,
     )
 
 
@@ -465,13 +469,14 @@ def _cmd_info(args: argparse.Namespace) -> None:
     lines.append("parameters:")
     lines += [f"  {k:<20} {v:>12,}" for k, v in info["params"].items()]
     sites = info["spiking_sites"]
-    lines.append(f"spiking sites: {len(sites)} {info['spiking_sites_by_type']}")
+    spiking = f" (--spiking {info['spiking']})" if info["spiking"] else ""
+    lines.append(f"spiking sites{spiking}: {len(sites)} {info['spiking_sites_by_type']}")
     for s in sites:
         bound = "uncalibrated" if s["bound_value"] is None else f"{s['bound_value']:.4g}"
         step = "-" if s["step"] is None else f"{s['step']:.4g}"
         lines.append(
-            f"  {s['name']:<48} {s['type']:<12} counts [{s['count_min']}, {s['count_max']}] "
-            f"step {step} {s['bound']} {bound}"
+            f"  {s['name']:<48} {s['type']:<13} {s['conversion']:<5} "
+            f"counts [{s['count_min']}, {s['count_max']}] step {step} {s['bound']} {bound}"
         )
     _emit("\n".join(lines) + "\n", args.out)
 

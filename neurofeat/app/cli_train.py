@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from neurofeat.app.options import (
+    add_spiking_options,
     network_size,
     non_negative_int,
     positive_int,
@@ -75,6 +76,21 @@ def register(subparsers: Any) -> None:
         "in the folder or its parent)",
     )  # fmt: skip
     t.add_argument("--model", choices=("ann", "superevent", "snn"), default="ann")
+    t.add_argument(
+        "--finetune", choices=("snn",), metavar="snn",
+        help="fine-tune the SNN through its surrogate gradients (the same as --model snn)",
+    )  # fmt: skip
+    add_spiking_options(t)
+    t.add_argument(
+        "--spike-penalty", type=float, default=0.0, metavar="LAMBDA",
+        help="SNN fine-tuning: add LAMBDA x the mean absolute spike count per neuron to the "
+        "loss, so that fewer spikes fire (default 0: off; see the README)",
+    )  # fmt: skip
+    t.add_argument(
+        "--desc-similarity", choices=("cosine", "superevent"), default="cosine",
+        help="descriptor hinge on cosines (SuperPoint, default) or on SuperEvent's: clamped at "
+        "0, L2-normalised over rows, then columns",
+    )  # fmt: skip
     t.add_argument(
         "--init", metavar="CKPT", default=DEFAULT_WEIGHTS,
         help="weights to start from: shipped (default: the trained E-S2Feat ANN that ships with "
@@ -156,6 +172,7 @@ def register(subparsers: Any) -> None:
     e.add_argument("--max-pairs", type=positive_int, metavar="N", help="pairs per sequence")
     e.add_argument("--top-k", type=positive_int, metavar="K", help="default max(H, W) / 2")
     e.add_argument("--calibration-samples", type=positive_int, default=4)
+    add_spiking_options(e)
     e.add_argument("--seed", type=seed, default=0)
     e.add_argument(
         "--epipolar-threshold", type=float, default=2.0, metavar="PX",
@@ -210,9 +227,11 @@ def cmd_train(args: argparse.Namespace) -> None:
         raise FileNotFoundError(f"--calibration file not found: {args.calibration}")
     if args.init not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS) and not Path(args.init).is_file():
         raise FileNotFoundError(f"--init checkpoint not found: {args.init}")
+    if args.finetune and args.model not in ("ann", "snn"):
+        raise ValueError(f"--finetune snn and --model {args.model} contradict each other")
     config = TrainConfig(
         out_dir=args.out,
-        model=args.model,
+        model="snn" if args.finetune else args.model,
         init_checkpoint=args.init,
         epochs=args.epochs,
         batch_size=args.batch_size,
@@ -224,6 +243,10 @@ def cmd_train(args: argparse.Namespace) -> None:
         num_workers=args.workers,
         progress=not args.no_progress,
         device=args.device,
+        D=args.levels,
+        sites=args.spiking,
+        spike_penalty=args.spike_penalty,
+        desc_similarity=args.desc_similarity,
     )
     dcfg = (
         DatasetConfig.no_augmentation(crop=args.crop, seed=args.seed)
@@ -342,6 +365,8 @@ def cmd_eval(args: argparse.Namespace) -> None:
         weights,
         lambda: calibration_surfaces(sequences[0], args.calibration_samples, args.crop),
         seed=args.seed,
+        D=args.levels,
+        sites=args.spiking,
     )
     models = {name: m.model for name, m in loaded.items()}
     result = evaluate_sequences(sequences, config, models)
@@ -442,6 +467,8 @@ def _eval_matches(args: argparse.Namespace, methods: tuple[str, ...]) -> None:
         weights,
         lambda: prepared_calibration_surfaces(sequences[0], args.calibration_samples, args.crop),
         seed=args.seed,
+        D=args.levels,
+        sites=args.spiking,
     )
     result = evaluate_prepared(sequences, config, {n: m.model for n, m in loaded.items()})
     if args.json:

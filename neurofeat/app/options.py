@@ -16,6 +16,7 @@ from collections.abc import Callable
 __all__ = [
     "PLOT_SUFFIXES",
     "Parser",
+    "add_spiking_options",
     "check_plot_path",
     "finite_seconds",
     "UsageError",
@@ -133,3 +134,23 @@ def check_plot_path(path: str | None) -> None:
             f"--plot {path}: unknown picture format {suffix or '(no suffix)'!r}; expected one of "
             + ", ".join(PLOT_SUFFIXES)
         )
+
+
+def add_spiking_options(p: argparse.ArgumentParser) -> None:
+    """``--spiking {paper,all}`` and ``--levels D``: how an SNN is converted from its ANN."""
+    p.add_argument(
+        "--spiking",
+        choices=("paper", "all"),
+        default="paper",
+        help="SNN conversion: paper (the activations only, paper Sec. III-B; default) or all "
+        "(also a multi-level neuron in front of every linear operator that reads dense values "
+        "under paper: every operator then reads spikes)",
+    )
+    p.add_argument(
+        "--levels",
+        dest="levels",
+        type=positive_int,
+        default=32,
+        metavar="D",
+        help="levels D of every MSF and signed-MSF neuron of the SNN (default 32, the paper's)",
+    )

@@ -36,6 +36,7 @@ def model_info(prepared: LoadedModel) -> dict[str, Any]:
         "model": prepared.name,
         "weights": prepared.weights,
         "calibration": prepared.calibration,
+        "spiking": getattr(prepared.model, "spiking_sites", None),
         "params": parameter_breakdown(prepared.model),
         "spiking_sites": sites.astype(object).where(sites.notna(), None).to_dict("records"),
         "spiking_sites_by_type": sites["type"].value_counts().to_dict() if len(sites) else {},

@@ -99,6 +99,7 @@ def load_eval_models(
     seed: int = 0,
     D: int = 32,
     gamma: float = 0.1,
+    sites: str = "paper",
 ) -> dict[str, LoadedModel]:
     """The networks of the learned methods among ``methods``, from
     :func:`~neurofeat.models.load_model`.
@@ -107,7 +108,8 @@ def load_eval_models(
     gets the resolver's default, the shipped weights (SuperEvent: seeded random, none ship).
     ``snn`` without an entry converts ``weights["ann"]`` when that is given. An ``snn`` converted
     here is calibrated on ``calibrate_on`` (batches, or a function returning them, e.g.
-    :func:`calibration_surfaces` of the first sequence). Each result says which weights it holds.
+    :func:`calibration_surfaces` of the first sequence), converted with ``D``, ``gamma`` and
+    ``sites`` (:func:`neurofeat.models.convert_to_snn`). Each result says which weights it holds.
     """
     weights = dict(weights or {})
     unknown = [k for k in weights if k not in LEARNED_METHODS]
@@ -122,7 +124,13 @@ def load_eval_models(
         weights["snn"] = weights["ann"]
     return {
         name: load_model(
-            name, weights.get(name), seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma
+            name,
+            weights.get(name),
+            seed=seed,
+            calibrate_on=calibrate_on,
+            D=D,
+            gamma=gamma,
+            sites=sites,
         )
         for name in methods
         if name in LEARNED_METHODS

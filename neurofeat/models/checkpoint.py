@@ -9,7 +9,8 @@ A checkpoint is one ``torch.save`` file holding only plain containers and tensor
         "model_name": "superevent" | "ann" | "snn" | <user name>,
         "state_dict": {...},                  # model.state_dict()
         "neuron_bounds": {qualified name: {"attr": "x_max" | "y_max", "value": float}},
-        "conversion": {"D": int, "gamma": float} | None,   # how an SNN was converted
+        "conversion": {"D": int, "gamma": float, "sites": str} | None,  # how an SNN was converted
+        "architecture": {"semantic": "paper" | "compact"} | None,  # E-S2Feat's variant
         "extra": <user data: dict/list/str/int/float/bool/None/tensor, nested>,
     }
 
@@ -96,7 +97,29 @@ def _conversion(model: nn.Module) -> dict[str, Any] | None:
             conv["D"] = int(module.D)
         if "gamma" not in conv and isinstance(getattr(module, "gamma", None), float):
             conv["gamma"] = float(module.gamma)
+    sites = getattr(model, "spiking_sites", None)
+    if isinstance(sites, str):
+        conv["sites"] = sites
     return conv
+
+
+def _architecture(model: nn.Module) -> dict[str, Any] | None:
+    semantic = getattr(model, "semantic", None)
+    return {"semantic": semantic} if isinstance(semantic, str) else None
+
+
+def _stored_architecture(payload: dict[str, Any], path: Path) -> dict[str, Any]:
+    """The build options of the stored network; files written before the field existed hold
+    the compact semantic head (64 logits per 1/8 cell), recognised by that layer's shape."""
+    arch = payload.get("architecture")
+    if arch is None:
+        weight = payload["state_dict"].get("semantic_head.out.conv.weight")
+        if isinstance(weight, torch.Tensor) and weight.shape[0] == 64:
+            return {"semantic": "compact"}
+        return {}
+    if not isinstance(arch, dict) or not isinstance(arch.get("semantic", ""), str):
+        raise CheckpointError(f"checkpoint {path}: malformed field 'architecture': {arch!r}")
+    return {k: v for k, v in arch.items() if k == "semantic"}
 
 
 def _check_plain(value: Any, where: str) -> None:
@@ -161,6 +184,7 @@ def save_checkpoint(
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "neuron_bounds": _neuron_bounds(model),
         "conversion": _conversion(model),
+        "architecture": _architecture(model),
         "extra": extra,
     }
     return atomic_write(path, lambda handle: torch.save(payload, handle))
@@ -182,7 +206,9 @@ def _require(payload: dict[str, Any], key: str, kind: type | tuple[type, ...], p
     return payload[key]
 
 
-def _build(model_name: str, conversion: dict[str, Any] | None, path: Path) -> nn.Module:
+def _build(
+    model_name: str, conversion: dict[str, Any] | None, arch: dict[str, Any], path: Path
+) -> nn.Module:
     from .registry import MODEL_NAMES, build_model
 
     if model_name not in MODEL_NAMES:
@@ -190,8 +216,15 @@ def _build(model_name: str, conversion: dict[str, Any] | None, path: Path) -> nn
             f"checkpoint {path} holds model {model_name!r}, which neurofeat cannot build; "
             f"pass the model to load into, or use one of {', '.join(MODEL_NAMES)}"
         )
-    options = {k: v for k, v in (conversion or {}).items() if k in ("D", "gamma")}
-    return build_model(model_name, **options) if model_name == "snn" else build_model(model_name)
+    options = {k: v for k, v in (conversion or {}).items() if k in ("D", "gamma", "sites")}
+    if model_name != "snn":
+        options = {}
+    if model_name == "superevent":
+        arch = {}
+    try:
+        return build_model(model_name, **options, **arch)
+    except ValueError as exc:
+        raise CheckpointError(f"checkpoint {path}: {exc}") from None
 
 
 def load_checkpoint(
@@ -252,7 +285,7 @@ def load_checkpoint(
     conversion = payload.get("conversion")
 
     if model is None:
-        model = _build(model_name, conversion, path)
+        model = _build(model_name, conversion, _stored_architecture(payload, path), path)
     elif not isinstance(model, nn.Module):
         raise TypeError(f"model must be a torch.nn.Module or None, got {type(model)}")
     own_name = getattr(model, "model_name", None)

@@ -15,17 +15,34 @@ Data flow (``Hc, Wc = H/8, W/8``)::
          F'_det = F_det ⊙ (1 + α·W_s) -> Conv1x1+BN -> logits [B,65,Hc,Wc]
     f -> descriptor head -> D [B,256,Hc,Wc];  D' = Fusion(D, S)  -> desc_raw, desc
 
-Choices where the paper is silent (each one affects the parameter count, tested to be
-2,397,927 = 0.33 % above the paper's 2.39 M):
+Choices where the paper is silent (each one affects the parameter count and the MACs):
 
 1. **Where the semantic head taps the network**: the fused FPN output (128 ch, 1/8), like the
    detector and descriptor heads ("the fused features are fed into the detection, description and
    semantic prediction heads", Sec. III-A).
-2. **Semantic head shape and width**: ``Conv3x3(128->48)+BN+ReLU``, ``Conv1x1(48->64)+BN``,
-   pixel shuffle 8 -> one full-resolution logit per pixel, i.e. the detector head's layout with a
-   48-channel hidden layer (the width that lands the total next to 2.39 M). Output: the logit that
-   a pixel is *geometrically unreliable* (the BCE target of Eq. (11)); ``semantic_prob`` is its
-   sigmoid.
+2. **Semantic head shape, width and resolution**: ``Conv3x3(128->48)+BN+ReLU``,
+   ``Conv1x1(48->s²)+BN``, pixel shuffle ``s`` -> one full-resolution logit per pixel; the
+   hidden layer runs at ``1/s`` after a nearest-neighbour ×``8/s`` upsampling of the 1/8
+   feature. Output: the logit that a pixel is *geometrically unreliable* (the BCE target of
+   Eq. (11)); ``semantic_prob`` is its sigmoid. Two variants (``ES2Feat(semantic=...)``):
+
+   - ``"paper"`` (the default), ``s = 2``: the one that matches **both** of the paper's
+     figures, 2,394,867 parameters (+0.20 % of 2.39 M) and 2.634 GMAC in the linear operators
+     at 160x240 (+0.82 % of 12.02 mJ / 4.6 pJ = 2.613 GMAC).
+   - ``"compact"``, ``s = 8`` (the detector head's layout, this project's first version):
+     2,397,927 parameters (+0.33 %) but 2.137 GMAC (-18.2 %).
+
+   Derivation. Everything but the semantic head is fixed by the paper or by SuperEvent (1.630
+   GMAC for the SuperEvent part at 160x240, the REFERENCE count) or by choices 3-10 below, and a
+   convolution's MACs are its weights times its output positions, so where the head runs
+   decides its cost without changing its parameters. With a hidden width ``h`` at stride
+   ``s`` the head has ``1152 h`` conv weights, ``128·9·h·(38400/s²)`` MACs at 160x240. The
+   paper's 2.613 GMAC leave ``0.476 GMAC`` more than the compact head's. Built and counted:
+   ``s = 8`` needs ``h = 737`` (3,237,818 parameters, +35 %), ``s = 4`` ``h = 184``
+   (2,554,735, +6.9 %), ``s = 1`` ``h = 12`` (2,353,098, -1.5 %); ``s = 2`` meets the MACs
+   (±3 %) for ``h = 40..53`` and the parameters (±0.5 %) for ``h = 34..54``, and ``h = 48`` is
+   the width the paper gives the semantic encoding branch. Moving another layer instead misses
+   too: the fusion conv (0.42 GMAC at 1/8) at 1/4 would add 1.26 GMAC.
 3. **Semantic map fed to both modules**: the semantic *probability* map, pixel-unshuffled
    ("spatial rearrangement-based downsampling") to ``[B, 64, Hc, Wc]``. Gradients flow through it
    into the semantic head (end-to-end training).
@@ -45,7 +62,8 @@ Choices where the paper is silent (each one affects the parameter count, tested 
     its bilinear ×8, L2-normalised version, so the descriptor loss supervises the fused output.
 
 Spiking sites: 6 GELU, 32 SiLU and 7 ReLU (detector, descriptor, semantic head, W_s mapping,
-two semantic encoding layers, SE).
+two semantic encoding layers, SE); with ``sites="all"`` also the 52 spike sites of
+:mod:`neurofeat.models.sites` (45 in SuperEvent's part, 7 in E-S2Feat's heads).
 """
 
 from __future__ import annotations
@@ -60,9 +78,13 @@ from torch import nn
 from .heads import dense_descriptors, keypoint_probability
 from .maxvit import MaxViTConfig
 from .semantic import DescriptorSemanticFusion, SemanticAttention, SemanticHead
+from .sites import SITE_MODES, SpikeSite
 from .superevent import FeatureOutputs, SuperEvent
 
-__all__ = ["ES2Feat", "convert_to_snn"]
+__all__ = ["ES2Feat", "SEMANTIC_HEAD_STRIDES", "convert_to_snn"]
+
+#: Where the semantic head's hidden layer runs (1/stride of the input), by variant name.
+SEMANTIC_HEAD_STRIDES: dict[str, int] = {"paper": 2, "compact": 8}
 
 
 class ES2Feat(SuperEvent):
@@ -73,6 +95,7 @@ class ES2Feat(SuperEvent):
     """
 
     model_name = "ann"
+    _detector_modulated = True
 
     def __init__(
         self,
@@ -81,15 +104,27 @@ class ES2Feat(SuperEvent):
         cell: int = 8,
         semantic_hidden: int = 48,
         semantic_dim: int = 48,
+        semantic: str = "paper",
         alpha_init: float = 0.5,
         beta: float = 0.5,
         se_reduction: int = 8,
     ) -> None:
+        if semantic not in SEMANTIC_HEAD_STRIDES:
+            raise ValueError(
+                f"unknown semantic head variant {semantic!r}; expected one of "
+                f"{', '.join(SEMANTIC_HEAD_STRIDES)}"
+            )
         super().__init__(backbone, descriptor_dim=descriptor_dim, cell=cell)
+        self.semantic = semantic
         c = self.fpn.out_channels
         cells = cell * cell
-        self.semantic_head = SemanticHead(c, hidden=semantic_hidden, cell=cell)
+        self.semantic_head = SemanticHead(
+            c, hidden=semantic_hidden, cell=cell, stride=SEMANTIC_HEAD_STRIDES[semantic]
+        )
         self.semantic_attention = SemanticAttention(cells, hidden=cells, alpha_init=alpha_init)
+        # The pixel-unshuffled semantic probability (in [0, 1]) read by the attention's first
+        # mapping conv and the fusion's semantic encoding.
+        self.semantic_site = SpikeSite(signed=False)
         self.semantic_fusion = DescriptorSemanticFusion(
             descriptor_dim,
             semantic_in=cells,
@@ -102,7 +137,7 @@ class ES2Feat(SuperEvent):
         f = self.features(x)
         sem_logits = self.semantic_head(f)  # [B, 1, H, W]
         sem_prob = torch.sigmoid(sem_logits)
-        sem_cells = F.pixel_unshuffle(sem_prob, self.cell)  # [B, 64, Hc, Wc]
+        sem_cells = self.semantic_site(F.pixel_unshuffle(sem_prob, self.cell))  # [B, 64, Hc, Wc]
         logits = self.detector(f, modulation=self.semantic_attention(sem_cells))
         desc_raw = self.semantic_fusion(self.descriptor(f), sem_cells)
         return FeatureOutputs(
@@ -113,6 +148,17 @@ class ES2Feat(SuperEvent):
             semantic_logits=sem_logits.squeeze(1),
             semantic_prob=sem_prob.squeeze(1),
         )
+
+
+def _site_neuron(D: int) -> Callable[[nn.Module], nn.Module]:
+    import neurons
+
+    def make(site: nn.Module) -> nn.Module:
+        node = neurons.SignedMSFNode(D=D) if site.signed else neurons.MSFNode(D=D)
+        node.at_spike_site = True  # listed as such by neurofeat info
+        return node
+
+    return make
 
 
 def _run_model(model: nn.Module, batch: Any) -> Any:
@@ -128,12 +174,17 @@ def convert_to_snn(
     method: str = "max",
     percentile: float = 99.99,
     forward: Callable[[nn.Module, Any], Any] | None = None,
+    sites: str = "paper",
 ) -> nn.Module:
     """Module-specific ANN -> SNN conversion, then calibration (paper Sec. III-B).
 
     Returns a deep copy of ``ann`` (left untouched) in eval mode, where every ``nn.ReLU`` is an
     ``neurons.MSFNode(D)``, every ``nn.GELU`` a ``neurons.SpikingGELU(gamma)`` and every
     ``nn.SiLU`` a ``neurons.SpikingSiLU(gamma)``; its ``model_name`` is ``"snn"``.
+    ``sites="all"`` (the spike-driven conversion) also makes every
+    :class:`~neurofeat.models.sites.SpikeSite` a neuron with D levels: ``neurons.SignedMSFNode``
+    where the values are signed, ``neurons.MSFNode`` where they are not, so that every linear
+    operator reads spikes; ``sites="paper"`` leaves them identities.
 
     Args:
         ann: the ANN (normally :class:`ES2Feat`; any module with activation modules works).
@@ -144,9 +195,10 @@ def convert_to_snn(
         gamma: quantisation step of the spiking GELU / SiLU.
         method, percentile: calibration statistic, see ``neurons.calibrate``.
         forward: ``forward(model, batch)`` for batches that are not plain tensors.
+        sites: ``"paper"`` or ``"all"``, as above.
 
     Raises:
-        ValueError: an empty ``calibration_batches`` or bad D / gamma.
+        ValueError: an empty ``calibration_batches``, bad D / gamma or an unknown ``sites``.
     """
     import neurons  # deferred: neurofeat.models imports without the neurons package built
 
@@ -156,9 +208,13 @@ def convert_to_snn(
         raise ValueError(f"D (MSF levels) must be a positive int, got {D!r}")
     if not (gamma > 0):
         raise ValueError(f"gamma (spiking GELU/SiLU step) must be > 0, got {gamma!r}")
-    snn = neurons.convert(ann, D=D, gamma=gamma)
+    if sites not in SITE_MODES:
+        raise ValueError(f"sites must be one of {', '.join(SITE_MODES)}, got {sites!r}")
+    mapping = {SpikeSite: _site_neuron(D)} if sites == "all" else None
+    snn = neurons.convert(ann, mapping, D=D, gamma=gamma)
     snn.eval()
     snn.model_name = "snn"
+    snn.spiking_sites = sites
     if calibration_batches is not None:
         batches = list(calibration_batches)
         if not batches:

@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .sites import SpikeSite
+
 __all__ = ["BaseConv", "Bottleneck", "CSPLayer", "PAFPN"]
 
 
@@ -118,6 +120,8 @@ class PAFPN(nn.Module):
             raise ValueError(f"PAFPN takes exactly three input levels, got {in_channels}")
         c1, c2, c3 = in_channels
         self.in_channels = tuple(in_channels)
+        # The backbone's outputs are residual sums (dense, signed): spike sites of sites="all".
+        self.input_sites = nn.ModuleList(SpikeSite(signed=True) for _ in range(3))
         self.reduce3 = BaseConv(c3, c2, 1)
         self.td2 = CSPLayer(2 * c2, c2, num_bottlenecks)
         self.reduce2 = BaseConv(c2, c1, 1)
@@ -132,7 +136,7 @@ class PAFPN(nn.Module):
         return self.in_channels[2]
 
     def forward(self, features: list[torch.Tensor]) -> torch.Tensor:
-        f1, f2, f3 = features
+        f1, f2, f3 = (site(f) for site, f in zip(self.input_sites, features, strict=True))
         p3 = self.reduce3(f3)
         t2 = self.td2(torch.cat([F.interpolate(p3, scale_factor=2.0, mode="nearest"), f2], 1))
         p2 = self.reduce2(t2)

@@ -23,6 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .sites import SpikeSite
+
 __all__ = [
     "ConvBN",
     "DetectorHead",
@@ -98,19 +100,26 @@ class DetectorHead(nn.Module):
     ``forward(x, modulation=None)``: x ``[B, C_in, Hc, Wc]`` -> logits ``[B, cell²+1, Hc, Wc]``.
     ``modulation`` (broadcastable to the hidden ``[B, hidden, Hc, Wc]`` feature, e.g.
     ``[B, 1, Hc, Wc]``) multiplies the hidden detection feature :math:`F_{det}` before the
-    1×1 classifier; E-S2Feat passes :math:`1 + \alpha W_s` here (paper Eq. (9)).
+    1×1 classifier; E-S2Feat passes :math:`1 + \alpha W_s` here (paper Eq. (9)). A head built
+    with ``modulated=True`` has a :class:`~neurofeat.models.sites.SpikeSite` on that product (the
+    classifier's input; dense, since the gain is analogue), which ``sites="all"`` makes a neuron.
     """
 
-    def __init__(self, in_channels: int = 128, hidden: int = 256, cell: int = 8) -> None:
+    def __init__(
+        self, in_channels: int = 128, hidden: int = 256, cell: int = 8, modulated: bool = False
+    ) -> None:
         super().__init__()
         self.cell = cell
         self.hidden = ConvBN(in_channels, hidden, 3)
         self.classifier = ConvBN(hidden, cell * cell + 1, 1, relu=False)
+        self.modulated_site = SpikeSite(signed=True) if modulated else None
 
     def forward(self, x: torch.Tensor, modulation: torch.Tensor | None = None) -> torch.Tensor:
         f_det = self.hidden(x)
         if modulation is not None:
             f_det = f_det * modulation
+            if self.modulated_site is not None:
+                f_det = self.modulated_site(f_det)
         return self.classifier(f_det)
 
     def extra_repr(self) -> str:

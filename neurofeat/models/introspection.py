@@ -9,11 +9,24 @@ from neurons import MultiLevelNode
 
 __all__ = ["spiking_sites"]
 
-SITE_COLUMNS = ("name", "type", "count_min", "count_max", "step", "bound", "bound_value")
+SITE_COLUMNS = (
+    "name",
+    "type",
+    "conversion",
+    "count_min",
+    "count_max",
+    "step",
+    "bound",
+    "bound_value",
+)
 
 
 def spiking_sites(model: nn.Module) -> pd.DataFrame:
-    """One row per multi-level neuron: name, type, count range, step and bound."""
+    """One row per multi-level neuron: name, type, count range, step and bound.
+
+    ``conversion`` is ``"paper"`` for a neuron that replaced an activation and ``"all"`` for one
+    the spike-driven conversion put at a :class:`~neurofeat.models.sites.SpikeSite`.
+    """
     rows = []
     for name, m in model.named_modules():
         if isinstance(m, MultiLevelNode):
@@ -23,6 +36,7 @@ def spiking_sites(model: nn.Module) -> pd.DataFrame:
                 {
                     "name": name,
                     "type": type(m).__name__,
+                    "conversion": "all" if getattr(m, "at_spike_site", False) else "paper",
                     "count_min": m.count_min if bound is not None else None,
                     "count_max": m.count_max if bound is not None else None,
                     "step": m.step if bound is not None else None,

@@ -108,6 +108,7 @@ def load_model(
     gamma: float = 0.1,
     calibration_method: str = "max",
     calibration_note: str | None = None,
+    sites: str = "paper",
 ) -> LoadedModel:
     """Build ``name`` with the ``weights`` of the module docstring (None means the default).
 
@@ -117,7 +118,8 @@ def load_model(
         seed: seed of random weights.
         calibrate_on: for an ``snn`` converted here, the MCTS batches to calibrate its neuron
             bounds on, or a function that returns them.
-        D, gamma, calibration_method: conversion options of an ``snn`` converted here.
+        D, gamma, calibration_method, sites: conversion options of an ``snn`` converted here
+            (``sites``: ``"paper"`` or ``"all"``, see :func:`neurofeat.models.convert_to_snn`).
         calibration_note: how ``calibrate_on`` was chosen, said in the provenance; default
             ``"<method> over <n> calibration batches"``.
 
@@ -141,6 +143,12 @@ def load_model(
             raise FileNotFoundError(f"checkpoint for {name!r} not found: {path}")
         loaded = load_checkpoint(path)
         if loaded.model_name == name:
+            stored = getattr(loaded.model, "spiking_sites", "paper")
+            if name == "snn" and stored != sites:
+                raise ValueError(
+                    f"checkpoint {path} holds an SNN converted with sites={stored!r}, not "
+                    f"{sites!r}; pass --spiking {stored}, or convert its ANN again"
+                )
             calibration = "bounds from the checkpoint" if name == "snn" else None
             return LoadedModel(name, loaded.model.eval(), f"checkpoint {path}", calibration)
         if loaded.model_name != ann_name:
@@ -159,7 +167,7 @@ def load_model(
             "batches to calibrate its neuron bounds on (calibrate_on=...)"
         )
     batches = list(batches)
-    model = convert_to_snn(ann, batches, D=D, gamma=gamma, method=calibration_method)
+    model = convert_to_snn(ann, batches, D=D, gamma=gamma, method=calibration_method, sites=sites)
     note = calibration_note or f"{calibration_method} over {len(batches)} calibration batches"
     return LoadedModel("snn", model, provenance, note)
 
@@ -175,6 +183,7 @@ def prepare_model(
     D: int = 32,
     gamma: float = 0.1,
     calibration_method: str = "max",
+    sites: str = "paper",
 ) -> LoadedModel:
     """:func:`load_model` with an SNN calibrated on MCTS surfaces of ``recording``.
 
@@ -207,6 +216,7 @@ def prepare_model(
         gamma=gamma,
         calibration_method=calibration_method,
         calibration_note=note,
+        sites=sites,
     )
 
 

@@ -21,8 +21,12 @@ groups 5×5 neighbouring tokens; the *grid* partition groups 5×5 tokens spaced 
 apart, i.e. a dilated, image-wide sparse pattern.
 
 Every GELU is its own ``nn.GELU`` module (one per block, six in the backbone) so that
-``neurons.convert`` can replace each site by a spiking GELU. Attention uses
-``F.scaled_dot_product_attention``; it stays a non-spiking operation in the SNN.
+``neurons.convert`` can replace each site by a spiking GELU. The inputs of the other linear
+operators pass through :class:`~neurofeat.models.sites.SpikeSite` identities (each stage's
+input, each block's ``qkv`` / ``fc1`` / ``proj`` inputs, q, k, v and the attention weights),
+which the spike-driven conversion (``sites="all"``) makes neurons. While they are identities the
+attention runs as ``F.scaled_dot_product_attention``; once any is a neuron it runs as the explicit
+``softmax(q kᵀ / √d_h) v`` that those neurons sit inside.
 
 Tensors: the backbone takes and returns channels-first ``[B, C, H, W]``; the attention blocks work
 channels-last ``[B, H, W, C]``.
@@ -35,6 +39,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from .sites import SpikeSite
 
 __all__ = [
     "MaxViTConfig",
@@ -170,13 +176,28 @@ class PartitionSelfAttention(nn.Module):
         self.num_heads = dim // dim_head
         self.qkv = nn.Linear(dim, 3 * dim)
         self.proj = nn.Linear(dim, dim)
+        self.q_site = SpikeSite(signed=True)
+        self.k_site = SpikeSite(signed=True)
+        self.v_site = SpikeSite(signed=True)
+        self.attn_site = SpikeSite(signed=False)  # softmax weights, in [0, 1]
+        self.proj_site = SpikeSite(signed=True)
+
+    def _sites_spiking(self) -> bool:
+        return not all(
+            type(m) is SpikeSite for m in (self.q_site, self.k_site, self.v_site, self.attn_site)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n, length, c = x.shape
         qkv = self.qkv(x).view(n, length, self.num_heads, 3 * self.dim_head).transpose(1, 2)
         q, k, v = qkv.chunk(3, dim=-1)  # each [N, heads, L, d_h]
-        out = F.scaled_dot_product_attention(q, k, v)
-        return self.proj(out.transpose(1, 2).reshape(n, length, c))
+        if self._sites_spiking():
+            scores = self.q_site(q) @ self.k_site(k).transpose(-2, -1)
+            weights = self.attn_site(torch.softmax(scores * self.dim_head**-0.5, dim=-1))
+            out = weights @ self.v_site(v)
+        else:
+            out = F.scaled_dot_product_attention(q, k, v)
+        return self.proj(self.proj_site(out.transpose(1, 2).reshape(n, length, c)))
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, heads={self.num_heads}, dim_head={self.dim_head}"
@@ -203,9 +224,11 @@ class PartitionAttentionBlock(nn.Module):
         self.partition_size = config.partition_size
         eps = config.block_norm_eps
         self.norm1 = nn.Identity() if skip_first_norm else nn.LayerNorm(dim, eps=eps)
+        self.attn_in = SpikeSite(signed=True)  # the qkv input (a LayerNorm output)
         self.attn = PartitionSelfAttention(dim, config.dim_head)
         self.ls1 = LayerScale(dim, config.layer_scale_init)
         self.norm2 = nn.LayerNorm(dim, eps=eps)
+        self.mlp_in = SpikeSite(signed=True)  # the fc1 input (a LayerNorm output)
         hidden = dim * config.mlp_ratio
         # One nn.GELU instance per block: each is its own spiking-GELU site after conversion.
         self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
@@ -219,8 +242,8 @@ class PartitionAttentionBlock(nn.Module):
         return grid_reverse(self.attn(grid_partition(x, p)), p, h, w)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x + self.ls1(self._attend(self.norm1(x)))
-        return x + self.ls2(self.mlp(self.norm2(x)))
+        x = x + self.ls1(self._attend(self.attn_in(self.norm1(x))))
+        return x + self.ls2(self.mlp(self.mlp_in(self.norm2(x))))
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, partition={self.partition!r}, size={self.partition_size}"
@@ -232,8 +255,13 @@ class MaxViTStage(nn.Module):
     Input ``[B, C_in, H, W]``, output ``[B, C_out, H/2, W/2]``.
     """
 
-    def __init__(self, in_channels: int, out_channels: int, config: MaxViTConfig) -> None:
+    def __init__(
+        self, in_channels: int, out_channels: int, config: MaxViTConfig, first: bool = False
+    ) -> None:
         super().__init__()
+        # The downsampling conv's input: the MCTS (in [0, 1]) for the first stage, the previous
+        # stage's residual sum otherwise.
+        self.input_site = SpikeSite(signed=not first)
         self.downsample = nn.Conv2d(
             in_channels, out_channels, kernel_size=3, stride=2, padding=1, bias=False
         )
@@ -244,7 +272,7 @@ class MaxViTStage(nn.Module):
         self.grid_attn = PartitionAttentionBlock(out_channels, "grid", config)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.norm(self.downsample(x).permute(0, 2, 3, 1))  # -> [B, H, W, C]
+        x = self.norm(self.downsample(self.input_site(x)).permute(0, 2, 3, 1))  # -> [B, H, W, C]
         x = self.grid_attn(self.window_attn(x))
         return x.permute(0, 3, 1, 2)  # -> [B, C, H, W]
 
@@ -262,8 +290,8 @@ class MaxViTBackbone(nn.Module):
         self.config = config or MaxViTConfig()
         stages = []
         c_in = self.config.in_channels
-        for c_out in self.config.stage_channels:
-            stages.append(MaxViTStage(c_in, c_out, self.config))
+        for i, c_out in enumerate(self.config.stage_channels):
+            stages.append(MaxViTStage(c_in, c_out, self.config, first=i == 0))
             c_in = c_out
         self.stages = nn.ModuleList(stages)
 

@@ -37,6 +37,8 @@ def build_model(
     D: int = 32,
     gamma: float = 0.1,
     calibration_method: str = "max",
+    semantic: str = "paper",
+    sites: str = "paper",
 ) -> nn.Module:
     """Build a network by name, with weights drawn from ``torch.manual_seed(seed)``.
 
@@ -50,6 +52,10 @@ def build_model(
             neuron bounds on. ``None`` leaves the SNN uncalibrated (its neurons raise
             ``neurons.NotCalibratedError`` until bounds are loaded, e.g. from a checkpoint).
         D, gamma, calibration_method: conversion options for ``"snn"``.
+        semantic: E-S2Feat's semantic head variant (``"paper"``, the default, or ``"compact"``;
+            see :mod:`neurofeat.models.es2feat`); ignored for ``"superevent"``.
+        sites: for ``"snn"``, ``"paper"`` (the activation sites) or ``"all"`` (the spike-driven
+            conversion, :func:`convert_to_snn`).
 
     Raises:
         ValueError: unknown name, or calibration batches given for an ANN.
@@ -60,11 +66,13 @@ def build_model(
         raise ValueError(f"calibration_batches only apply to 'snn', not to {name!r}")
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        ann: nn.Module = SuperEvent() if name == "superevent" else ES2Feat()
+        ann: nn.Module = SuperEvent() if name == "superevent" else ES2Feat(semantic=semantic)
     ann.eval()
     if name != "snn":
         return ann
-    return convert_to_snn(ann, calibration_batches, D=D, gamma=gamma, method=calibration_method)
+    return convert_to_snn(
+        ann, calibration_batches, D=D, gamma=gamma, method=calibration_method, sites=sites
+    )
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -4,8 +4,9 @@ The paper fixes the equations and a few widths; the remaining choices are made h
 :mod:`neurofeat.models.es2feat`. All tensors are channels-first; ``Hc, Wc = H/8, W/8``.
 
 - :class:`SemanticHead`: fused feature ``[B, 128, Hc, Wc]`` -> logits of "geometrically unreliable"
-  ``[B, 1, H, W]`` (a ``Conv3x3 + BN + ReLU``, ``Conv1x1 -> 64 + BN`` pair, then pixel shuffle 8,
-  mirroring the detector head).
+  ``[B, 1, H, W]`` (a ``Conv3x3 + BN + ReLU``, ``Conv1x1 + BN`` pair at ``1/stride`` after a
+  nearest ×``8/stride`` upsampling, then pixel shuffle ``stride``; ``stride = 8`` mirrors the
+  detector head).
 - :class:`SemanticAttention` (keypoint response modulation, Eq. (9)):
 
   .. math::
@@ -37,6 +38,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .heads import ConvBN
+from .sites import SpikeSite
 
 __all__ = ["SemanticHead", "SemanticAttention", "DescriptorSemanticFusion"]
 
@@ -44,20 +46,31 @@ __all__ = ["SemanticHead", "SemanticAttention", "DescriptorSemanticFusion"]
 class SemanticHead(nn.Module):
     """Full-resolution logits of the binary "geometrically unreliable" mask.
 
-    x ``[B, C_in, Hc, Wc]`` -> ``[B, 1, Hc·cell, Wc·cell]``.
+    x ``[B, C_in, Hc, Wc]`` -> ``[B, 1, Hc·cell, Wc·cell]``. With ``stride < cell`` the head runs
+    at ``1/stride``: the input is upsampled ``cell/stride`` times (nearest neighbour, so a spike
+    tensor stays one), the hidden layer runs there, and the ``stride²`` logits per position are
+    pixel-shuffled to full resolution. ``stride == cell`` is the detector head's layout at 1/8.
     """
 
-    def __init__(self, in_channels: int = 128, hidden: int = 48, cell: int = 8) -> None:
+    def __init__(
+        self, in_channels: int = 128, hidden: int = 48, cell: int = 8, stride: int | None = None
+    ) -> None:
         super().__init__()
+        stride = cell if stride is None else stride
+        if stride < 1 or cell % stride != 0:
+            raise ValueError(f"stride must divide cell={cell}, got {stride!r}")
         self.cell = cell
+        self.stride = stride
         self.hidden = ConvBN(in_channels, hidden, 3)
-        self.out = ConvBN(hidden, cell * cell, 1, relu=False)
+        self.out = ConvBN(hidden, stride * stride, 1, relu=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.pixel_shuffle(self.out(self.hidden(x)), self.cell)
+        if self.stride != self.cell:
+            x = F.interpolate(x, scale_factor=self.cell // self.stride, mode="nearest")
+        return F.pixel_shuffle(self.out(self.hidden(x)), self.stride)
 
     def extra_repr(self) -> str:
-        return f"cell={self.cell}"
+        return f"cell={self.cell}, stride={self.stride}"
 
 
 class SemanticAttention(nn.Module):
@@ -121,12 +134,17 @@ class DescriptorSemanticFusion(nn.Module):
         self.spatial = nn.Conv2d(semantic_dim, 1, 1)
         self.spatial_gate = nn.Sigmoid()
         self.fuse = nn.Conv2d(descriptor_dim + semantic_dim, descriptor_dim, 3, padding=1)
+        # Spike sites of sites="all": the pooled descriptor (se_reduce's input) and the gated
+        # descriptor D_m (the fusion conv's dense part); both signed.
+        self.pooled_site = SpikeSite(signed=True)
+        self.gated_site = SpikeSite(signed=True)
 
     def forward(self, desc: torch.Tensor, sem_cells: torch.Tensor) -> torch.Tensor:
         f_sem = self.encode2(self.encode1(sem_cells))
-        w_ch = self.se_gate(self.se_expand(self.se_act(self.se_reduce(desc.mean(dim=(2, 3))))))
+        pooled = self.pooled_site(desc.mean(dim=(2, 3)))
+        w_ch = self.se_gate(self.se_expand(self.se_act(self.se_reduce(pooled))))
         w_sp = self.spatial_gate(self.spatial(f_sem))
-        d_m = desc * w_ch[:, :, None, None] * w_sp
+        d_m = self.gated_site(desc * w_ch[:, :, None, None] * w_sp)
         d_f = self.fuse(torch.cat([d_m, f_sem], dim=1))
         return desc + self.beta * d_f
 

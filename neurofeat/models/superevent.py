@@ -125,6 +125,9 @@ class SuperEvent(nn.Module):
 
     model_name = "superevent"
 
+    #: Whether the detector's hidden feature is modulated (E-S2Feat's semantic gain).
+    _detector_modulated = False
+
     def __init__(
         self,
         backbone: MaxViTConfig | None = None,
@@ -138,7 +141,7 @@ class SuperEvent(nn.Module):
         self.fpn = PAFPN(tuple(self.backbone.out_channels))
         c = self.fpn.out_channels
         self.cell = cell
-        self.detector = DetectorHead(c, cell=cell)
+        self.detector = DetectorHead(c, cell=cell, modulated=self._detector_modulated)
         self.descriptor = DescriptorHead(c, descriptor_dim=descriptor_dim)
 
     @property

@@ -15,19 +15,43 @@ def ann() -> ES2Feat:
     return build_model("ann")
 
 
-def test_ann_parameter_counts_within_3_percent_of_paper(ann):
+_COMMON_PARTS = {
+    "backbone": 617_856,
+    "fpn": 243_328,
+    "detector": 312_515,
+    "descriptor": 361_984,
+    "semantic_attention": 37_571,
+    "semantic_fusion": 765_969,
+}
+
+
+def _linear_gmac(model: nn.Module, hw: tuple[int, int]) -> float:
+    import energy
+
+    report = energy.profile(model, torch.zeros(1, 10, *hw))
+    layers = report.layers
+    return float(layers[layers["category"] == "linear"]["macs"].sum()) / 1e9
+
+
+def test_paper_variant_matches_the_papers_parameters_and_ann_cost(ann):
+    # The default: parameters within 0.5 % of the paper's 2.39 M and linear-operator MACs at
+    # 160x240 within 3 % of its 12.02 mJ / 4.6 pJ = 2.613 GMAC (derivation in es2feat.py).
     parts = parameter_breakdown(ann)
-    assert parts == {
-        "backbone": 617_856,
-        "fpn": 243_328,
-        "detector": 312_515,
-        "descriptor": 361_984,
-        "semantic_head": 58_704,
-        "semantic_attention": 37_571,
-        "semantic_fusion": 765_969,
-        "total": 2_397_927,
-    }
-    assert abs(parts["total"] - 2.39e6) / 2.39e6 < 0.03
+    assert ann.semantic == "paper" and ann.semantic_head.stride == 2
+    assert parts == {**_COMMON_PARTS, "semantic_head": 55_644, "total": 2_394_867}
+    assert abs(parts["total"] - 2.39e6) / 2.39e6 < 0.005
+    gmac = _linear_gmac(ann, (160, 240))
+    assert gmac == pytest.approx(2.634323584, abs=1e-9)
+    assert abs(gmac - 12.02 / 4.6) / (12.02 / 4.6) < 0.03
+
+
+def test_compact_variant_keeps_the_first_versions_architecture():
+    compact = build_model("ann", semantic="compact")
+    parts = parameter_breakdown(compact)
+    assert parts == {**_COMMON_PARTS, "semantic_head": 58_704, "total": 2_397_927}
+    assert _linear_gmac(compact, (160, 240)) == pytest.approx(2.136659584, abs=1e-9)
+    with pytest.raises(ValueError, match="unknown semantic head variant 'wide'.*paper, compact"):
+        ES2Feat(semantic="wide")
 
 
 def test_ann_outputs_include_full_resolution_semantic_mask(ann):

@@ -44,7 +44,7 @@ def test_conversion_puts_the_module_specific_neuron_at_every_site(pair):
 
 def test_snn_has_the_ann_parameters_and_a_calibrated_bound_per_neuron(pair):
     ann, snn = pair
-    assert count_parameters(snn) == count_parameters(ann) == 2_397_927
+    assert count_parameters(snn) == count_parameters(ann) == 2_394_867
     assert snn.model_name == "snn" and not snn.training
     nodes = [m for m in snn.modules() if isinstance(m, neurons.MultiLevelNode)]
     assert len(nodes) == 45 and all(m.bound is not None and m.bound > 0 for m in nodes)
