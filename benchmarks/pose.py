@@ -54,6 +54,7 @@ def _train(train, TrainConfig, work: Path, args: argparse.Namespace, dataset, tr
             batch_size=args.batch_size,
             seed=args.seed,
             max_steps_per_epoch=10,
+            desc_similarity=args.desc_similarity,
             time_budget_s=None if args.epochs else train_s,
             progress=False,
         ),
@@ -97,6 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workdir", help="keep data and checkpoints here (default: temp dir)")
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--desc-similarity", choices=("cosine", "superevent"), default="cosine",
+        help="descriptor hinge on cosines (SuperPoint) or on SuperEvent's renormalised ones",
+    )  # fmt: skip
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
     parser.add_argument(
         "--ann-checkpoint",

@@ -161,7 +161,7 @@ def test_semantic_loss_matches_paper_bce():
 def test_total_loss_weights_descriptor_by_ten():
     parts = total_loss(torch.tensor(1.0), torch.tensor(0.25), torch.tensor(0.5))
     assert parts.total.item() == pytest.approx(1.0 + 10 * 0.25 + 0.5)
-    assert parts.as_floats() == {"total": 4.0, "det": 1.0, "desc": 0.25, "sem": 0.5}
+    assert parts.as_floats() == {"total": 4.0, "det": 1.0, "desc": 0.25, "sem": 0.5, "spikes": 0.0}
     assert total_loss(torch.tensor(2.0)).total.item() == 2.0
 
 
@@ -286,7 +286,29 @@ def test_pair_loss_trains_the_real_es2feat_heads(one_thread):
         kp, torch.roll(kp, 8, dims=2), corr, valid, semantic_a=torch.zeros(1, 40, 40)
     )
     parts = pair_loss(model(x_a), targets, model(x_b))  # FeatureOutputs, semantic [B, H, W]
-    assert all(np.isfinite(v) and v > 0 for v in parts.as_floats().values())
+    terms = parts.as_floats()
+    assert terms.pop("spikes") == 0.0  # an ANN fires no spikes
+    assert all(np.isfinite(v) and v > 0 for v in terms.values())
     parts.total.backward()
     grads = {n: p.grad for n, p in model.named_parameters() if p.requires_grad}
     assert sum(g is not None and bool(g.abs().sum() > 0) for g in grads.values()) > 0.9 * len(grads)
+
+
+def test_superevent_similarity_clamps_then_normalises_rows_then_columns():
+    # Two cells per view with known cosines; the hinge then reads SuperEvent's similarities.
+    da = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]])  # [B=1, C=2, N=2]: cells e1, e2
+    db = torch.tensor([[[0.6, -1.0], [0.8, 0.0]]])  # cells (0.6, 0.8), (-1, 0)
+    desc_a, desc_b = da.view(1, 2, 1, 2), db.view(1, 2, 1, 2)
+    corr = torch.tensor([[[True, False], [False, True]]])
+    cos = torch.tensor([[0.6, -1.0], [0.8, 0.0]])
+    c = cos.clamp(min=0)
+    c = c / c.norm(dim=1, keepdim=True).clamp(min=1e-6)  # rows: over the B cells
+    c = c / c.norm(dim=0, keepdim=True).clamp(min=1e-6)  # then columns: over the A cells
+    s = torch.eye(2)
+    per_pair = 0.5 * s * (1.0 - c).clamp(min=0) + (1 - s) * (c - 0.2).clamp(min=0)
+    expected = per_pair.sum() / 2
+    got = descriptor_loss(desc_a, desc_b, corr, similarity="superevent")
+    torch.testing.assert_close(got, expected)
+    assert not torch.allclose(got, descriptor_loss(desc_a, desc_b, corr))  # not the cosine one
+    with pytest.raises(ValueError, match="similarity must be one of cosine, superevent"):
+        descriptor_loss(desc_a, desc_b, corr, similarity="dot")

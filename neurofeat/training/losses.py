@@ -65,6 +65,8 @@ TieBreak = Literal["score", "random"]
 # keys() and [key]); checked at run time by _output.
 ModelOutputs = Any
 DescNormalization = Literal["rows", "pairs"]
+DescSimilarity = Literal["cosine", "superevent"]
+DESC_SIMILARITIES: tuple[str, ...] = ("cosine", "superevent")
 
 
 # --------------------------------------------------------------------------- configuration
@@ -85,6 +87,10 @@ class LossConfig:
         desc_normalization: ``"rows"`` (SuperEvent: sum over pairs / number of valid cells of
             view A) or ``"pairs"`` (SuperPoint: mean over valid cell pairs).
         semantic_weight: weight of the semantic term (paper: 1).
+        desc_similarity: what the descriptor hinge compares: ``"cosine"`` (SuperPoint's
+            ``d^T d'`` of L2-normalised descriptors) or ``"superevent"`` (SuperEvent's code:
+            the cosines clamped at 0, then the similarity matrix L2-normalised over each row,
+            then over each column), see :func:`descriptor_loss`.
     """
 
     lambda_desc: float = 10.0
@@ -95,6 +101,7 @@ class LossConfig:
     tie_break: TieBreak = "score"
     desc_normalization: DescNormalization = "rows"
     semantic_weight: float = 1.0
+    desc_similarity: DescSimilarity = "cosine"
 
     def __post_init__(self) -> None:
         for name in ("lambda_desc", "lambda_d", "semantic_weight"):
@@ -118,6 +125,11 @@ class LossConfig:
             raise ValueError(
                 f"LossConfig.tie_break must be 'score' or 'random', got {self.tie_break!r}"
             )
+        if self.desc_similarity not in DESC_SIMILARITIES:
+            raise ValueError(
+                f"LossConfig.desc_similarity must be one of {', '.join(DESC_SIMILARITIES)}, got "
+                f"{self.desc_similarity!r}"
+            )
         if self.desc_normalization not in ("rows", "pairs"):
             raise ValueError(
                 "LossConfig.desc_normalization must be 'rows' or 'pairs', got "
@@ -131,17 +143,25 @@ class LossComponents:
 
     ``det`` is the detector loss summed over the views given, ``desc`` the *unweighted* descriptor
     loss, ``sem`` the semantic loss summed over the views (zero tensors where a term is absent), and
-    ``total = det + lambda_desc * desc + semantic_weight * sem``.
+    ``total = det + lambda_desc * desc + semantic_weight * sem``. ``spikes`` is the mean absolute
+    spike count per neuron of an SNN's forward (0 for an ANN), set by the trainer, which adds
+    ``spike_penalty * spikes`` to ``total`` when asked to.
     """
 
     total: Tensor
     det: Tensor
     desc: Tensor
     sem: Tensor
+    spikes: Tensor | None = None
+
+    def __post_init__(self) -> None:
+        if self.spikes is None:
+            self.spikes = torch.zeros((), dtype=self.total.dtype, device=self.total.device)
 
     def as_floats(self) -> dict[str, float]:
         """Detached Python floats, for logs (``{"total": ..., "det": ..., ...}``)."""
-        return {k: float(getattr(self, k).detach()) for k in ("total", "det", "desc", "sem")}
+        terms = ("total", "det", "desc", "sem", "spikes")
+        return {k: float(getattr(self, k).detach()) for k in terms}
 
 
 @dataclass
@@ -328,6 +348,7 @@ def descriptor_loss(
     negative_margin: float = 0.2,
     normalization: DescNormalization = "rows",
     eps: float = 1e-6,
+    similarity: DescSimilarity = "cosine",
 ) -> Tensor:
     """SuperPoint's descriptor hinge loss on the coarse descriptors of two views.
 
@@ -338,9 +359,13 @@ def descriptor_loss(
     summed over valid cell pairs, divided by the number of valid A-cells (``"rows"``, SuperEvent) or
     by the number of valid pairs (``"pairs"``, SuperPoint's :math:`1/(H_c W_c)^2`). Descriptors are
     L2-normalised over channels first (``d / max(||d||, eps)``), so ``d^T d'`` is a cosine in
-    ``[-1, 1]`` and the margins 1 / 0.2 have their meaning. (SuperEvent's code also clamps the dot
-    product at 0 and renormalises it over rows and columns; that is not SuperPoint's formula and is
-    not done here.)
+    ``[-1, 1]`` and the margins 1 / 0.2 have their meaning.
+
+    ``similarity="superevent"`` is what SuperEvent's code compares instead of the cosines ``c``:
+    ``c⁺ = max(c, 0)``, then ``c⁺`` divided by the L2 norm of its row (over the B cells), then
+    by the L2 norm of its column (over the A cells), each norm floored at ``eps``. The values then
+    lie in [0, 1] and a cell's similarities compete with the other cells' (a row or column of
+    several equal high values gets pushed down), which is not SuperPoint's formula.
 
     Args:
         desc_a, desc_b: ``[B, C, Hc, Wc]`` raw 1/8 descriptors (``desc_raw`` of the model).
@@ -348,7 +373,8 @@ def descriptor_loss(
         pair_valid: optional bool ``[B, N, N]``; pairs outside it are ignored.
         lambda_d, positive_margin, negative_margin: see :class:`LossConfig`.
         normalization: ``"rows"`` or ``"pairs"`` as above.
-        eps: floor of the descriptor norm.
+        eps: floor of the descriptor norm (and of the row / column norms).
+        similarity: ``"cosine"`` or ``"superevent"`` as above.
 
     Returns:
         Scalar tensor (0, connected to the graph, when no pair is valid).
@@ -374,6 +400,12 @@ def descriptor_loss(
     da = F.normalize(desc_a.flatten(2), dim=1, eps=eps)  # [B, C, N]
     db = F.normalize(desc_b.flatten(2), dim=1, eps=eps)
     dot = torch.einsum("bcn,bcm->bnm", da, db)  # [B, N, N]
+    if similarity == "superevent":
+        dot = F.normalize(F.normalize(dot.clamp(min=0), dim=2, eps=eps), dim=1, eps=eps)
+    elif similarity != "cosine":
+        raise ValueError(
+            f"similarity must be one of {', '.join(DESC_SIMILARITIES)}, got {similarity!r}"
+        )
     s = corr.to(dot.dtype)
     per_pair = lambda_d * s * (positive_margin - dot).clamp(min=0) + (1 - s) * (
         dot - negative_margin
@@ -558,6 +590,7 @@ def pair_loss(
                 cfg.positive_margin,
                 cfg.negative_margin,
                 cfg.desc_normalization,
+                similarity=cfg.desc_similarity,
             )
     elif targets.correspondence is not None:
         raise ValueError("targets.correspondence is given but outputs_b is None: need both views")

@@ -36,7 +36,7 @@ import json
 import math
 import random
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -77,9 +77,20 @@ __all__ = [
 ]
 
 CHECKPOINT_NAME = "last.pt"
-_LOG_FIELDS = ("epoch", "step", "total", "det", "desc", "sem", "lr")
+_LOG_FIELDS = ("epoch", "step", "total", "det", "desc", "sem", "spikes", "lr")
+_TERMS = ("total", "det", "desc", "sem", "spikes")
 # Config fields that must agree between a run and its resumption.
-_RESUME_FIELDS = ("model", "batch_size", "lr", "seed", "max_steps_per_epoch", "lambda_desc")
+_RESUME_FIELDS = (
+    "model",
+    "batch_size",
+    "lr",
+    "seed",
+    "max_steps_per_epoch",
+    "lambda_desc",
+    "desc_similarity",
+    "sites",
+    "spike_penalty",
+)
 
 
 @dataclass(frozen=True)
@@ -103,9 +114,18 @@ class TrainConfig:
             (or earlier if the next epoch is predicted to end past it); None = no limit.
         num_workers: DataLoader worker processes.
         D, gamma: SNN conversion (MSF levels, spiking GELU/SiLU step).
+        sites: SNN conversion sites, ``"paper"`` or ``"all"``
+            (:func:`neurofeat.models.convert_to_snn`).
+        spike_penalty: λ of the spike-count regulariser of ``"snn"`` fine-tuning (0 = off):
+            the loss gains ``λ · (1/S) Σ_s mean|n_s|``, the mean absolute spike count of each of
+            the S multi-level neurons, averaged over neurons, so that λ weighs the average
+            neuron the same whatever D and the number of sites. Its gradient flows through the
+            neurons' surrogate gradients (``n_s = output_s / step_s``, straight-through).
         calibration_samples: views used to calibrate the SNN's bounds.
         calibration_method: ``"max"`` or ``"percentile"`` (``neurons.calibrate``).
         lambda_desc: weight of the descriptor loss (paper: 10).
+        desc_similarity: ``"cosine"`` (SuperPoint) or ``"superevent"`` (SuperEvent's code), see
+            :class:`neurofeat.training.losses.LossConfig`.
         progress: show a tqdm progress bar (rank 0).
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (CUDA if available; with
             DDP each rank takes ``cuda:LOCAL_RANK``).
@@ -124,9 +144,12 @@ class TrainConfig:
     num_workers: int = 0
     D: int = 32
     gamma: float = 0.1
+    sites: str = "paper"
+    spike_penalty: float = 0.0
     calibration_samples: int = 4
     calibration_method: str = "max"
     lambda_desc: float = 10.0
+    desc_similarity: str = "cosine"
     progress: bool = True
     device: str = "cpu"
 
@@ -158,6 +181,19 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if not (math.isfinite(self.lambda_desc) and self.lambda_desc >= 0):
             raise ValueError(f"TrainConfig.lambda_desc must be >= 0, got {self.lambda_desc!r}")
+        LossConfig(desc_similarity=self.desc_similarity)  # refuses an unknown one, by name
+        if self.sites not in ("paper", "all"):
+            raise ValueError(f"TrainConfig.sites must be 'paper' or 'all', got {self.sites!r}")
+        if not (math.isfinite(self.spike_penalty) and self.spike_penalty >= 0):
+            raise ValueError(
+                f"TrainConfig.spike_penalty must be a finite number >= 0, "
+                f"got {self.spike_penalty!r}"
+            )
+        if self.spike_penalty > 0 and self.model != "snn":
+            raise ValueError(
+                "TrainConfig.spike_penalty applies to SNN fine-tuning (model='snn'), not to "
+                f"{self.model!r}"
+            )
         if self.time_budget_s is not None and not self.time_budget_s > 0:
             raise ValueError(f"TrainConfig.time_budget_s must be > 0, got {self.time_budget_s!r}")
         if self.calibration_method not in ("max", "percentile"):
@@ -227,7 +263,7 @@ def build_training_model(
     if for_resume:
         ann = build_model("ann" if config.model == "snn" else config.model, seed=config.seed)
         model = ann if config.model != "snn" else convert_to_snn(
-            ann, None, D=config.D, gamma=config.gamma
+            ann, None, D=config.D, gamma=config.gamma, sites=config.sites
         )  # fmt: skip
         return LoadedModel(config.model, model, f"the checkpoint {config.checkpoint_path}", None)
 
@@ -247,6 +283,7 @@ def build_training_model(
         calibration_note=(
             f"{config.calibration_method} over {config.calibration_samples} training views"
         ),
+        sites=config.sites,
     )
 
 
@@ -264,8 +301,44 @@ def _views(out: Any, b: int) -> tuple[dict[str, torch.Tensor], dict[str, torch.T
     )
 
 
+class SpikeCounts:
+    """Forward hooks collecting ``mean |n|`` of every multi-level neuron of a model, with the
+    gradient of its surrogate, for the spike-count regulariser (``TrainConfig.spike_penalty``).
+
+    ``with SpikeCounts(model) as counts: model(x)``; then ``counts.mean()`` is
+    ``(1/S) Σ_s mean|output_s / step_s|`` over the S neurons that ran.
+    """
+
+    def __init__(self, model: nn.Module) -> None:
+        from neurons import MultiLevelNode
+
+        self._nodes = [m for m in unwrap_model(model).modules() if isinstance(m, MultiLevelNode)]
+        self._handles: list[Any] = []
+        self.values: list[torch.Tensor] = []
+
+    def _hook(self, module: nn.Module, args: Any, out: torch.Tensor) -> None:
+        self.values.append(out.abs().mean() / module.step)
+
+    def __enter__(self) -> SpikeCounts:
+        self._handles = [m.register_forward_hook(self._hook) for m in self._nodes]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for h in self._handles:
+            h.remove()
+        self._handles = []
+
+    def mean(self) -> torch.Tensor:
+        if not self.values:
+            raise ValueError("no multi-level neuron ran: the spike penalty needs an SNN")
+        return torch.stack(self.values).mean()
+
+
 def compute_loss(
-    model: nn.Module, batch: dict[str, Any], config: LossConfig | None = None
+    model: nn.Module,
+    batch: dict[str, Any],
+    config: LossConfig | None = None,
+    spike_penalty: float = 0.0,
 ) -> LossComponents:
     """Forward both views of a :func:`neurofeat.training.dataset.collate_pairs` batch and return
     :func:`neurofeat.training.losses.pair_loss` of them: the loss the trainer minimises.
@@ -278,7 +351,8 @@ def compute_loss(
     b = batch["mcts_a"].shape[0]
     x = torch.cat([batch["mcts_a"], batch["mcts_b"]]).to(device)
     _reset_states(model)
-    out = model(x)
+    with SpikeCounts(model) as counts:
+        out = model(x)
     outputs_a, outputs_b = _views(out, b)
     semantic = out.semantic_logits is not None
 
@@ -297,7 +371,12 @@ def compute_loss(
         semantic_valid_a=get("semantic_valid_a") if semantic else None,
         semantic_valid_b=get("semantic_valid_b") if semantic else None,
     )
-    return pair_loss(outputs_a, targets, outputs_b, config)
+    losses = pair_loss(outputs_a, targets, outputs_b, config)
+    if counts.values:
+        losses.spikes = counts.mean()
+        if spike_penalty > 0:
+            losses.total = losses.total + spike_penalty * losses.spikes
+    return losses
 
 
 # --------------------------------------------------------------------------- files
@@ -308,8 +387,9 @@ def _write_logs(
 ) -> None:
     rows = history["steps"]
     lines = [",".join(_LOG_FIELDS)]
-    lines += [",".join(repr(float(r[k])) if k not in ("epoch", "step") else str(int(r[k]))
-                       for k in _LOG_FIELDS) for r in rows]  # fmt: skip
+    # r.get: rows of runs begun before the spikes column existed lack it (resumed runs).
+    lines += [",".join(repr(float(r.get(k, 0.0))) if k not in ("epoch", "step")
+                       else str(int(r[k])) for k in _LOG_FIELDS) for r in rows]  # fmt: skip
     atomic_write_text(out_dir / "log.csv", "\n".join(lines) + "\n")
     doc = {"config": asdict(cfg), "steps": rows, "epochs": history["epochs"]}
     atomic_write_text(out_dir / "log.json", json.dumps(doc, indent=1) + "\n")
@@ -379,10 +459,12 @@ def _check_resumable(extra: Any, cfg: TrainConfig, path: Path) -> None:
             f"{path} was not written by neurofeat.training.trainer; cannot resume from it"
         )
     stored = extra.get("config", {})
+    # A field added after the checkpoint was written had its default then.
+    defaults = {f.name: f.default for f in fields(TrainConfig)}
     diff = [
-        f"{k}: checkpoint {stored.get(k)!r}, now {getattr(cfg, k)!r}"
+        f"{k}: checkpoint {stored.get(k, defaults[k])!r}, now {getattr(cfg, k)!r}"
         for k in _RESUME_FIELDS
-        if stored.get(k) != getattr(cfg, k)
+        if stored.get(k, defaults[k]) != getattr(cfg, k)
     ]
     if diff:
         raise ValueError(f"cannot resume from {path}: the settings differ ({'; '.join(diff)})")
@@ -485,7 +567,7 @@ def train(
         num_workers=config.num_workers,
         collate_fn=collate_pairs,
     )
-    loss_cfg = LossConfig(lambda_desc=config.lambda_desc)
+    loss_cfg = LossConfig(lambda_desc=config.lambda_desc, desc_similarity=config.desc_similarity)
     from tqdm.auto import tqdm
 
     t_start = time.monotonic()
@@ -507,7 +589,7 @@ def train(
         for i, batch in enumerate(loader):
             if i >= steps:
                 break
-            losses = compute_loss(net, batch, loss_cfg)
+            losses = compute_loss(net, batch, loss_cfg, config.spike_penalty)
             if not torch.isfinite(losses.total):
                 raise FloatingPointError(
                     f"loss became {float(losses.total)} at epoch {epoch}, step {global_step}; "
@@ -518,10 +600,10 @@ def train(
             optimizer.step()
             _reset_states(net)
             global_step += 1
-            values = torch.stack([losses.total, losses.det, losses.desc, losses.sem]).detach()
+            values = torch.stack([getattr(losses, k) for k in _TERMS]).detach()
             values = all_reduce_mean(values.cpu(), ctx)
             row = {"epoch": epoch, "step": global_step, "lr": optimizer.param_groups[0]["lr"]}
-            row.update(zip(("total", "det", "desc", "sem"), map(float, values), strict=True))
+            row.update(zip(_TERMS, map(float, values), strict=True))
             rows.append(row)
             bar.set_postfix(loss=f"{row['total']:.3f}")
             bar.update(1)
@@ -529,9 +611,7 @@ def train(
         broadcast_buffers(net, ctx)
         history["steps"].extend(rows)
         summary = {"epoch": epoch, "steps": len(rows), "seconds": time.monotonic() - t_epoch}
-        summary.update(
-            {k: float(np.mean([r[k] for r in rows])) for k in ("total", "det", "desc", "sem")}
-        )
+        summary.update({k: float(np.mean([r[k] for r in rows])) for k in _TERMS})
         history["epochs"].append(summary)
         if ctx.is_main:
             _save(unwrap_model(net), config, optimizer, epoch, global_step, history)

@@ -42,7 +42,7 @@ def test_two_epochs_equal_one_epoch_then_resume(straight_run, tiny_dataset, tmp_
 def test_training_writes_checkpoint_logs_and_plot(straight_run):
     result, out = straight_run
     lines = (out / "log.csv").read_text().strip().splitlines()
-    assert lines[0] == "epoch,step,total,det,desc,sem,lr"
+    assert lines[0] == "epoch,step,total,det,desc,sem,spikes,lr"
     assert len(lines) == 3
     doc = json.loads((out / "log.json").read_text())
     assert [e["epoch"] for e in doc["epochs"]] == [0, 1] and doc["config"]["lr"] == 1e-3
@@ -109,3 +109,45 @@ def test_bad_train_settings_name_the_field():
         TrainConfig(out_dir="x", batch_size=0)
     with pytest.raises(ValueError, match="epochs=0"):
         TrainConfig(out_dir="x", epochs=0)
+
+
+def test_spike_penalty_adds_lambda_times_the_mean_count_per_neuron(tiny_dataset):
+    from neurofeat.models import convert_to_snn
+    from neurofeat.training.trainer import SpikeCounts
+
+    batch = collate_pairs([tiny_dataset[0]])
+    x = torch.cat([batch["mcts_a"], batch["mcts_b"]])
+    snn = convert_to_snn(build_model("ann", seed=0), [x], sites="all", D=4)
+    snn.train()
+    plain = compute_loss(snn, batch)
+    penalised = compute_loss(snn, batch, spike_penalty=0.5)
+    torch.testing.assert_close(penalised.spikes, plain.spikes)
+    torch.testing.assert_close(penalised.total, plain.total + 0.5 * plain.spikes)
+    # spikes = (1/S) sum_s mean|n_s|, by hand from the neurons' own counts
+    from spikingjelly.activation_based import functional as sj_functional
+
+    sj_functional.reset_net(snn)
+    with torch.no_grad(), SpikeCounts(snn) as counts:
+        snn(x)
+    nodes = [m for m in snn.modules() if hasattr(m, "last_counts") and m.last_counts is not None]
+    assert len(counts.values) == len(nodes) == 97
+    by_hand = sum(float(m.last_counts.abs().mean()) for m in nodes) / len(nodes)
+    assert float(counts.mean()) == pytest.approx(by_hand, rel=1e-5)
+    assert 0 < by_hand < 4
+    # the penalty's gradient reaches the first convolution through the surrogates
+    snn.zero_grad()
+    sj_functional.reset_net(snn)
+    compute_loss(snn, batch, spike_penalty=1.0).spikes.backward()
+    grad = snn.backbone.stages[0].downsample.weight.grad
+    assert grad is not None and float(grad.abs().sum()) > 0
+
+
+def test_spike_penalty_and_sites_settings_are_checked():
+    with pytest.raises(ValueError, match="spike_penalty applies to SNN fine-tuning"):
+        TrainConfig(out_dir="x", spike_penalty=0.1)
+    with pytest.raises(ValueError, match="TrainConfig.spike_penalty must be a finite number"):
+        TrainConfig(out_dir="x", model="snn", spike_penalty=-1.0)
+    with pytest.raises(ValueError, match="TrainConfig.sites"):
+        TrainConfig(out_dir="x", model="snn", sites="most")
+    with pytest.raises(ValueError, match="desc_similarity must be one of cosine, superevent"):
+        TrainConfig(out_dir="x", desc_similarity="l2")
