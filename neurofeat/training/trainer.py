@@ -64,14 +64,16 @@ from neurofeat.training.distributed import (
     unwrap_model,
     wrap_model,
 )
-from neurofeat.training.losses import LossComponents, LossConfig, PairTargets, pair_loss
+from neurofeat.training.losses import LossConfig
 from neurofeat.training.prepared import PreparedPairDataset
+from neurofeat.training.step import SpikeCounts, compute_loss, reset_states
 
 __all__ = [
     "CHECKPOINT_NAME",
     "TrainConfig",
     "TrainResult",
     "build_training_model",
+    "SpikeCounts",
     "compute_loss",
     "train",
 ]
@@ -235,18 +237,6 @@ class TrainResult:
 # --------------------------------------------------------------------------- model
 
 
-def _is_spiking(model: nn.Module) -> bool:
-    return getattr(unwrap_model(model), "model_name", None) == "snn"
-
-
-def _reset_states(model: nn.Module) -> None:
-    """Clear the neurons' membrane state: every forward is an independent T = 1 step."""
-    if _is_spiking(model):
-        from spikingjelly.activation_based import functional as sj_functional
-
-        sj_functional.reset_net(unwrap_model(model))
-
-
 def build_training_model(
     config: TrainConfig,
     dataset: PairDataset | PreparedPairDataset | None = None,
@@ -285,98 +275,6 @@ def build_training_model(
         ),
         sites=config.sites,
     )
-
-
-# --------------------------------------------------------------------------- loss
-
-
-def _views(out: Any, b: int) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
-    """The outputs of a two-view forward, split into view A (first ``b``) and view B."""
-    keys = ("logits", "desc_raw") + (
-        ("semantic_logits",) if out.semantic_logits is not None else ()
-    )
-    return (
-        {k: out[k][:b] for k in keys},
-        {k: out[k][b : 2 * b] for k in keys},
-    )
-
-
-class SpikeCounts:
-    """Forward hooks collecting ``mean |n|`` of every multi-level neuron of a model, with the
-    gradient of its surrogate, for the spike-count regulariser (``TrainConfig.spike_penalty``).
-
-    ``with SpikeCounts(model) as counts: model(x)``; then ``counts.mean()`` is
-    ``(1/S) Σ_s mean|output_s / step_s|`` over the S neurons that ran.
-    """
-
-    def __init__(self, model: nn.Module) -> None:
-        from neurons import MultiLevelNode
-
-        self._nodes = [m for m in unwrap_model(model).modules() if isinstance(m, MultiLevelNode)]
-        self._handles: list[Any] = []
-        self.values: list[torch.Tensor] = []
-
-    def _hook(self, module: nn.Module, args: Any, out: torch.Tensor) -> None:
-        self.values.append(out.abs().mean() / module.step)
-
-    def __enter__(self) -> SpikeCounts:
-        self._handles = [m.register_forward_hook(self._hook) for m in self._nodes]
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for h in self._handles:
-            h.remove()
-        self._handles = []
-
-    def mean(self) -> torch.Tensor:
-        if not self.values:
-            raise ValueError("no multi-level neuron ran: the spike penalty needs an SNN")
-        return torch.stack(self.values).mean()
-
-
-def compute_loss(
-    model: nn.Module,
-    batch: dict[str, Any],
-    config: LossConfig | None = None,
-    spike_penalty: float = 0.0,
-) -> LossComponents:
-    """Forward both views of a :func:`neurofeat.training.dataset.collate_pairs` batch and return
-    :func:`neurofeat.training.losses.pair_loss` of them: the loss the trainer minimises.
-
-    ``det`` and ``sem`` are summed over the two views; ``desc`` uses the batch's
-    ``correspondence`` / ``pair_valid``; the semantic term is skipped for models without a
-    semantic head (SuperEvent) and masked by ``semantic_valid_*``.
-    """
-    device = next(unwrap_model(model).parameters()).device
-    b = batch["mcts_a"].shape[0]
-    x = torch.cat([batch["mcts_a"], batch["mcts_b"]]).to(device)
-    _reset_states(model)
-    with SpikeCounts(model) as counts:
-        out = model(x)
-    outputs_a, outputs_b = _views(out, b)
-    semantic = out.semantic_logits is not None
-
-    def get(key: str) -> torch.Tensor:
-        return batch[key].to(device)
-
-    targets = PairTargets(
-        keypoint_map_a=get("keypoints_a"),
-        keypoint_map_b=get("keypoints_b"),
-        correspondence=get("correspondence"),
-        pair_valid=get("pair_valid"),
-        valid_mask_a=get("valid_a"),
-        valid_mask_b=get("valid_b"),
-        semantic_a=get("semantic_a") if semantic else None,
-        semantic_b=get("semantic_b") if semantic else None,
-        semantic_valid_a=get("semantic_valid_a") if semantic else None,
-        semantic_valid_b=get("semantic_valid_b") if semantic else None,
-    )
-    losses = pair_loss(outputs_a, targets, outputs_b, config)
-    if counts.values:
-        losses.spikes = counts.mean()
-        if spike_penalty > 0:
-            losses.total = losses.total + spike_penalty * losses.spikes
-    return losses
 
 
 # --------------------------------------------------------------------------- files
@@ -598,7 +496,7 @@ def train(
             optimizer.zero_grad(set_to_none=True)
             losses.total.backward()
             optimizer.step()
-            _reset_states(net)
+            reset_states(net)
             global_step += 1
             values = torch.stack([getattr(losses, k) for k in _TERMS]).detach()
             values = all_reduce_mean(values.cpu(), ctx)
