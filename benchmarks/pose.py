@@ -55,6 +55,7 @@ def _train(train, TrainConfig, work: Path, args: argparse.Namespace, dataset, tr
             seed=args.seed,
             max_steps_per_epoch=10,
             desc_similarity=args.desc_similarity,
+            overwrite=True,  # --workdir reruns retrain; --ann-checkpoint re-evaluates instead
             time_budget_s=None if args.epochs else train_s,
             progress=False,
         ),

@@ -104,6 +104,11 @@ def register(subparsers: Any) -> None:
     t.add_argument("--seed", type=seed, default=0)
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start afresh in an --out that already holds a run (refused otherwise)",
+    )
+    t.add_argument(
         "--crop", type=network_size, metavar="HxW", help="training crop (multiples of 40)"
     )
     t.add_argument("--random-crop", action="store_true", help="random instead of centred crops")
@@ -193,15 +198,8 @@ def register(subparsers: Any) -> None:
 
 def cmd_train(args: argparse.Namespace) -> None:
     """Handler of ``neurofeat train``."""
-    from neurofeat.data import (
-        LabelStore,
-        SimulatorConfig,
-        UnsupportedSequenceError,
-        detect_layout,
-        simulate,
-    )
-    from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
-    from neurofeat.training.prepared import PreparedPairDataset
+    from neurofeat.data import UnsupportedSequenceError, detect_layout
+    from neurofeat.training.runlock import check_run_folder, run_lock
     from neurofeat.training.trainer import TrainConfig
 
     if not args.sequences and args.simulate == 0:
@@ -247,7 +245,18 @@ def cmd_train(args: argparse.Namespace) -> None:
         sites=args.spiking,
         spike_penalty=args.spike_penalty,
         desc_similarity=args.desc_similarity,
+        overwrite=args.overwrite,
     )
+    check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
+    with run_lock(args.out):  # labelling and training: one run per folder at a time
+        _label_and_train(args, config, prepared, folders)
+
+
+def _label_and_train(args: argparse.Namespace, config: Any, prepared: list, folders: list) -> None:
+    from neurofeat.data import LabelStore, SimulatorConfig, simulate
+    from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
+    from neurofeat.training.prepared import PreparedPairDataset
+
     dcfg = (
         DatasetConfig.no_augmentation(crop=args.crop, seed=args.seed)
         if args.no_augment

@@ -66,6 +66,7 @@ from neurofeat.training.distributed import (
 )
 from neurofeat.training.losses import LossConfig
 from neurofeat.training.prepared import PreparedPairDataset
+from neurofeat.training.runlock import check_run_folder, run_lock
 from neurofeat.training.step import SpikeCounts, compute_loss, reset_states
 
 __all__ = [
@@ -111,6 +112,8 @@ class TrainConfig:
         lr: Adam learning rate (paper: 1e-3).
         seed: seeds the weights, the batch order and the augmentation.
         resume: continue from ``out_dir/last.pt``.
+        overwrite: start afresh in an ``out_dir`` that already holds a run (refused otherwise,
+            :func:`neurofeat.training.runlock.check_run_folder`).
         max_steps_per_epoch: cut epochs short (small budgets); None = the whole dataset.
         time_budget_s: stop after the first epoch that ends past this many seconds of training
             (or earlier if the next epoch is predicted to end past it); None = no limit.
@@ -141,6 +144,7 @@ class TrainConfig:
     lr: float = 1e-3
     seed: int = 0
     resume: bool = False
+    overwrite: bool = False
     max_steps_per_epoch: int | None = None
     time_budget_s: float | None = None
     num_workers: int = 0
@@ -409,6 +413,8 @@ def train(
     Raises:
         FileNotFoundError: ``resume`` without ``out_dir/last.pt``, or a missing
             ``init_checkpoint``.
+        FileExistsError: ``out_dir`` holds a run and neither ``resume`` nor ``overwrite``.
+        RunLockedError: another live training run holds ``out_dir``.
         ValueError: a checkpoint written with other settings, an empty dataset.
     """
     if not isinstance(config, TrainConfig):
@@ -416,9 +422,15 @@ def train(
     if len(dataset) == 0:
         raise ValueError("dataset is empty: no labelled pairs to train on")
     ctx = init_distributed() if ctx is None else ctx
+    if not ctx.is_main:
+        return _train(config, dataset, ctx)
+    check_run_folder(config.out_dir, resume=config.resume, overwrite=config.overwrite)
+    with run_lock(config.out_dir):
+        return _train(config, dataset, ctx)
+
+
+def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
     out_dir = Path(config.out_dir)
-    if ctx.is_main:
-        out_dir.mkdir(parents=True, exist_ok=True)
     device = _device(config, ctx)
     torch.manual_seed(config.seed)
     np.random.seed(config.seed % 2**32)  # noqa: NPY002 (legacy global RNG, saved too)

@@ -1,0 +1,115 @@
+"""One training run per folder: the run lock and the refusal to overwrite a finished run.
+
+A run folder holds ``last.pt``, the logs and (by default) the labels. Two processes writing into
+one folder would interleave checkpoints (the last writer wins) and labels, and a new run into a
+folder that already holds one would silently replace its checkpoint. So:
+
+* :func:`check_run_folder` refuses a folder that already holds a checkpoint unless the run
+  resumes it (``resume=True``, ``--resume``) or replaces it on purpose (``overwrite=True``,
+  ``--overwrite``);
+* :func:`run_lock` holds ``RUN_LOCK`` (``run.lock``, created with ``O_EXCL``, holding the PID and
+  host) for the run's duration. A second run into a locked folder raises :class:`RunLockedError`
+  naming the holder's PID. A lock left by a process that no longer exists on this host (a
+  ``kill -9``) is taken over; one from another host is never second-guessed.
+
+The lock is re-entrant within a process (the command line takes it before labelling, the trainer
+again before training), and it is released only by the call that created it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+
+__all__ = ["RUN_LOCK", "RunLockedError", "check_run_folder", "run_lock"]
+
+RUN_LOCK = "run.lock"
+"""Name of the lock file inside a run folder."""
+
+
+class RunLockedError(FileExistsError):
+    """Another live process holds the run folder's lock."""
+
+
+def check_run_folder(out_dir: str | Path, *, resume: bool, overwrite: bool) -> None:
+    """Refuse to start a new run where a run already is (FileExistsError naming both ways out)."""
+    from neurofeat.training.trainer import CHECKPOINT_NAME
+
+    path = Path(out_dir) / CHECKPOINT_NAME
+    if resume and overwrite:
+        raise ValueError("--resume and --overwrite contradict each other: pass one of them")
+    if not resume and not overwrite and path.exists():
+        raise FileExistsError(
+            f"{out_dir} already holds a training run ({path}): pass --resume to continue it, "
+            "--overwrite to replace it, or choose another --out"
+        )
+
+
+def _holder(path: Path) -> tuple[int | None, str]:
+    try:
+        fields = path.read_text(encoding="utf-8").split()
+    except OSError:
+        return None, ""
+    try:
+        return int(fields[0]), fields[1] if len(fields) > 1 else ""
+    except (IndexError, ValueError):
+        return None, ""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def run_lock(out_dir: str | Path) -> Iterator[Path]:
+    """Hold ``out_dir/run.lock`` for the duration of the ``with`` block (see the module doc).
+
+    Raises:
+        RunLockedError: a live process (or one on another host) holds the lock.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / RUN_LOCK
+    me, host = os.getpid(), socket.gethostname()
+    created = False
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            pid, their_host = _holder(path)
+            if pid == me and their_host == host:
+                break  # re-entrant: this process holds it already
+            if pid is not None and their_host == host and not _alive(pid):
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()  # stale: its process is gone (killed)
+                continue
+            who = f"PID {pid} on {their_host}" if pid is not None else "an unknown process"
+            raise RunLockedError(
+                errno.EEXIST,
+                f"the run folder is in use by another training run ({who}); wait for it to end, "
+                f"or delete the lock if that process is gone",
+                str(path),
+            ) from None
+        else:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(f"{me} {host}\n")
+            created = True
+            break
+    else:
+        raise RunLockedError(errno.EEXIST, "could not take the run lock", str(path))
+    try:
+        yield path
+    finally:
+        if created and _holder(path) == (me, host):
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()

@@ -1,0 +1,91 @@
+"""One training run per folder: a finished run is not overwritten, a live one is not joined."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from neurofeat.app.cli import main
+from neurofeat.models.checkpoint import load_checkpoint
+from neurofeat.training.runlock import RUN_LOCK, RunLockedError, run_lock
+from neurofeat.training.trainer import TrainConfig, train
+
+TINY = dict(model="ann", batch_size=1, max_steps_per_epoch=1, progress=False, seed=2)
+
+
+def test_a_second_run_into_a_finished_run_is_refused_unless_resumed_or_overwritten(
+    tiny_dataset, tmp_path
+):
+    train(TrainConfig(out_dir=str(tmp_path), epochs=1, **TINY), tiny_dataset)
+    before = (tmp_path / "last.pt").read_bytes()
+    with pytest.raises(
+        FileExistsError, match="already holds a training run.*--resume.*--overwrite"
+    ):
+        train(TrainConfig(out_dir=str(tmp_path), epochs=1, **{**TINY, "seed": 3}), tiny_dataset)
+    assert (tmp_path / "last.pt").read_bytes() == before  # untouched
+    train(TrainConfig(out_dir=str(tmp_path), epochs=1, overwrite=True, **{**TINY, "seed": 3}),
+          tiny_dataset)  # fmt: skip
+    assert load_checkpoint(tmp_path / "last.pt").extra["config"]["seed"] == 3
+    assert not (tmp_path / RUN_LOCK).exists()  # released at the end
+
+
+def test_cli_refuses_an_existing_run_and_contradictory_flags(tmp_path, capsys):
+    (tmp_path / "last.pt").write_bytes(b"a run that was here first")
+    code = main(["train", "--out", str(tmp_path), "--simulate", "1", "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert "already holds a training run" in err and "--overwrite" in err
+    code = main(["train", "--out", str(tmp_path), "--simulate", "1", "--resume", "--overwrite"])
+    assert code == 2 and "contradict" in capsys.readouterr().err
+    assert (tmp_path / "last.pt").read_bytes() == b"a run that was here first"
+
+
+def _holder(folder) -> subprocess.Popen:
+    code = textwrap.dedent(
+        f"""
+        import sys, time
+        from neurofeat.training.runlock import run_lock
+        with run_lock({str(folder)!r}):
+            print("held", flush=True)
+            sys.stdin.read()
+        """
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def test_a_run_into_a_folder_another_live_run_holds_ends_with_exit_2_naming_its_pid(
+    tmp_path, capsys
+):
+    proc = _holder(tmp_path)
+    try:
+        code = main(["train", "--out", str(tmp_path), "--simulate", "1", "--no-progress"])
+        err = capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1
+        assert f"PID {proc.pid}" in err and RUN_LOCK in err
+        with pytest.raises(RunLockedError, match=f"PID {proc.pid}"), run_lock(tmp_path):
+            pass
+        assert not (tmp_path / "labels").exists()  # refused before labelling anything
+    finally:
+        proc.communicate("")
+    assert proc.returncode == 0 and not (tmp_path / RUN_LOCK).exists()
+
+
+def test_a_lock_left_by_a_killed_process_is_taken_over_and_the_lock_is_reentrant(tmp_path):
+    proc = _holder(tmp_path)
+    proc.kill()  # kill -9: the lock file stays behind
+    proc.wait()
+    assert (tmp_path / RUN_LOCK).read_text().split()[0] == str(proc.pid)
+    with run_lock(tmp_path) as path:
+        assert path.read_text().split()[0] == str(os.getpid())
+        with run_lock(tmp_path):  # the CLI takes it before labelling, the trainer again
+            pass
+        assert path.exists()  # only the outer call releases it
+    assert not path.exists()
