@@ -218,6 +218,11 @@ def _check_outputs(*paths: str | None) -> None:
         target = Path(path)
         if target.is_dir():
             raise UsageError(f"cannot write {path}: it is a directory; give a file name")
+        if target.exists() and not target.is_file():
+            raise UsageError(
+                f"cannot write {path}: it is not a regular file (a device or FIFO cannot be "
+                "replaced by a written file); give a file name"
+            )
         if not target.parent.is_dir():
             raise UsageError(f"cannot write {path}: directory {target.parent} does not exist")
         if not os.access(target.parent, os.W_OK):
