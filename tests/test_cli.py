@@ -343,6 +343,8 @@ def test_cli_recipe_choices_are_the_library_recipes_and_all():
         (["detect", "EVENTS", "--out", "x.png", "--t1", "nan"], "expected a finite number"),
         (["energy", "--plot", "x.xyz"], "unknown picture format '.xyz'"),
         (["energy", "--seed", str(2**70), "--weights", "random"], "expected a seed below 2**63"),
+        (["train", "--out", "r", "--simulate", "1", "--sim-duration", "inf"], "a finite number"),
+        (["train", "--out", "r", "--simulate", "1", "--sim-duration", "0"], "seconds > 0"),
     ],
 )
 def test_bad_times_seeds_and_plot_formats_are_refused_before_any_work(

@@ -30,6 +30,7 @@ from neurofeat.app.options import (
     network_size,
     non_negative_int,
     positive_int,
+    positive_seconds,
     seed,
     size_hw,
     thresholds,
@@ -59,7 +60,9 @@ def register(subparsers: Any) -> None:
         help="also train on N simulated sequences (seeds --sim-seed, --sim-seed+1, ...)",
     )  # fmt: skip
     t.add_argument("--sim-seed", type=int, default=100, help="first simulator seed (100)")
-    t.add_argument("--sim-duration", type=float, default=1.0, help="simulated seconds (1.0)")
+    t.add_argument(
+        "--sim-duration", type=positive_seconds, default=1.0, help="simulated seconds (1.0)"
+    )
     t.add_argument(
         "--labels", metavar="DIR",
         help="label stores, one subfolder per sequence name (default OUT/labels); missing "

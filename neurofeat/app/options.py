@@ -24,6 +24,7 @@ __all__ = [
     "network_size",
     "non_negative_int",
     "positive_int",
+    "positive_seconds",
     "seed",
     "size_hw",
     "thresholds",
@@ -109,6 +110,14 @@ def finite_seconds(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
     if value != value or value in (float("inf"), float("-inf")):
         raise argparse.ArgumentTypeError(f"expected a finite number of seconds, got {text!r}")
+    return value
+
+
+def positive_seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds > 0."""
+    value = finite_seconds(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}")
     return value
 
 
