@@ -580,6 +580,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f" {err.filename}" if getattr(err, "filename", None) else ""
         print(f"neurofeat {args.command}: error:{where} {err.strerror or err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: every file is written atomically, none is left half done
+        print(f"neurofeat {args.command}: interrupted", file=sys.stderr)
+        return 130
     return 0
 
 

@@ -89,3 +89,24 @@ def test_a_lock_left_by_a_killed_process_is_taken_over_and_the_lock_is_reentrant
             pass
         assert path.exists()  # only the outer call releases it
     assert not path.exists()
+
+
+def test_ctrl_c_during_training_ends_with_one_line_exit_130_and_nothing_half_written(tmp_path):
+    import signal
+
+    out = tmp_path / "run"
+    argv = ["train", "--out", str(out), "--simulate", "1", "--sim-duration", "0.3", "--epochs",
+            "1000", "--batch-size", "1", "--crop", "80x120", "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from neurofeat.app.cli import main; "
+         "sys.exit(main(sys.argv[1:]))", *argv],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    line = proc.stderr.readline()
+    assert line.startswith("labelled sim_100"), line
+    proc.send_signal(signal.SIGINT)
+    rest = proc.stderr.read()
+    proc.wait(timeout=120)
+    assert proc.returncode == 130 and rest.strip().splitlines() == ["neurofeat train: interrupted"]
+    left = [p.name for p in out.rglob("*") if p.name.endswith(".tmp") or p.name == RUN_LOCK]
+    assert left == []
