@@ -126,6 +126,9 @@ def _first_malformed_line(path: Path, columns: tuple[str, ...]) -> str:
 
 EVENT_COLUMNS = ("t", "x", "y", "p")
 
+MAX_T_SECONDS = 9e12
+"""The latest timestamp an ``events.txt`` may hold: int64 microseconds end at 9.22e12 s."""
+
 
 def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> Iterator[EventChunk]:
     """Stream ``t x y p`` lines (t in seconds) as canonical :class:`EventChunk` of at most
@@ -160,12 +163,21 @@ def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> I
             if len(values) == 0:  # an empty file or a chunk of comment lines only
                 continue
             bad = ~np.isfinite(values).all(axis=1)
-            if bad.any():
-                raise DatasetFormatError(_first_malformed_line(path, EVENT_COLUMNS))
-            t = seconds_to_us(values[:, 0])
+            if bad.any():  # a missing column (NaN) or a nan / inf in the text: name the line
+                number, text = _line_of_event(path, seen + int(np.argmax(bad)))
+                if len(text.split()) != len(EVENT_COLUMNS):
+                    raise DatasetFormatError(_first_malformed_line(path, EVENT_COLUMNS))
+                raise DatasetFormatError(
+                    f"{path}, line {number}: every value must be a finite number (t x y p): "
+                    f"{text[:80]!r}"
+                )
             x, y, p = values[:, 1], values[:, 2], values[:, 3]
             checks = (
                 (values[:, 0] < 0, "t must be >= 0 (seconds from the recording's start)"),
+                (
+                    values[:, 0] > MAX_T_SECONDS,
+                    f"t must be at most {MAX_T_SECONDS:.0e} s (microseconds must fit in int64)",
+                ),
                 (
                     (x != np.floor(x)) | (x < 0) | (x >= width),
                     f"x must be an integer in [0, {width})",
@@ -180,6 +192,7 @@ def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> I
                 if mask.any():
                     number, text = _line_of_event(path, seen + int(np.argmax(mask)))
                     raise DatasetFormatError(f"{path}, line {number}: {expectation}: {text[:80]!r}")
+            t = seconds_to_us(values[:, 0])
             # One polarity encoding per file: {0, 1} or {-1, 1}, never both.
             zero, minus = np.flatnonzero(p == 0), np.flatnonzero(p == -1)
             if encoding is None and len(zero) and len(minus):

@@ -170,6 +170,10 @@ def test_missing_folder_and_files_raise_file_not_found(tmp_path, ecd_root):
         (["-0.1 1 2 1\n", "0.2 3 4 0\n"], r"events\.txt, line 1: t must be >= 0"),
         (["0.1 1 2 0\n", "0.2 3 4 1\n", "0.3 3 4 -1\n"], r"line 3: p mixes encodings: .* 0/1"),
         (["0.1 1 2 -1\n", "0.2 3 4 1\n", "0.3 3 4 0\n"], r"line 3: p mixes encodings: .* -1/1"),
+        # issue 16, item 7: "could not locate the line", and an int64 overflow
+        (["0.1 1 2 1\n", "nan 3 4 0\n"], r"events\.txt, line 2: every value must be a finite"),
+        (["0.1 1 2 1\n", "0.2 inf 4 0\n"], r"events\.txt, line 2: every value must be a finite"),
+        (["0.1 1 2 1\n", "1e20 3 4 0\n"], r"events\.txt, line 2: t must be at most 9e\+12 s"),
     ],
 )
 @pytest.mark.parametrize("chunk_events", [1, 1000])
