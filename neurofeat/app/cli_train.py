@@ -250,7 +250,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         desc_similarity=args.desc_similarity,
         overwrite=args.overwrite,
     )
-    check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
+    check_run_folder(config.checkpoint_path, resume=args.resume, overwrite=args.overwrite)
     with run_lock(args.out):  # labelling and training: one run per folder at a time
         _label_and_train(args, config, prepared, folders)
 
@@ -295,6 +295,9 @@ def _label_and_train(args: argparse.Namespace, config: Any, prepared: list, fold
         counts = label_source(src, store)
         if counts:
             print(f"labelled {src.name}: {counts} -> {store.root}", file=sys.stderr)
+        elif store.read_manifest() is None:
+            print(f"{src.name}: using the labels in {store.root} as they are (made elsewhere: "
+                  "no manifest.json)", file=sys.stderr)  # fmt: skip
         stores.append(store)
     _train_and_report(config, PairDataset(sources, stores, dcfg))
 

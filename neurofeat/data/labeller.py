@@ -19,6 +19,7 @@ from .labels import KeypointLabels, LabelStore, MatchLabels, _as_xy
 from .sequence import CameraIntrinsics
 
 __all__ = [
+    "LABELLER_VERSION",
     "ClassicalLabeller",
     "LabellerConfig",
     "detect_corners",
@@ -264,6 +265,11 @@ def match_by_ransac(
         return empty
     keep = inliers.ravel().astype(bool)
     return MatchLabels(frame0, frame1, p0[keep], p1[keep], np.asarray(margins)[keep])
+
+
+LABELLER_VERSION = 1
+"""Bumped whenever :class:`ClassicalLabeller` would write other labels for the same input, so that
+label folders made by an earlier version are relabelled (their manifest records the version)."""
 
 
 class ClassicalLabeller:

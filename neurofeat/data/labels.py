@@ -13,6 +13,10 @@ The paper makes its pseudo-labels with SuperPoint + SuperGlue (keypoints, matche
 
   ``frame`` is the index of the frame in the sequence (the line of ECD's ``images.txt``). Files
   are written atomically and read back with ``allow_pickle=False``; every field is validated.
+  Labels neurofeat makes also get ``<root>/manifest.json`` (:data:`MANIFEST`), written first
+  with ``"complete": false`` and again, last, with what was written and what it was made from
+  (:func:`neurofeat.training.dataset.label_source`); a store without one holds labels made
+  elsewhere and is used as it is.
 * a **built-in labeller without weights** (:mod:`neurofeat.data.labeller`): Shi–Tomasi corners
   (``cv2.goodFeaturesToTrack``) on the frames; matches verified by ground-truth geometry when
   depth and poses are known (the simulator), otherwise by SIFT descriptors + mutual nearest
@@ -22,6 +26,7 @@ The paper makes its pseudo-labels with SuperPoint + SuperGlue (keypoints, matche
 
 from __future__ import annotations
 
+import json
 import re
 import zipfile
 from dataclasses import dataclass
@@ -29,11 +34,14 @@ from pathlib import Path
 
 import numpy as np
 
-from neurofeat.atomic import atomic_savez
+from neurofeat.atomic import atomic_savez, atomic_write_text
 
 from .events import DatasetFormatError
 
-__all__ = ["KeypointLabels", "LabelStore", "MatchLabels"]
+__all__ = ["MANIFEST", "KeypointLabels", "LabelStore", "MatchLabels"]
+
+MANIFEST = "manifest.json"
+"""The file in a label folder that records what neurofeat's labeller wrote and from what."""
 
 
 def _as_xy(name: str, value: np.ndarray) -> np.ndarray:
@@ -148,6 +156,38 @@ class LabelStore:
 
     def semantic_path(self, frame: int) -> Path:
         return self.root / "semantic" / f"{_check_frame('frame', frame):08d}.npz"
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.root / MANIFEST
+
+    def read_manifest(self) -> dict | None:
+        """The store's manifest, or None when it has none (labels made elsewhere, or none)."""
+        path = self.manifest_path
+        if not path.is_file():
+            return None
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise DatasetFormatError(
+                f"{path}: not a readable label manifest ({err}); delete the folder to relabel"
+            ) from None
+        if not isinstance(doc, dict):
+            raise DatasetFormatError(f"{path}: a label manifest must be a JSON object")
+        return doc
+
+    def write_manifest(self, doc: dict) -> Path:
+        return atomic_write_text(self.manifest_path, json.dumps(doc, indent=1) + "\n")
+
+    def clear(self) -> None:
+        """Remove the manifest, then every label file (and temporary) of the three folders."""
+        self.manifest_path.unlink(missing_ok=True)
+        for folder in ("keypoints", "matches", "semantic"):
+            base = self.root / folder
+            if base.is_dir():
+                for path in base.iterdir():
+                    if path.suffix in (".npz", ".tmp") and path.is_file():
+                        path.unlink()
 
     # -- writing
     def save_keypoints(self, frame: int, labels: KeypointLabels) -> Path:

@@ -31,6 +31,7 @@ descriptor-loss correspondences of :func:`neurofeat.training.losses.corresponden
 from __future__ import annotations
 
 import copy
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +53,7 @@ from neurofeat.data import (
     concatenate_events,
     open_sequence,
 )
+from neurofeat.data.labeller import LABELLER_VERSION
 from neurofeat.input.crop import check_size, crop_offset, valid_crop_size
 from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, window_surface
 from neurofeat.training.augment import (
@@ -63,12 +65,14 @@ from neurofeat.training.augment import (
     warp_points,
 )
 from neurofeat.training.losses import correspondence_from_matches
+from neurofeat.training.runlock import run_lock
 
 __all__ = [
     "DatasetConfig",
     "PairDataset",
     "SequenceSource",
     "collate_pairs",
+    "label_identity",
     "label_source",
 ]
 
@@ -210,6 +214,21 @@ class SequenceSource:
         return cls(seq.root.name, seq.calibration, t_frames, frames, windows, poses, depths, sky)
 
 
+def label_identity(source: SequenceSource, labeller: ClassicalLabeller) -> dict[str, Any]:
+    """What labels are made from: the labeller (version, settings) and a SHA-256 of the source's
+    frames, frame times, camera, poses, depths and sky masks (not its name: a sequence keeps its
+    labels under another name, and two runs' settings that change the frames never share them)."""
+    digest = hashlib.sha256(repr(source.intrinsics).encode())
+    for arr in (source.frame_t_us, source.frames, source.depths, source.sky_masks):
+        digest.update(b"-" if arr is None else np.ascontiguousarray(arr).tobytes())
+    for rotation, translation in source.frame_poses or ():
+        digest.update(np.asarray(rotation, np.float64).tobytes())
+        digest.update(np.asarray(translation, np.float64).tobytes())
+    return {"writer": "neurofeat", "labeller": type(labeller).__name__,
+            "labeller_version": LABELLER_VERSION, "labeller_config": repr(labeller.config),
+            "source_sha256": digest.hexdigest(), "frames": len(source.frame_t_us)}  # fmt: skip
+
+
 def label_source(
     source: SequenceSource,
     store: LabelStore,
@@ -217,26 +236,52 @@ def label_source(
     *,
     overwrite: bool = False,
 ) -> dict[str, int]:
-    """Write the built-in labels of ``source`` into ``store`` (skipped if it already has labels).
+    """Write the built-in labels of ``source`` into ``store``, unless it holds them already.
 
     Geometric matches (:func:`neurofeat.data.match_by_geometry`) when the source has depth and
     poses, RANSAC matches otherwise; the sky masks become the semantic labels.
 
+    The store's manifest (:data:`neurofeat.data.labels.MANIFEST`) decides: labels whose
+    complete manifest records this :func:`label_identity` and exactly the files present are
+    kept; an incomplete manifest (a labelling that was killed), another identity (other
+    simulator settings, another labeller version) or missing / extra files mean the store is
+    cleared and relabelled. A store with label files and no manifest holds labels made
+    elsewhere (the file interface of :class:`~neurofeat.data.LabelStore`): they are used as
+    they are. ``overwrite`` relabels in every case. The store is locked while this runs, so
+    concurrent runs never label one folder at once (the second gets
+    :class:`~neurofeat.training.runlock.RunLockedError`).
+
     Returns:
         The labeller's counts, or ``{}`` when existing labels were kept.
     """
-    if not overwrite and store.keypoint_frames() and store.match_pairs():
-        return {}
     labeller = labeller or ClassicalLabeller()
-    geometric = source.frame_poses is not None and source.depths is not None
-    return labeller.label(
-        store,
-        list(source.frames),
-        intrinsics=source.intrinsics,
-        poses=source.frame_poses if geometric else None,
-        depths=list(source.depths) if geometric else None,
-        semantic_masks=None if source.sky_masks is None else list(source.sky_masks),
-    )
+    identity = label_identity(source, labeller)
+    with run_lock(store.root, what="labelling run"):
+        manifest = store.read_manifest()
+        present = {"keypoint_frames": store.keypoint_frames(),
+                   "match_pairs": [list(p) for p in store.match_pairs()],
+                   "semantic_frames": store.semantic_frames()}  # fmt: skip
+        if not overwrite:
+            if manifest is None and present["keypoint_frames"] and present["match_pairs"]:
+                return {}  # labels made elsewhere
+            if manifest == {**identity, "complete": True, **present}:
+                return {}
+        store.clear()
+        store.write_manifest({**identity, "complete": False})
+        geometric = source.frame_poses is not None and source.depths is not None
+        counts = labeller.label(
+            store,
+            list(source.frames),
+            intrinsics=source.intrinsics,
+            poses=source.frame_poses if geometric else None,
+            depths=list(source.depths) if geometric else None,
+            semantic_masks=None if source.sky_masks is None else list(source.sky_masks),
+        )
+        store.write_manifest({**identity, "complete": True,
+                              "keypoint_frames": store.keypoint_frames(),
+                              "match_pairs": [list(p) for p in store.match_pairs()],
+                              "semantic_frames": store.semantic_frames()})  # fmt: skip
+    return counts
 
 
 @dataclass(frozen=True)

@@ -35,17 +35,16 @@ class RunLockedError(FileExistsError):
     """Another live process holds the run folder's lock."""
 
 
-def check_run_folder(out_dir: str | Path, *, resume: bool, overwrite: bool) -> None:
-    """Refuse to start a new run where a run already is (FileExistsError naming both ways out)."""
-    from neurofeat.training.trainer import CHECKPOINT_NAME
-
-    path = Path(out_dir) / CHECKPOINT_NAME
+def check_run_folder(checkpoint: str | Path, *, resume: bool, overwrite: bool) -> None:
+    """Refuse to start a new run where a run's ``checkpoint`` already is (FileExistsError naming
+    both ways out), or ``resume`` with ``overwrite`` (ValueError)."""
+    path = Path(checkpoint)
     if resume and overwrite:
         raise ValueError("--resume and --overwrite contradict each other: pass one of them")
     if not resume and not overwrite and path.exists():
         raise FileExistsError(
-            f"{out_dir} already holds a training run ({path}): pass --resume to continue it, "
-            "--overwrite to replace it, or choose another --out"
+            f"{path.parent} already holds a training run ({path}): pass --resume to continue "
+            "it, --overwrite to replace it, or choose another --out"
         )
 
 
@@ -71,8 +70,9 @@ def _alive(pid: int) -> bool:
 
 
 @contextlib.contextmanager
-def run_lock(out_dir: str | Path) -> Iterator[Path]:
-    """Hold ``out_dir/run.lock`` for the duration of the ``with`` block (see the module doc).
+def run_lock(out_dir: str | Path, what: str = "training run") -> Iterator[Path]:
+    """Hold ``out_dir/run.lock`` for the duration of the ``with`` block (see the module doc);
+    ``what`` names the kind of run in the message a second one gets.
 
     Raises:
         RunLockedError: a live process (or one on another host) holds the lock.
@@ -96,7 +96,7 @@ def run_lock(out_dir: str | Path) -> Iterator[Path]:
             who = f"PID {pid} on {their_host}" if pid is not None else "an unknown process"
             raise RunLockedError(
                 errno.EEXIST,
-                f"the run folder is in use by another training run ({who}); wait for it to end, "
+                f"the folder is in use by another {what} ({who}); wait for it to end, "
                 f"or delete the lock if that process is gone",
                 str(path),
             ) from None

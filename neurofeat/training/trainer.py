@@ -424,7 +424,7 @@ def train(
     ctx = init_distributed() if ctx is None else ctx
     if not ctx.is_main:
         return _train(config, dataset, ctx)
-    check_run_folder(config.out_dir, resume=config.resume, overwrite=config.overwrite)
+    check_run_folder(config.checkpoint_path, resume=config.resume, overwrite=config.overwrite)
     with run_lock(config.out_dir):
         return _train(config, dataset, ctx)
 
