@@ -358,3 +358,32 @@ def test_bad_times_seeds_and_plot_formats_are_refused_before_any_work(
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
     assert not list(tmp_path.iterdir())
+
+
+def test_energy_on_an_ecd_events_txt_reads_only_the_windows_the_surfaces_need(tmp_path, capsys):
+    # issue 16, item 5: the whole file was read into memory (12.9 GB RSS on a 2 GB file)
+    import argparse
+
+    from neurofeat.app.inputs import recording as command_recording
+    from neurofeat.data import ECDSequence
+
+    seq = simulate(SimulatorConfig(width=W, height=H, duration_s=0.6, seed=5, with_depth=False))
+    root = write_ecd_sequence(seq, tmp_path / "ecd")
+    events = root / "events.txt"
+    args = argparse.Namespace(events=str(events), sensor_size=(H, W), calibration_samples=2)
+    windowed = command_recording(args)
+    full = load_recording(events, sensor_hw=(H, W))
+    assert windowed.spans_us is not None and len(windowed.events) < 0.8 * len(full.events)
+    assert windowed.t_range_us == full.t_range_us
+    assert ECDSequence(root, height=H, width=W).scan().events == len(full.events)
+    for t in (*windowed.calibration_times(2), windowed.t_range_us[1]):
+        assert np.array_equal(windowed.surface(t), full.surface(t))
+    for source in (events, root):  # the file or its folder
+        out = tmp_path / f"{source.name}.json"
+        code, _, err = run(
+            capsys, "energy", "--model", "snn", "--events", source, "--sensor-size", f"{H}x{W}",
+            "--resolution", f"{H}x{W}", "--format", "json", "--out", out,
+        )  # fmt: skip
+        assert code == 0, err
+    a, b = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("events.txt", "ecd"))
+    assert a["totals"] == b["totals"] and a["totals"]["synops"] > 0

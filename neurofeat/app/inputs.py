@@ -62,18 +62,37 @@ def recording(args: argparse.Namespace, path: str | None = None) -> Any:
             raise UsageError("--sensor-size needs --events (the sample stores its size)")
         return load_sample()
     if camera_format(path) is not None and Path(path).is_file():
-        return _camera_windows(args, path)
+        from neurofeat.data.camera import CameraFile
+
+        return _windows(args, CameraFile(path, sensor_hw=args.sensor_size))
+    ecd = _ecd_events(path, args.sensor_size)
+    if ecd is not None:
+        return _windows(args, ecd)
     return load_recording(path, sensor_hw=args.sensor_size)
 
 
-def _camera_windows(args: argparse.Namespace, path: str) -> Any:
-    """A camera file read as the surfaces of the command need it: one pass for its time range,
-    one for the 100 ms before each time the command takes a surface at (the last event, the
-    calibration times, detect's two times), so memory holds those windows, not the file."""
-    from neurofeat.data.camera import CameraFile
+def _ecd_events(path: str, sensor_hw: tuple[int, int] | None) -> Any:
+    """The ECD sequence of an ``events.txt`` or an ECD folder, else None."""
+    from neurofeat.data import ECDSequence, detect_layout
+
+    given = Path(path)
+    if given.is_file() and given.name == "events.txt":
+        folder = given.parent
+    elif given.is_dir() and detect_layout(given, events_only=True) == "ecd":
+        folder = given
+    else:
+        return None
+    size = {} if sensor_hw is None else {"height": sensor_hw[0], "width": sensor_hw[1]}
+    return ECDSequence(folder, **size)
+
+
+def _windows(args: argparse.Namespace, camera: Any) -> Any:
+    """A camera file or an ECD ``events.txt`` read as the surfaces of the command need it: one
+    streaming pass for its time range, one for the 100 ms before each time the command takes a
+    surface at (the last event, the calibration times, detect's two times), so memory holds
+    those windows and one chunk, not the file."""
     from neurofeat.input.recording import load_windows, reference_times
 
-    camera = CameraFile(path, sensor_hw=args.sensor_size)
     scan = camera.scan()
     t_first, t_last = scan.t_first_us, scan.t_last_us
     n = args.calibration_samples

@@ -33,6 +33,7 @@ from neurofeat.atomic import atomic_imwrite, atomic_save_npy, atomic_write
 
 from ._text import iter_events_txt, read_numeric_table, read_stamped_strings, seconds_to_us
 from .base import FrameIndexMixin
+from .camera import CameraScan
 from .events import DatasetFormatError, EventChunk, concatenate_events, iter_time_windows
 from .sequence import CameraIntrinsics, PoseTrajectory
 
@@ -121,6 +122,7 @@ class ECDSequence(FrameIndexMixin):
         self.width = int(width)
         self.height = int(height)
         self.chunk_events = int(chunk_events)
+        self._scan: CameraScan | None = None
 
     def __repr__(self) -> str:
         return f"ECDSequence({str(self.root)!r}, width={self.width}, height={self.height})"
@@ -217,6 +219,44 @@ class ECDSequence(FrameIndexMixin):
             if len(chunk) and chunk.t[-1] >= hi:
                 break
         return concatenate_events(parts)
+
+    # ----- the two streaming passes the commands make (as CameraFile's) -------------------------
+    @property
+    def path(self) -> Path:
+        """The events file, as :class:`~neurofeat.data.camera.CameraFile` names its file."""
+        return self.events_path
+
+    @property
+    def sensor_hw(self) -> tuple[int, int]:
+        return self.height, self.width
+
+    def scan(self) -> CameraScan:
+        """Event count and first/last time, from one streaming pass (cached): memory holds one
+        chunk of ``chunk_events`` events, whatever the file's length."""
+        if self._scan is None:
+            count, first, last = 0, None, None
+            for chunk in self.iter_events():
+                count += len(chunk)
+                first = int(chunk.t[0]) if first is None else first
+                last = int(chunk.t[-1])
+            if first is None or last is None:
+                raise DatasetFormatError(f"{self.events_path}: the file holds no events")
+            self._scan = CameraScan(count, first, last)
+        return self._scan
+
+    def read_spans(self, spans_us: list[tuple[int, int]]) -> EventChunk:
+        """The events inside the closed time spans ``[(start, end), ...]``, in one streaming
+        pass that stops after the last span; only those events are kept in memory."""
+        spans = sorted((int(a), int(b)) for a, b in spans_us)
+        kept: list[EventChunk] = []
+        for chunk in self.iter_events() if spans else ():
+            for a, b in spans:
+                lo, hi = np.searchsorted(chunk.t, [a, b + 1], side="left")
+                if hi > lo:
+                    kept.append(chunk.slice(int(lo), int(hi)))
+            if len(chunk) and chunk.t[-1] > spans[-1][1]:
+                break
+        return concatenate_events(kept)
 
 
 # ----- writer: the ECD layout of a simulated sequence ---------------------------------------
