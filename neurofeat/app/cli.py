@@ -21,6 +21,7 @@ from typing import Any
 from neurofeat.app.inputs import (
     RESOLUTION_HELP,
     add_events_options,
+    check_request_memory,
     profiled_input,
     recording,
     resolution,
@@ -28,6 +29,7 @@ from neurofeat.app.inputs import (
 from neurofeat.app.options import (
     Parser,
     UsageError,
+    add_memory_option,
     add_spiking_options,
     check_plot_path,
     finite_seconds,
@@ -73,6 +75,7 @@ def _add_model_options(
         help="MCTS surfaces to calibrate an SNN on (default 4)",
     )
     add_spiking_options(p)
+    add_memory_option(p)
 
 
 def _add_output_options(p: argparse.ArgumentParser) -> None:
@@ -240,6 +243,7 @@ def _emit(text: str, out: str | None) -> None:
 def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: Any) -> Any:
     from neurofeat.models import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, prepare_model
 
+    check_request_memory(args, name, recording, resolution)
     return prepare_model(
         name,
         recording=recording,
@@ -529,6 +533,7 @@ def _cmd_detect(args: argparse.Namespace) -> None:
         )
     import torch
 
+    check_request_memory(args, args.model, rec, res)
     s0 = torch.from_numpy(rec.surface(t0, res))
     s1 = torch.from_numpy(rec.surface(t1, res))
     prepared = _prepare(args, args.model, rec, res)
@@ -567,6 +572,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from neurofeat.data import DatasetFormatError
 
     handler = COMMANDS.get(args.command) or args.func
+    if hasattr(args, "memory_limit"):  # --memory-limit given (None: no check)
+        from neurofeat.input.memory import set_memory_limit
+
+        set_memory_limit(args.memory_limit)
     try:
         handler(args)
     except UsageError as err:

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from neurofeat.app.options import (
+    add_memory_option,
     add_spiking_options,
     network_size,
     non_negative_int,
@@ -106,6 +107,7 @@ def register(subparsers: Any) -> None:
     t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (1e-3)")
     t.add_argument("--seed", type=seed, default=0)
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    add_memory_option(t)
     t.add_argument(
         "--overwrite",
         action="store_true",
@@ -207,6 +209,16 @@ def cmd_train(args: argparse.Namespace) -> None:
 
     if not args.sequences and args.simulate == 0:
         raise ValueError("nothing to train on: give SEQUENCE folders and/or --simulate N")
+    if args.simulate:
+        from neurofeat.data import SimulatorConfig
+        from neurofeat.input.memory import check_memory, simulation_bytes
+
+        sim = SimulatorConfig()
+        check_memory(
+            args.simulate * simulation_bytes(sim.height, sim.width, args.sim_duration),
+            f"--simulate {args.simulate} --sim-duration {args.sim_duration:g} "
+            f"({sim.height}x{sim.width} sensor)",
+        )
     if args.time_budget is not None and not args.time_budget > 0:
         raise ValueError(f"--time-budget must be > 0 minutes, got {args.time_budget}")
     prepared, folders = _sort_sequences(args.sequences, "train")

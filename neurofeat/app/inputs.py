@@ -133,6 +133,22 @@ def profiled_input(args: argparse.Namespace) -> tuple[Any, Any, str]:
 
     rec = recording(args)
     args.resolution = res = resolution(args, rec)
+    check_request_memory(args, args.model, rec, res)
     t_ref = rec.reference_times(1)[0]
     x = torch.from_numpy(rec.surface(t_ref, res))[None]
     return rec, x, f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
+
+
+def check_request_memory(args: argparse.Namespace, name: str, rec: Any, res: Any) -> None:
+    """Refuse (:class:`neurofeat.input.memory.MemoryLimitError`) a network run at ``res`` whose
+    surfaces and activations would not fit, before any surface is made: each surface is
+    computed at the sensor's size, then cropped; an SNN adds its calibration surfaces."""
+    from neurofeat.input.memory import activation_bytes, check_memory
+
+    h, w = res
+    sensor = (rec.height, rec.width) if rec is not None else (h, w)
+    n = getattr(args, "calibration_samples", 0) + 2  # calibration, the input, detect's second
+    check_memory(
+        activation_bytes(h, w) + n * 10 * 4 * (sensor[0] * sensor[1] + h * w),
+        f"{name} at {h}x{w} with {n - 2} calibration surfaces of a {sensor[0]}x{sensor[1]} sensor",
+    )

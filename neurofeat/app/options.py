@@ -16,7 +16,9 @@ from collections.abc import Callable
 __all__ = [
     "PLOT_SUFFIXES",
     "Parser",
+    "add_memory_option",
     "add_spiking_options",
+    "memory_size",
     "check_plot_path",
     "finite_seconds",
     "UsageError",
@@ -143,6 +145,28 @@ def check_plot_path(path: str | None) -> None:
             f"--plot {path}: unknown picture format {suffix or '(no suffix)'!r}; expected one of "
             + ", ".join(PLOT_SUFFIXES)
         )
+
+
+def memory_size(text: str) -> int | None:
+    """An argparse type: a memory size (``64G``, ``512M``, bytes) or ``none``."""
+    from neurofeat.input.memory import parse_size
+
+    try:
+        return parse_size(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def add_memory_option(p: argparse.ArgumentParser) -> None:
+    """``--memory-limit SIZE``: refuse requests estimated to need more (neurofeat.input.memory)."""
+    p.add_argument(
+        "--memory-limit",
+        type=memory_size,
+        default=argparse.SUPPRESS,
+        metavar="SIZE",
+        help="refuse requests estimated to need more memory than SIZE (64G, 512M, bytes, or "
+        "none; default: what this machine has available, or $NEUROFEAT_MEMORY_LIMIT)",
+    )
 
 
 def add_spiking_options(p: argparse.ArgumentParser) -> None:

@@ -20,6 +20,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -38,6 +39,7 @@ from neurofeat.data.detect import detect_layout
 from neurofeat.data.eds import detect_eds_layout
 from neurofeat.input.crop import center_crop, check_size
 from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, window_surface
+from neurofeat.input.memory import MemoryLimitError, check_memory
 from neurofeat.input.validation import validate_events
 
 __all__ = ["Recording", "load_recording", "load_windows", "parse_resolution", "reference_times"]
@@ -211,8 +213,9 @@ def _read_npz(path: Path) -> Recording:
                     f"{path}: missing field(s) {', '.join(missing)}; a neurofeat recording "
                     f"holds {', '.join(NPZ_FIELDS)}"
                 )
+            _check_claimed_size(path, data)
             arrays = {k: data[k] for k in NPZ_FIELDS}
-    except DatasetFormatError:
+    except (DatasetFormatError, MemoryLimitError):
         raise
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as err:
         reason = (
@@ -237,6 +240,25 @@ def _read_npz(path: Path) -> Recording:
     t = events.t
     chunk = EventChunk.from_arrays(t, arrays["x"], arrays["y"], arrays["p"])
     return Recording(chunk, height, width, str(path))
+
+
+def _check_claimed_size(path: Path, data: Any) -> None:
+    """Refuse a file whose array headers claim more than memory holds, before reading them:
+    a 1.5 KB compressed file may claim 4e9 values. Validation holds about three copies."""
+    claimed, count = 0, 0
+    for name in ("t", "x", "y", "p"):
+        with data.zip.open(f"{name}.npy") as f:
+            version = np.lib.format.read_magic(f)
+            read = (
+                np.lib.format.read_array_header_1_0
+                if version == (1, 0)
+                else np.lib.format.read_array_header_2_0
+            )
+            shape, _, dtype = read(f)
+        n = int(np.prod(shape, dtype=np.float64))
+        count = max(count, n)
+        claimed += n * max(dtype.itemsize, 8)
+    check_memory(3 * claimed, f"{path}: its header claims {count:,} events, which")
 
 
 def _positive_scalar(path: Path, value: np.ndarray, name: str) -> int:
