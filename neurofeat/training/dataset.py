@@ -214,6 +214,10 @@ class SequenceSource:
         return cls(seq.root.name, seq.calibration, t_frames, frames, windows, poses, depths, sky)
 
 
+LABEL_LOCK_WAIT_S = 1800.0
+"""How long a labelling run waits for another process labelling the same folder."""
+
+
 def label_identity(source: SequenceSource, labeller: ClassicalLabeller) -> dict[str, Any]:
     """What labels are made from: the labeller (version, settings) and a SHA-256 of the source's
     frames, frame times, camera, poses, depths and sky masks (not its name: a sequence keeps its
@@ -248,15 +252,16 @@ def label_source(
     cleared and relabelled. A store with label files and no manifest holds labels made
     elsewhere (the file interface of :class:`~neurofeat.data.LabelStore`): they are used as
     they are. ``overwrite`` relabels in every case. The store is locked while this runs, so
-    concurrent runs never label one folder at once (the second gets
-    :class:`~neurofeat.training.runlock.RunLockedError`).
+    concurrent runs never label one folder at once: the second waits for the first (up to
+    ``LABEL_LOCK_WAIT_S``, then :class:`~neurofeat.training.runlock.RunLockedError`) and then
+    finds its labels.
 
     Returns:
         The labeller's counts, or ``{}`` when existing labels were kept.
     """
     labeller = labeller or ClassicalLabeller()
     identity = label_identity(source, labeller)
-    with run_lock(store.root, what="labelling run"):
+    with run_lock(store.root, what="labelling run", wait_s=LABEL_LOCK_WAIT_S):
         manifest = store.read_manifest()
         present = {"keypoint_frames": store.keypoint_frames(),
                    "match_pairs": [list(p) for p in store.match_pairs()],

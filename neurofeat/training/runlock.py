@@ -12,6 +12,9 @@ folder that already holds one would silently replace its checkpoint. So:
   naming the holder's PID. A lock left by a process that no longer exists on this host (a
   ``kill -9``) is taken over; one from another host is never second-guessed.
 
+A labelling run waits for the holder instead (:func:`~neurofeat.training.dataset.label_source`):
+two trainings that share a label folder label it once, the second reusing the first's labels.
+
 The lock is re-entrant within a process (the command line takes it before labelling, the trainer
 again before training), and it is released only by the call that created it.
 """
@@ -22,6 +25,7 @@ import contextlib
 import errno
 import os
 import socket
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -70,9 +74,12 @@ def _alive(pid: int) -> bool:
 
 
 @contextlib.contextmanager
-def run_lock(out_dir: str | Path, what: str = "training run") -> Iterator[Path]:
+def run_lock(
+    out_dir: str | Path, what: str = "training run", wait_s: float = 0.0
+) -> Iterator[Path]:
     """Hold ``out_dir/run.lock`` for the duration of the ``with`` block (see the module doc);
-    ``what`` names the kind of run in the message a second one gets.
+    ``what`` names the kind of run in the message a second one gets, which waits up to
+    ``wait_s`` seconds for a live holder to finish before it gives up.
 
     Raises:
         RunLockedError: a live process (or one on another host) holds the lock.
@@ -82,7 +89,8 @@ def run_lock(out_dir: str | Path, what: str = "training run") -> Iterator[Path]:
     path = out_dir / RUN_LOCK
     me, host = os.getpid(), socket.gethostname()
     created = False
-    for _ in range(2):
+    deadline = time.monotonic() + wait_s
+    while True:
         try:
             fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
@@ -92,6 +100,12 @@ def run_lock(out_dir: str | Path, what: str = "training run") -> Iterator[Path]:
             if pid is not None and their_host == host and not _alive(pid):
                 with contextlib.suppress(FileNotFoundError):
                     path.unlink()  # stale: its process is gone (killed)
+                continue
+            if pid is None and time.monotonic() < deadline + 1.0:
+                time.sleep(0.05)  # its holder is writing its PID right now
+                continue
+            if time.monotonic() < deadline:
+                time.sleep(0.2)
                 continue
             who = f"PID {pid} on {their_host}" if pid is not None else "an unknown process"
             raise RunLockedError(
@@ -105,8 +119,6 @@ def run_lock(out_dir: str | Path, what: str = "training run") -> Iterator[Path]:
                 f.write(f"{me} {host}\n")
             created = True
             break
-    else:
-        raise RunLockedError(errno.EEXIST, "could not take the run lock", str(path))
     try:
         yield path
     finally:

@@ -90,15 +90,22 @@ def test_labels_made_elsewhere_are_used_as_they_are_and_overwrite_relabels(tmp_p
     assert store.read_manifest()["complete"]
 
 
-def test_two_runs_never_label_one_folder_at_once(tmp_path):
+def test_a_second_labelling_run_waits_for_the_first_and_reuses_its_labels(tmp_path):
+    import threading
+
     store = LabelStore(tmp_path / "s")
     code = textwrap.dedent(
         f"""
         import sys
+        from neurofeat.data import LabelStore, SimulatorConfig, simulate
+        from neurofeat.training.dataset import SequenceSource, label_source
         from neurofeat.training.runlock import run_lock
+        cfg = SimulatorConfig(width=160, height=120, duration_s=0.12, seed=3)
+        source = SequenceSource.from_simulated(simulate(cfg), name="s")
         with run_lock({str(store.root)!r}, what="labelling run"):
             print("held", flush=True)
-            sys.stdin.read()
+            sys.stdin.readline()
+            label_source(source, LabelStore({str(store.root)!r}))
         """
     )
     proc = subprocess.Popen(
@@ -107,9 +114,13 @@ def test_two_runs_never_label_one_folder_at_once(tmp_path):
     try:
         assert proc.stdout.readline().strip() == "held"
         with pytest.raises(RunLockedError, match=f"another labelling run \\(PID {proc.pid}"):
-            label_source(_source(0.12), store)
-        assert _files(store) == ([], [], [])
+            with run_lock(store.root, what="labelling run"):  # no waiting: refused at once
+                pass
+        threading.Timer(1.0, lambda: (proc.stdin.write("go\n"), proc.stdin.flush())).start()
+        t0 = time.monotonic()
+        assert label_source(_source(0.12), store) == {}  # waited, then found complete labels
+        assert time.monotonic() - t0 > 0.9
+        assert store.read_manifest()["complete"] and _files(store)[1]
     finally:
         proc.communicate("")
-    with run_lock(store.root):  # released by its holder
-        pass
+    assert proc.returncode == 0
