@@ -57,9 +57,11 @@ SHIPPED_ANN = "es2feat_ann_sim.pt"
 """The shipped E-S2Feat ANN weights (``neurofeat/assets``), the default of ``ann`` and ``snn``."""
 
 SHIPPED_ANN_RECIPE = (
-    "trained on this project's CPU for 164 epochs on 6 simulated sequences; reproduce with "
-    "`python benchmarks/pose.py --epochs 164 --test 6 --perturbations 0 --export-weights FILE`; "
-    "held-out AUC@5/10/20 47.2/63.3/77.3 (ORB 39.7/52.1/61.7, benchmarks/README.md)"
+    "trained on this project's CPU for 164 epochs on 6 simulated sequences with SuperEvent's "
+    "descriptor similarity; reproduce with `python benchmarks/pose.py --epochs 164 --test 6 "
+    "--perturbations 0 --threads 1 --desc-similarity superevent --export-weights FILE`; "
+    "held-out AUC@5/10/20 48.7/66.0/79.5 (cosine similarity: 46.6/65.0/80.6; ORB "
+    "39.7/52.1/61.7, benchmarks/README.md)"
 )
 
 Batches = Iterable[torch.Tensor]

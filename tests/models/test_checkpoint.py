@@ -111,3 +111,19 @@ def test_pickled_code_is_refused_by_weights_only_load(tmp_path):
     torch.save({"format": "neurofeat.checkpoint", "obj": _Payload()}, path)
     with pytest.raises(CheckpointError, match="evil.pt"):
         load_checkpoint(path)
+
+
+def test_a_checkpoint_from_before_the_architecture_field_loads_as_the_compact_head(tmp_path):
+    # The first version's files (the weights shipped before issue 14) have no 'architecture'.
+    compact = build_model("ann", semantic="compact", seed=4)
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, compact, model_name="ann")
+    payload = torch.load(path, weights_only=True)
+    del payload["architecture"]
+    torch.save(payload, path)
+    loaded = load_checkpoint(path).model
+    assert loaded.semantic == "compact"
+    for (k, v), w in zip(compact.state_dict().items(), loaded.state_dict().values(), strict=True):
+        assert torch.equal(v, w), k
+    save_checkpoint(path, build_model("ann", seed=4), model_name="ann")
+    assert load_checkpoint(path).model.semantic == "paper"
