@@ -2,7 +2,7 @@
 
 Usage (from the repository root, in the project's virtual environment)::
 
-    python notebooks/build_notebooks.py                 # all three notebooks
+    python notebooks/build_notebooks.py                 # all four notebooks
     python notebooks/build_notebooks.py energy_ann_vs_snn  # one of them
 
 Each notebook's source is a plain, lintable Python file next to this one, ``<name>.py`` in the
@@ -70,7 +70,12 @@ def read_cells(path: Path) -> list[tuple[str, str]]:
 
 
 #: The notebooks, each built from ``notebooks/<name>.py``.
-NOTEBOOKS: tuple[str, ...] = ("quantisation_error_vs_D", "spiking_activations", "energy_ann_vs_snn")
+NOTEBOOKS: tuple[str, ...] = (
+    "quantisation_error_vs_D",
+    "spiking_activations",
+    "energy_ann_vs_snn",
+    "spiking_energy_vs_auc",
+)
 
 
 def build_notebook(name: str) -> nbformat.NotebookNode:

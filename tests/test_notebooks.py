@@ -20,7 +20,12 @@ from nbclient.exceptions import CellExecutionError
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
-NAMES = ("quantisation_error_vs_D", "spiking_activations", "energy_ann_vs_snn")
+NAMES = (
+    "quantisation_error_vs_D",
+    "spiking_activations",
+    "energy_ann_vs_snn",
+    "spiking_energy_vs_auc",
+)
 CELL_TIMEOUT_S = 240
 
 

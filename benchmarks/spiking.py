@@ -1,0 +1,227 @@
+"""Energy against pose AUC of the SNN conversions: ``--spiking paper`` / ``all`` x D, one run.
+
+For a trained E-S2Feat ANN (``--ann``; default the shipped weights) and optional fine-tuned SNN
+checkpoints (``--snn LABEL=CKPT``, e.g. from ``neurofeat train --finetune snn --spike-penalty``):
+
+1. **Energy** as ``neurofeat energy --model snn --spiking MODE --levels D --resolution 160x240``
+   prints it: strict ``operator`` counting, every category, bitplane, fp32-45nm, on the MCTS of
+   the shipped sample at its last event, the SNN calibrated on four earlier surfaces of it (an
+   SNN checkpoint keeps its own bounds). The ratio is to the ANN's energy on the same input.
+2. **Pose AUC** on the held-out simulated protocol of ``benchmarks/pose.py`` (simulator seeds
+   900.., 160x240, rotation thresholds 1..8 deg with partial references, RANSAC 1.0 px,
+   ``max_depth_ratio`` 1e4), each SNN converted here calibrated on 8 training views (seeds
+   100..105), as pose.py does.
+3. With ``--realdata DIR``: synaptic operations per pixel of ``--real-variants`` and of every
+   ``--snn`` checkpoint on every camera file there (240x320 centre crop, the MCTS at the last
+   event; conversions calibrated on the file, checkpoints with their own bounds), beside the
+   share of pixels with an event in the last 100 ms: does the work follow the events?
+
+Usage::
+
+    python benchmarks/spiking.py --workdir W [--ann CKPT] [--levels 4 8 16 32] \
+        [--modes paper all] [--snn all-4-l0.1=CKPT ...] [--realdata ../shared/realdata] \
+        [--json OUT.json] [--threads 2]
+
+``--workdir`` holds the simulated test sequences and training labels (those of a pose.py run are
+reused; missing ones are made).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+# Run as a script, this folder is sys.path[0]; benchmarks/neurons.py would shadow the package.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
+
+import torch  # noqa: E402
+
+import energy  # noqa: E402
+
+RES = (160, 240)
+REAL_RES = (240, 320)
+
+
+def _energy(model: torch.nn.Module, x: torch.Tensor) -> dict[str, float]:
+    report = energy.profile(model, x)
+    t = report.totals
+    linear = report.layers[report.layers["category"] == "linear"]
+    return {
+        "mj": t["energy_pj"] / 1e9,
+        "gsynops": t["synops"] / 1e9,
+        "gmac_linear": float(linear["macs"].sum()) / 1e9,
+    }
+
+
+def _data(work: Path, n_train: int, n_test: int):
+    from neurofeat.data import LabelStore, SimulatorConfig, simulate, write_ecd_sequence
+    from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource, label_source
+
+    sources, stores, tests = [], [], []
+    for k in range(n_train):
+        seed = 100 + k
+        src = SequenceSource.from_simulated(
+            simulate(SimulatorConfig(duration_s=1.0, seed=seed)), name=f"train_{seed}"
+        )
+        store = LabelStore(work / "labels" / f"train_{seed}")
+        label_source(src, store)
+        sources.append(src)
+        stores.append(store)
+    for k in range(n_test):
+        root = work / "test" / f"test_{900 + k}"
+        if not (root / "events.txt").is_file():
+            write_ecd_sequence(simulate(SimulatorConfig(duration_s=1.0, seed=900 + k)), root)
+        tests.append(root)
+    calib = PairDataset(sources, stores, DatasetConfig.no_augmentation(crop=RES))
+    return calib.calibration_batches(8, batch_size=2), tests
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--workdir", type=Path, required=True)
+    parser.add_argument("--ann", default="shipped", help="ANN checkpoint (default: shipped)")
+    parser.add_argument("--levels", type=int, nargs="+", default=[4, 8, 16, 32])
+    parser.add_argument("--modes", nargs="+", default=["paper", "all"], choices=("paper", "all"))
+    parser.add_argument("--snn", action="append", default=[], metavar="LABEL=CKPT")
+    parser.add_argument("--train", type=int, default=6)
+    parser.add_argument("--test", type=int, default=6)
+    parser.add_argument("--max-pairs", type=int, default=20)
+    parser.add_argument("--realdata", type=Path)
+    parser.add_argument(
+        "--real-variants",
+        nargs="+",
+        default=["paper-32", "all-4", "all-32"],
+        metavar="LABEL",
+        help="conversions measured on --realdata (default paper-32 all-4 all-32; every --snn "
+        "checkpoint is measured too)",
+    )
+    parser.add_argument("--no-auc", action="store_true", help="energy (and real data) only")
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    from neurofeat.evaluation import EvalConfig, evaluate_sequences
+    from neurofeat.input.sample import load_sample
+    from neurofeat.models import convert_to_snn, load_model, prepare_model
+
+    t0 = time.monotonic()
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    rec = load_sample()
+    x = torch.from_numpy(rec.surface(rec.t_range_us[1], RES))[None]
+    ann = load_model("ann", args.ann).model
+    calib, tests = (None, []) if args.no_auc else _data(args.workdir, args.train, args.test)
+    cfg = EvalConfig(
+        methods=("ann",),
+        crop=RES,
+        thresholds_deg=tuple(float(t) for t in range(1, 9)),
+        require_all_thresholds=False,
+        max_pairs_per_sequence=args.max_pairs,
+        max_depth_ratio=1e4,
+    )
+
+    def auc(name: str, model: torch.nn.Module) -> dict[str, float]:
+        if args.no_auc:
+            return {}
+        c = EvalConfig(**{**cfg.__dict__, "methods": (name,)})
+        row = evaluate_sequences(tests, c, {name: model}).summary.set_index("method").loc[name]
+        return {k: 100 * float(row[k]) for k in ("auc@5", "auc@10", "auc@20")}
+
+    rows = [{"label": "ann", "mode": "-", "D": None, **_energy(ann, x), **auc("ann", ann)}]
+    ann_mj = rows[0]["mj"]
+    print(f"[{time.monotonic() - t0:6.0f} s] ann: {rows[0]}", flush=True)
+    variants: list[tuple[str, str, int | None, object]] = []
+    for mode in args.modes:
+        for D in args.levels:
+            variants.append((f"{mode}-{D}", mode, D, None))
+    for spec in args.snn:
+        label, _, path = spec.partition("=")
+        variants.append((label, "checkpoint", None, path))
+    for label, mode, D, path in variants:
+        if path is None:
+            prof = prepare_model(
+                "snn", recording=rec, resolution=RES, weights=args.ann, D=D, sites=mode
+            ).model
+            ev = None if args.no_auc else convert_to_snn(ann, calib, D=D, sites=mode)
+        else:
+            stored = load_model("snn", path, sites=_sites_of(path)).model
+            prof = ev = stored
+            mode = stored.spiking_sites
+            D = next(m.D for m in stored.modules() if hasattr(m, "D"))
+        row = {"label": label, "mode": mode, "D": D, **_energy(prof, x)}
+        row["ratio"] = row["mj"] / ann_mj
+        if ev is not None:
+            row.update(auc("snn", ev))
+        rows.append(row)
+        print(f"[{time.monotonic() - t0:6.0f} s] {label}: {row}", flush=True)
+
+    real = []
+    if args.realdata:
+        real = _real(args.realdata, args, variants)
+    print()
+    print(f"ANN {ann_mj:.3f} mJ at {RES[0]}x{RES[1]} (sample, operator recipe, all categories)")
+    head = f"{'variant':<18}{'mode':>7}{'D':>4}{'mJ':>8}{'SNN/ANN':>9}{'Gsynop':>8}{'GMAC':>7}"
+    head += "" if args.no_auc else f"{'AUC@5':>8}{'AUC@10':>8}{'AUC@20':>8}{'dAUC20':>8}"
+    print(head)
+    for r in rows:
+        line = (
+            f"{r['label']:<18}{r['mode']:>7}{r['D'] or '-':>4}{r['mj']:>8.3f}"
+            f"{r.get('ratio', 1.0):>9.3f}{r['gsynops']:>8.3f}{r['gmac_linear']:>7.3f}"
+        )
+        if not args.no_auc:
+            d20 = r["auc@20"] - rows[0]["auc@20"]
+            line += f"{r['auc@5']:>8.2f}{r['auc@10']:>8.2f}{r['auc@20']:>8.2f}{d20:>+8.2f}"
+        print(line)
+    if real:
+        print(f"\nreal recordings, {REAL_RES[0]}x{REAL_RES[1]} crop: synops per pixel")
+        for r in real:
+            print(f"  {r}")
+    print(f"\nwall {time.monotonic() - t0:.0f} s")
+    if args.json:
+        args.json.write_text(json.dumps({"rows": rows, "real": real}, indent=1) + "\n")
+    return 0
+
+
+def _sites_of(path: str) -> str:
+    from neurofeat.models.checkpoint import load_checkpoint
+
+    return getattr(load_checkpoint(path).model, "spiking_sites", "paper")
+
+
+def _real(folder: Path, args: argparse.Namespace, variants) -> list[dict[str, object]]:
+    from neurofeat.data.camera import CAMERA_FORMATS
+    from neurofeat.input.recording import load_recording
+    from neurofeat.models import load_model, prepare_model
+
+    out = []
+    files = sorted(p for p in folder.glob("*") if p.suffix.lower() in CAMERA_FORMATS)
+    for path in files:
+        rec = load_recording(path)
+        surface = torch.from_numpy(rec.surface(rec.t_range_us[1], REAL_RES))[None]
+        row: dict[str, object] = {
+            "file": path.name,
+            "event_pixels": float((surface[0] > 0).any(0).float().mean()),
+        }
+        for label, mode, D, ckpt in variants:
+            if ckpt is None and label not in args.real_variants:
+                continue
+            if ckpt is None:
+                model = prepare_model(
+                    "snn", recording=rec, resolution=REAL_RES, weights=args.ann, D=D, sites=mode
+                ).model
+            else:  # fine-tuned: its own bounds, as trained
+                model = load_model("snn", ckpt, sites=_sites_of(ckpt)).model
+            synops = energy.profile(model, surface).totals["synops"]
+            row[label] = synops / (REAL_RES[0] * REAL_RES[1])
+        out.append(row)
+        print(f"  {row}", flush=True)
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,113 @@
+# %% [markdown]
+# # Energy against accuracy of the SNN conversions
+#
+# The paper converts E-S2Feat to an SNN by replacing its activations (`--spiking paper`), which
+# leaves every linear operator after a LayerNorm, a residual sum, an attention product or a gating
+# product reading dense values: the strict counter bills those as MACs. `--spiking all` puts a
+# multi-level neuron (MSF, or signed MSF where values are signed) with D levels in front of each of
+# them, so that every linear operator reads spikes. Fine-tuning that SNN through its surrogate
+# gradients, with a spike-count regulariser λ·mean|n| (`neurofeat train --finetune snn
+# --spike-penalty λ`), trades accuracy for fewer spikes.
+#
+# Pose AUC takes minutes per network, so it is not recomputed here: this notebook reads what
+# `python benchmarks/spiking.py` measured (the command and machine are in `benchmarks/README.md`)
+# from `benchmarks/spiking_results.json`, plots it, and recomputes one energy figure live to show
+# that the stored numbers are the library's.
+
+# %%
+import json
+from pathlib import Path
+
+import pandas as pd
+import torch
+from nbsetup import Figure, ran_for, show  # Agg backend, one torch thread, the notebook's clock
+
+import energy
+from neurofeat.input.sample import load_sample
+from neurofeat.workflows import prepare_model
+
+doc = json.loads(Path("../benchmarks/spiking_results.json").read_text())
+rows = pd.DataFrame(doc["rows"])
+ann = rows.iloc[0]
+snn = rows.iloc[1:].copy()
+# Conversions are labelled MODE-D; anything else is a fine-tuned checkpoint.
+snn["kind"] = [
+    m if lab == f"{m}-{d:.0f}" else "fine-tuned"
+    for lab, m, d in zip(snn["label"], snn["mode"], snn["D"], strict=True)
+]
+print(f"ANN: {ann['mj']:.3f} mJ, AUC@5/10/20 {ann['auc@5']:.2f} / {ann['auc@10']:.2f} / "
+      f"{ann['auc@20']:.2f}")  # fmt: skip
+cols = ["label", "mode", "D", "mj", "ratio", "gsynops", "gmac_linear", "auc@5", "auc@10", "auc@20"]
+print(snn[cols].round(3).to_string(index=False))
+
+# %% [markdown]
+# ## Energy against AUC
+#
+# Each point is one SNN: energy relative to the ANN's on the same input (strict `operator`
+# counting, every category, the shipped sample at 160x240) against AUC@20 on the held-out
+# simulated sequences. The dashed lines are the targets: SNN/ANN ≤ 0.21 (the paper's 4.8x) and
+# ≤ 0.5, and the ANN's AUC minus one point.
+
+# %%
+fig = Figure(figsize=(7.5, 4.5))
+ax = fig.subplots()
+markers = {"paper": "o", "all": "s", "fine-tuned": "^"}
+for kind, group in snn.groupby("kind"):
+    ax.scatter(group["ratio"], group["auc@20"], marker=markers.get(kind, "x"), label=kind)
+    for _, r in group.iterrows():
+        ax.annotate(r["label"], (r["ratio"], r["auc@20"]), fontsize=7, xytext=(3, 3),
+                    textcoords="offset points")  # fmt: skip
+ax.axhline(ann["auc@20"] - 1.0, ls="--", c="gray", lw=0.8)
+ax.axhline(ann["auc@20"], c="k", lw=0.8, label="ANN")
+for target in (0.21, 0.5):
+    ax.axvline(target, ls="--", c="tab:red", lw=0.8)
+ax.set_xlabel("SNN / ANN energy (160x240, operator counting, all categories)")
+ax.set_ylabel("AUC@20 [%] (held-out simulated)")
+ax.legend(fontsize=8)
+show(fig)
+
+# %% [markdown]
+# ## Do the synaptic operations follow the events?
+#
+# On the shared real recordings (240x320 centre crop, the MCTS at the last event), synaptic
+# operations per pixel of each conversion against the share of pixels with an event in the last
+# 100 ms.
+
+# %%
+real = pd.DataFrame(doc["real"])
+if len(real):
+    variants = [c for c in real.columns if c not in ("file", "event_pixels")]
+    print(real.set_index("file").round(3).to_string())
+    fig = Figure(figsize=(7.5, 4))
+    ax = fig.subplots()
+    for v in variants:
+        ax.scatter(100 * real["event_pixels"], real[v], label=v)
+    ax.set_xlabel("pixels with an event in the last 100 ms [%]")
+    ax.set_ylabel("synaptic operations per pixel")
+    ax.legend(fontsize=7, ncol=2)
+    show(fig)
+    for v in variants:
+        dense, sparse = (
+            real.loc[real["event_pixels"].idxmax(), v],
+            real.loc[real["event_pixels"].idxmin(), v],
+        )
+        print(f"{v}: sparsest / densest scene synops per pixel = {sparse / dense:.3f}")
+else:
+    print("no real recordings were measured (benchmarks/spiking.py without --realdata)")
+
+# %% [markdown]
+# ## One figure, recomputed
+#
+# The energy of the `all` conversion with the stored D, from the shipped weights on the shipped
+# sample, as `neurofeat energy --model snn --spiking all --levels D --resolution 160x240` prints
+# it. It equals the stored figure when the JSON was written with the shipped weights.
+
+# %%
+rec = load_sample()
+RES = (160, 240)
+x = torch.from_numpy(rec.surface(rec.t_range_us[1], RES))[None]
+row = snn[snn["kind"] == "all"].sort_values("D").iloc[0]
+model = prepare_model("snn", recording=rec, resolution=RES, D=int(row["D"]), sites="all").model
+mj = energy.profile(model, x).totals["energy_pj"] / 1e9
+print(f"all, D={int(row['D'])}: {mj:.4f} mJ now, {row['mj']:.4f} mJ stored")
+print(ran_for())
