@@ -101,6 +101,20 @@ class CameraScan:
         return self.t_last_us - self.t_first_us
 
 
+def scan_chunks(chunks: Iterator[EventChunk], path: str | Path) -> CameraScan:
+    """Count and first/last time of a stream of time-sorted chunks (one pass, one chunk held)."""
+    count, first, last = 0, None, None
+    for chunk in chunks:
+        if not len(chunk):
+            continue
+        count += len(chunk)
+        first = int(chunk.t[0]) if first is None else first
+        last = int(chunk.t[-1])
+    if first is None or last is None:
+        raise DatasetFormatError(f"{path}: the file holds no events")
+    return CameraScan(count, first, last)
+
+
 def _faery():
     try:
         import faery
@@ -355,14 +369,7 @@ class CameraFile:
     def scan(self) -> CameraScan:
         """Event count and first/last time, from one streaming pass (cached)."""
         if self._scan is None:
-            count, first, last = 0, None, None
-            for chunk in self.iter_events():
-                count += len(chunk)
-                first = int(chunk.t[0]) if first is None else first
-                last = int(chunk.t[-1])
-            if first is None or last is None:
-                raise DatasetFormatError(f"{self.path}: the file holds no events")
-            self._scan = CameraScan(count, first, last)
+            self._scan = scan_chunks(self.iter_events(), self.path)
         return self._scan
 
     def __repr__(self) -> str:

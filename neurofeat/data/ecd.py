@@ -33,7 +33,7 @@ from neurofeat.atomic import atomic_imwrite, atomic_save_npy, atomic_write
 
 from ._text import iter_events_txt, read_numeric_table, read_stamped_strings, seconds_to_us
 from .base import FrameIndexMixin
-from .camera import CameraScan
+from .camera import CameraScan, scan_chunks
 from .events import DatasetFormatError, EventChunk, concatenate_events, iter_time_windows
 from .sequence import CameraIntrinsics, PoseTrajectory
 
@@ -234,14 +234,7 @@ class ECDSequence(FrameIndexMixin):
         """Event count and first/last time, from one streaming pass (cached): memory holds one
         chunk of ``chunk_events`` events, whatever the file's length."""
         if self._scan is None:
-            count, first, last = 0, None, None
-            for chunk in self.iter_events():
-                count += len(chunk)
-                first = int(chunk.t[0]) if first is None else first
-                last = int(chunk.t[-1])
-            if first is None or last is None:
-                raise DatasetFormatError(f"{self.events_path}: the file holds no events")
-            self._scan = CameraScan(count, first, last)
+            self._scan = scan_chunks(self.iter_events(), self.events_path)
         return self._scan
 
     def read_spans(self, spans_us: list[tuple[int, int]]) -> EventChunk:
