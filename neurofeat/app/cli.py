@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -31,6 +30,7 @@ from neurofeat.app.options import (
     UsageError,
     add_memory_option,
     add_spiking_options,
+    check_outputs,
     check_plot_path,
     finite_seconds,
     network_size,
@@ -213,25 +213,6 @@ def _write_atomic(path: str, data: str | bytes) -> None:
         raise UsageError(f"cannot write {path}: {err.strerror or err}") from None
 
 
-def _check_outputs(*paths: str | None) -> None:
-    """Refuse output paths that cannot be written, before any computation."""
-    for path in paths:
-        if not path:
-            continue
-        target = Path(path)
-        if target.is_dir():
-            raise UsageError(f"cannot write {path}: it is a directory; give a file name")
-        if target.exists() and not target.is_file():
-            raise UsageError(
-                f"cannot write {path}: it is not a regular file (a device or FIFO cannot be "
-                "replaced by a written file); give a file name"
-            )
-        if not target.parent.is_dir():
-            raise UsageError(f"cannot write {path}: directory {target.parent} does not exist")
-        if not os.access(target.parent, os.W_OK):
-            raise UsageError(f"cannot write {path}: directory {target.parent} is not writable")
-
-
 def _emit(text: str, out: str | None) -> None:
     if out:
         _write_atomic(out, text)
@@ -329,7 +310,7 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     import energy
     from neurofeat.app.reports import compare_document, energy_document
 
-    _check_outputs(args.out, args.plot)
+    check_outputs(args.out, args.plot)
     check_plot_path(args.plot)
     _include(args)  # a bad --include is refused before any work
     rec, x, source = profiled_input(args)
@@ -441,7 +422,7 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
 
     if args.model != "snn":
         raise UsageError(f"--model {args.model} has no spiking neurons; use --model snn")
-    _check_outputs(args.out, args.plot)
+    check_outputs(args.out, args.plot)
     check_plot_path(args.plot)
     rec, x, source = profiled_input(args)
     prepared = _prepare(args, "snn", rec, args.resolution)
@@ -463,7 +444,7 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
 def _cmd_info(args: argparse.Namespace) -> None:
     from neurofeat.app.reports import model_info
 
-    _check_outputs(args.out)
+    check_outputs(args.out)
     # An SNN converted here is calibrated on the recording; an SNN checkpoint brings its bounds.
     rec = recording(args) if args.model == "snn" or args.events else None
     args.resolution = resolution(args, rec)
@@ -496,7 +477,7 @@ def _cmd_detect(args: argparse.Namespace) -> None:
     from neurofeat.features import detect_and_match, draw_matches
     from neurofeat.input.crop import valid_crop_size
 
-    _check_outputs(args.out)
+    check_outputs(args.out)
     suffix = Path(args.out).suffix.lower()
     if suffix not in (".png", ".jpg", ".jpeg"):
         raise UsageError(f"--out {args.out}: expected a .png, .jpg or .jpeg file name")

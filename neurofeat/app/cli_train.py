@@ -28,6 +28,7 @@ from typing import Any
 from neurofeat.app.options import (
     add_memory_option,
     add_spiking_options,
+    check_outputs,
     network_size,
     non_negative_int,
     positive_int,
@@ -363,9 +364,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
                     "with --protocol matches"
                 ) from None
             raise
-    for out in (args.json, args.plot):
-        if out and not Path(out).resolve().parent.is_dir():
-            raise FileNotFoundError(f"folder of {out} does not exist")
+    check_outputs(args.json, args.plot)  # before the evaluation, not after it
     if args.plot and Path(args.plot).suffix.lower() not in (".png", ".pdf", ".svg"):
         raise ValueError(f"--plot must end in .png, .pdf or .svg, got {args.plot}")
     options: dict[str, Any] = {}
@@ -466,8 +465,7 @@ def _eval_matches(args: argparse.Namespace, methods: tuple[str, ...]) -> None:
         raise ValueError(f"{', '.join(given)}: pose protocol only (not with --protocol matches)")
     if "oracle" in methods:
         raise ValueError("--methods: oracle needs ground-truth depth, which prepared data lacks")
-    if args.json and not Path(args.json).resolve().parent.is_dir():
-        raise FileNotFoundError(f"folder of {args.json} does not exist")
+    check_outputs(args.json)
     sequences: list[PreparedSequence] = []
     for path in args.sequences:
         if not Path(path).is_dir():

@@ -11,7 +11,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 from collections.abc import Callable
+from pathlib import Path
 
 __all__ = [
     "PLOT_SUFFIXES",
@@ -19,6 +21,7 @@ __all__ = [
     "add_memory_option",
     "add_spiking_options",
     "memory_size",
+    "check_outputs",
     "check_plot_path",
     "finite_seconds",
     "UsageError",
@@ -145,6 +148,25 @@ def check_plot_path(path: str | None) -> None:
             f"--plot {path}: unknown picture format {suffix or '(no suffix)'!r}; expected one of "
             + ", ".join(PLOT_SUFFIXES)
         )
+
+
+def check_outputs(*paths: str | None) -> None:
+    """Refuse output paths that cannot be written, before any computation."""
+    for path in paths:
+        if not path:
+            continue
+        target = Path(path)
+        if target.is_dir():
+            raise UsageError(f"cannot write {path}: it is a directory; give a file name")
+        if target.exists() and not target.is_file():
+            raise UsageError(
+                f"cannot write {path}: it is not a regular file (a device or FIFO cannot be "
+                "replaced by a written file); give a file name"
+            )
+        if not target.parent.is_dir():
+            raise UsageError(f"cannot write {path}: directory {target.parent} does not exist")
+        if not os.access(target.parent, os.W_OK):
+            raise UsageError(f"cannot write {path}: directory {target.parent} is not writable")
 
 
 def memory_size(text: str) -> int | None:

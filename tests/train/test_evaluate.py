@@ -76,6 +76,18 @@ def test_eval_command_writes_table_json_and_plot(ecd_sequence_dir, tmp_path, cap
     assert (tmp_path / "r.png").is_file()
 
 
+def test_eval_refuses_a_folder_as_json_before_evaluating(ecd_sequence_dir, tmp_path, capsys):
+    # issue 16, item 7: it failed only after the whole evaluation, naming a temporary file
+    from neurofeat.app.cli import main
+
+    argv = ["eval", str(ecd_sequence_dir), "--methods", "oracle", "--thresholds", "1:2",
+            "--partial-thresholds", "--max-pairs", "2", "--json", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"cannot write {tmp_path}: it is a directory" in err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_eval_refuses_bad_methods_files_and_missing_models(ecd_sequence_dir, tmp_path):
     with pytest.raises(ValueError, match="unknown"):
         args = _cli(["eval", str(ecd_sequence_dir), "--methods", "orb,superpoint"])
