@@ -241,6 +241,10 @@ def cmd_train(args: argparse.Namespace) -> None:
         raise FileNotFoundError(f"--calibration file not found: {args.calibration}")
     if args.init not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS) and not Path(args.init).is_file():
         raise FileNotFoundError(f"--init checkpoint not found: {args.init}")
+    if args.init not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS):
+        from neurofeat.models.checkpoint import load_checkpoint
+
+        load_checkpoint(args.init)  # a corrupt file is refused before labelling, not after
     if args.finetune and args.model not in ("ann", "snn"):
         raise ValueError(f"--finetune snn and --model {args.model} contradict each other")
     config = TrainConfig(

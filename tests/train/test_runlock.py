@@ -110,3 +110,16 @@ def test_ctrl_c_during_training_ends_with_one_line_exit_130_and_nothing_half_wri
     assert proc.returncode == 130 and rest.strip().splitlines() == ["neurofeat train: interrupted"]
     left = [p.name for p in out.rglob("*") if p.name.endswith(".tmp") or p.name == RUN_LOCK]
     assert left == []
+
+
+def test_a_truncated_init_checkpoint_is_refused_before_labelling(tmp_path, capsys):
+    from neurofeat.models import shipped_weights_path
+
+    bad = tmp_path / "truncated.pt"
+    bad.write_bytes(shipped_weights_path().read_bytes()[:5000])
+    out = tmp_path / "run"
+    code = main(["train", "--out", str(out), "--simulate", "1", "--model", "snn", "--init",
+                 str(bad), "--no-progress"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "truncated" in err
+    assert not out.exists()  # nothing simulated or labelled first
