@@ -20,6 +20,7 @@ an SNN usable and it need not be a registered buffer.
 
 from __future__ import annotations
 
+import errno
 import os
 import pickle
 import warnings
@@ -187,7 +188,20 @@ def save_checkpoint(
         "architecture": _architecture(model),
         "extra": extra,
     }
-    return atomic_write(path, lambda handle: torch.save(payload, handle))
+    try:
+        return atomic_write(path, lambda handle: torch.save(payload, handle))
+    except RuntimeError as err:  # torch's zip writer reports a failed write as RuntimeError
+        folder = Path(path).resolve().parent
+        st = os.statvfs(folder)
+        full = st.f_bavail * st.f_frsize < 64 * 2**20
+        raise OSError(
+            errno.ENOSPC if full else errno.EIO,
+            "No space left on device (the checkpoint was not written; the previous one, if any, "
+            "is intact)"
+            if full
+            else f"the checkpoint could not be written ({str(err).splitlines()[0][:100]})",
+            str(path),
+        ) from None
 
 
 def _listed(keys: list[str]) -> str:

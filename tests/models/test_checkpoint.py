@@ -127,3 +127,31 @@ def test_a_checkpoint_from_before_the_architecture_field_loads_as_the_compact_he
         assert torch.equal(v, w), k
     save_checkpoint(path, build_model("ann", seed=4), model_name="ann")
     assert load_checkpoint(path).model.semantic == "paper"
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A real 12 MB tmpfs (needs permission to mount; skipped, saying so, where there is none)."""
+    import subprocess
+
+    mount = tmp_path / "tiny"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=12M", "tmpfs", str(mount)],
+                          capture_output=True)  # fmt: skip
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({done.stderr.decode().strip()[:80]})")
+    yield mount
+    subprocess.run(["umount", str(mount)], check=False)
+
+
+def test_a_full_disk_while_saving_is_an_oserror_and_the_old_checkpoint_stays(full_disk):
+    # issue 16, item 7: torch.save's RuntimeError ("unexpected pos ...") was a traceback
+    path = full_disk / "last.pt"
+    save_checkpoint(path, build_model("superevent", seed=1), model_name="superevent")  # 6.0 MB
+    before = path.read_bytes()
+    with pytest.raises(OSError, match="No space left on device") as info:
+        save_checkpoint(path, build_model("ann"), model_name="ann")  # 9.7 MB: 15.7 MB at once
+    assert info.value.filename == str(path)
+    assert path.read_bytes() == before and sorted(p.name for p in full_disk.iterdir()) == [
+        "last.pt"
+    ]
