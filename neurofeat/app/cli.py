@@ -224,7 +224,6 @@ def _emit(text: str, out: str | None) -> None:
 def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: Any) -> Any:
     from neurofeat.models import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, prepare_model
 
-    check_request_memory(args, name, recording, resolution)
     return prepare_model(
         name,
         recording=recording,
@@ -448,6 +447,7 @@ def _cmd_info(args: argparse.Namespace) -> None:
     # An SNN converted here is calibrated on the recording; an SNN checkpoint brings its bounds.
     rec = recording(args) if args.model == "snn" or args.events else None
     args.resolution = resolution(args, rec)
+    check_request_memory(args, args.model, rec, args.resolution)
     prepared = _prepare(args, args.model, rec, args.resolution)
     info = model_info(prepared)
     if args.format == "json":

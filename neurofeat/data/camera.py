@@ -115,6 +115,21 @@ def scan_chunks(chunks: Iterator[EventChunk], path: str | Path) -> CameraScan:
     return CameraScan(count, first, last)
 
 
+def read_spans_of(chunks: Iterator[EventChunk], spans_us: list[tuple[int, int]]) -> EventChunk:
+    """The events of a stream of time-sorted chunks inside the closed time spans ``[(start,
+    end), ...]``; reading stops after the last span, and only those events are kept."""
+    spans = sorted((int(a), int(b)) for a, b in spans_us)
+    kept: list[EventChunk] = []
+    for chunk in chunks if spans else ():
+        for a, b in spans:
+            lo, hi = np.searchsorted(chunk.t, [a, b + 1], side="left")
+            if hi > lo:
+                kept.append(chunk.slice(int(lo), int(hi)))
+        if len(chunk) and chunk.t[-1] > spans[-1][1]:
+            break
+    return concatenate_events(kept)
+
+
 def _faery():
     try:
         import faery
@@ -358,13 +373,7 @@ class CameraFile:
         spans = sorted((int(a), int(b)) for a, b in spans_us)
         if not spans:
             return EventChunk.empty()
-        kept: list[EventChunk] = []
-        for chunk in self.iter_events(spans[0][0], spans[-1][1] + 1):
-            for a, b in spans:
-                lo, hi = np.searchsorted(chunk.t, [a, b + 1], side="left")
-                if hi > lo:
-                    kept.append(chunk.slice(int(lo), int(hi)))
-        return concatenate_events(kept)
+        return read_spans_of(self.iter_events(spans[0][0], spans[-1][1] + 1), spans)
 
     def scan(self) -> CameraScan:
         """Event count and first/last time, from one streaming pass (cached)."""

@@ -33,7 +33,7 @@ from neurofeat.atomic import atomic_imwrite, atomic_save_npy, atomic_write
 
 from ._text import iter_events_txt, read_numeric_table, read_stamped_strings, seconds_to_us
 from .base import FrameIndexMixin
-from .camera import CameraScan, scan_chunks
+from .camera import CameraScan, read_spans_of, scan_chunks
 from .events import DatasetFormatError, EventChunk, concatenate_events, iter_time_windows
 from .sequence import CameraIntrinsics, PoseTrajectory
 
@@ -240,16 +240,7 @@ class ECDSequence(FrameIndexMixin):
     def read_spans(self, spans_us: list[tuple[int, int]]) -> EventChunk:
         """The events inside the closed time spans ``[(start, end), ...]``, in one streaming
         pass that stops after the last span; only those events are kept in memory."""
-        spans = sorted((int(a), int(b)) for a, b in spans_us)
-        kept: list[EventChunk] = []
-        for chunk in self.iter_events() if spans else ():
-            for a, b in spans:
-                lo, hi = np.searchsorted(chunk.t, [a, b + 1], side="left")
-                if hi > lo:
-                    kept.append(chunk.slice(int(lo), int(hi)))
-            if len(chunk) and chunk.t[-1] > spans[-1][1]:
-                break
-        return concatenate_events(kept)
+        return read_spans_of(self.iter_events(), spans_us)
 
 
 # ----- writer: the ECD layout of a simulated sequence ---------------------------------------

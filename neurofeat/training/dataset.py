@@ -263,9 +263,7 @@ def label_source(
     identity = label_identity(source, labeller)
     with run_lock(store.root, what="labelling run", wait_s=LABEL_LOCK_WAIT_S):
         manifest = store.read_manifest()
-        present = {"keypoint_frames": store.keypoint_frames(),
-                   "match_pairs": [list(p) for p in store.match_pairs()],
-                   "semantic_frames": store.semantic_frames()}  # fmt: skip
+        present = _label_files(store)
         if not overwrite:
             if manifest is None and present["keypoint_frames"] and present["match_pairs"]:
                 return {}  # labels made elsewhere
@@ -282,11 +280,17 @@ def label_source(
             depths=list(source.depths) if geometric else None,
             semantic_masks=None if source.sky_masks is None else list(source.sky_masks),
         )
-        store.write_manifest({**identity, "complete": True,
-                              "keypoint_frames": store.keypoint_frames(),
-                              "match_pairs": [list(p) for p in store.match_pairs()],
-                              "semantic_frames": store.semantic_frames()})  # fmt: skip
+        store.write_manifest({**identity, "complete": True, **_label_files(store)})
     return counts
+
+
+def _label_files(store: LabelStore) -> dict[str, list]:
+    """The label files a store holds, as its manifest records them (JSON lists)."""
+    return {
+        "keypoint_frames": store.keypoint_frames(),
+        "match_pairs": [list(p) for p in store.match_pairs()],
+        "semantic_frames": store.semantic_frames(),
+    }
 
 
 @dataclass(frozen=True)

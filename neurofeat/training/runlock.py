@@ -29,6 +29,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from energy.atomic import process_alive
+
 __all__ = ["RUN_LOCK", "RunLockedError", "check_run_folder", "run_lock"]
 
 RUN_LOCK = "run.lock"
@@ -63,16 +65,6 @@ def _holder(path: Path) -> tuple[int | None, str]:
         return None, ""
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # exists, owned by someone else
-        return True
-    return True
-
-
 @contextlib.contextmanager
 def run_lock(
     out_dir: str | Path, what: str = "training run", wait_s: float = 0.0
@@ -97,7 +89,7 @@ def run_lock(
             pid, their_host = _holder(path)
             if pid == me and their_host == host:
                 break  # re-entrant: this process holds it already
-            if pid is not None and their_host == host and not _alive(pid):
+            if pid is not None and their_host == host and not process_alive(pid):
                 with contextlib.suppress(FileNotFoundError):
                     path.unlink()  # stale: its process is gone (killed)
                 continue
