@@ -10,6 +10,7 @@ import torch
 from spikingjelly.activation_based import neuron
 
 from .kernels import _counts_served, serves_step
+from .ops import compiled_path_enabled
 
 __all__ = ["MultiLevelNode", "NotCalibratedError", "CalibrationRecord"]
 
@@ -80,7 +81,7 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
         self.calibrating: bool = False
         self.calibration_record: CalibrationRecord | None = None
         self._last_output: torch.Tensor | None = None
-        self._last_output_version: int = -1
+        self._last_output_version: int | None = -1
         self._last_counts: torch.Tensor | None = None
 
     # --- contract -------------------------------------------------------------------------
@@ -129,7 +130,8 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
     def last_counts(self) -> torch.Tensor | None:
         if self._last_counts is None and self._last_output is not None:
             out = self._last_output
-            if tensor_version(out) != self._last_output_version:
+            version = self._last_output_version  # None: kept by a compiled forward, unknown
+            if version is not None and tensor_version(out) != version:
                 raise RuntimeError(
                     f"{self._get_name()}: its last output was modified in place after the forward "
                     "pass, so its spike counts can no longer be recovered; avoid in-place ops "
@@ -145,6 +147,8 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
 
     # --- plumbing -------------------------------------------------------------------------
     def _keep_output(self, out: torch.Tensor) -> None:
+        if torch.compiler.is_exporting():
+            return  # a traced value: no counts to read later
         if out.dtype.itemsize < 4:
             self._check_counts_representable(out.dtype)
         # Written past nn.Module.__setattr__ (its checks for parameters, buffers, submodules
@@ -152,6 +156,26 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
         self.__dict__.update(
             _last_output=out, _last_output_version=tensor_version(out), _last_counts=None
         )
+
+    def _compiled_forward(self, x: torch.Tensor) -> torch.Tensor | None:
+        """Under ``torch.compile``: the output by the neuron's custom operator
+        (:mod:`neurons.ops`), kept for ``last_counts``, or ``None`` where the ordinary forward
+        must be traced (calibration, multi-step, gradients, a state carried from a step before).
+        """
+        if not compiled_path_enabled(self, x):
+            return None
+        out = self._compiled_spike(x)
+        if out is not None:
+            # Plain attribute writes, which the compiler replays after the graph (the version
+            # of a graph's output is unknown while tracing: None skips the in-place check).
+            self._last_output = out
+            self._last_output_version = None
+            self._last_counts = None
+        return out
+
+    def _compiled_spike(self, x: torch.Tensor) -> torch.Tensor | None:
+        """The spiking output by a custom operator, or ``None`` (no operator for this node)."""
+        return None
 
     def _check_counts_representable(self, dtype: torch.dtype) -> None:
         """Refuse a 16-bit dtype in which ``step * k`` does not round back to ``k`` for every

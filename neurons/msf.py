@@ -153,9 +153,26 @@ class MSFNode(MultiLevelNode):
             outs.append(out)
         return (torch.stack(outs),), (v, *states[1:])
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def _compiled_spike(self, x: torch.Tensor) -> torch.Tensor | None:
         v = self._memories["v"]
-        if isinstance(v, torch.Tensor) and tensor_version(v) != self._v_version:
+        if isinstance(v, torch.Tensor) or v != 0.0:
+            return None  # only a fresh state charges to u = x; see _charge
+        out = torch.ops.neurons.msf_spike(x, self.step, self.D, self.signed)
+        self._memories["v"] = x
+        self._v_version = None  # unknown while tracing: the next eager step skips its check
+        return out
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.compiler.is_compiling():
+            out = self._compiled_forward(x)
+            if out is not None:
+                return out
+        v = self._memories["v"]
+        if (
+            isinstance(v, torch.Tensor)
+            and self._v_version is not None
+            and (tensor_version(v) != self._v_version)
+        ):
             raise RuntimeError(
                 "MSFNode: its membrane state was modified in place since the last step (the "
                 "first step keeps a reference to its input); do not modify inputs in place "

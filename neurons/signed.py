@@ -65,6 +65,7 @@ from .kernels import (
     kernels_enabled,
     serves,
 )
+from .ops import op_key
 
 __all__ = [
     "SignedWaveletNode",
@@ -209,6 +210,16 @@ def cell_table_lookup(x: torch.Tensor, table: CellTable, chunk: int | None = Non
     return out
 
 
+def cell_table_lookup_traced(x: torch.Tensor, table: CellTable) -> torch.Tensor:
+    """:func:`cell_table_lookup` as whole-tensor functional ops, for ``torch.export`` (no
+    chunks, no ``out=`` buffers; the same integer arithmetic, so the same outputs)."""
+    bits = x.contiguous().view(_BITS_DTYPE[x.dtype]).reshape(-1)
+    cells = x.contiguous().to(table.key_dtype).view(torch.uint16).to(torch.int32).reshape(-1)
+    side = (bits - torch.index_select(table.thresholds, 0, cells)).clamp(-1, 0)
+    index = side + cells.to(side.dtype) * 2
+    return torch.index_select(table.values, 0, index).reshape(x.shape)
+
+
 class _TableSpike(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, node):  # noqa: D102
@@ -275,6 +286,7 @@ class SignedWaveletNode(MultiLevelNode):
         self._counts: torch.Tensor | None = None
         self._tables: dict[tuple[torch.device, torch.dtype], CellTable | torch.Tensor] = {}
         self._kernel_tables: dict[torch.dtype, KernelTable | None] = {}
+        op_key(self)  # names this neuron to neurons::table_spike under torch.compile
         if bound is not None:
             self._set_bound(bound)
 
@@ -412,6 +424,8 @@ class SignedWaveletNode(MultiLevelNode):
         if isinstance(table, KernelTable):
             return kernel_lookup(x, table)
         if isinstance(table, CellTable):
+            if torch.compiler.is_exporting():  # a chunk loop would unroll into the graph
+                return cell_table_lookup_traced(x, table)
             return cell_table_lookup(x, table)
         # Fallback: bucketize on the dtype breakpoints (exact by the same rounding argument).
         assert self._counts is not None
@@ -426,6 +440,12 @@ class SignedWaveletNode(MultiLevelNode):
     def _served_table(self, x: torch.Tensor) -> KernelTable | None:
         """The fused kernel's table if it takes ``x`` (:func:`serves`), else ``None``."""
         return self._kernel_table(x.dtype) if serves(x) else None
+
+    def prepare_tables(self, dtype: torch.dtype = torch.float32, device="cpu") -> None:
+        """Build (and check) the torch-path table for ``dtype`` on ``device`` now, as
+        ``torch.export`` needs: building it inside a traced graph would branch on data."""
+        if self._boundaries is not None:
+            self._table(torch.empty(0, dtype=dtype, device=device))
 
     def uses_kernel(self, dtype: torch.dtype = torch.float32) -> bool:
         """Whether CPU inputs of ``dtype`` take the fused numba kernel (:mod:`neurons.kernels`)."""
@@ -455,11 +475,23 @@ class SignedWaveletNode(MultiLevelNode):
         return (self._spike(inputs[0]),), states
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.compiler.is_compiling():
+            out = self._compiled_forward(x)
+            if out is not None:
+                return out
         table = self._direct_table(x)
         out = _lookup_served(x, table) if table is not None else super().forward(x)
         if not self.calibrating:
             self._keep_output(out)
         return out
+
+    def _compiled_spike(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.ops.neurons.table_spike(x, self._op_key)
+
+    def __setstate__(self, state: dict) -> None:
+        # A copy (deepcopy, pickle) is another neuron: it gets its own operator key.
+        super().__setstate__(state)
+        op_key(self, fresh=True)
 
     def _direct_table(self, x: object) -> KernelTable | None:
         """The kernel table when ``x`` can go straight to the fused kernel, else ``None``.
