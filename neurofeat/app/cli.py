@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from neurofeat.app.inputs import (
+    COMPILE_HELP,
     RESOLUTION_HELP,
     add_events_options,
     check_request_memory,
@@ -196,9 +197,11 @@ def _parser() -> argparse.ArgumentParser:
         "default: they carry no information)",
     )
 
-    from neurofeat.app import cli_train
+    d.add_argument("--compile", action="store_true", help=COMPILE_HELP)
+    from neurofeat.app import cli_export, cli_train
 
     cli_train.register(sub)  # train, eval
+    cli_export.register(sub, _add_model_options)
     return parser
 
 
@@ -471,6 +474,12 @@ def _cmd_info(args: argparse.Namespace) -> None:
     _emit("\n".join(lines) + "\n", args.out)
 
 
+def _optimized(model: Any) -> Any:
+    from neurofeat.models import optimize
+
+    return optimize(model)
+
+
 def _cmd_detect(args: argparse.Namespace) -> None:
     import cv2
 
@@ -519,7 +528,7 @@ def _cmd_detect(args: argparse.Namespace) -> None:
     s1 = torch.from_numpy(rec.surface(t1, res))
     prepared = _prepare(args, args.model, rec, res)
     matches = detect_and_match(
-        prepared.model,
+        _optimized(prepared.model) if args.compile else prepared.model,
         s0,
         s1,
         top_k=args.top_k,

@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from neurofeat.app.inputs import COMPILE_HELP
 from neurofeat.app.options import (
     add_memory_option,
     add_spiking_options,
@@ -196,6 +197,7 @@ def register(subparsers: Any) -> None:
     e.add_argument("--format", choices=("table", "json"), default="table")
     e.add_argument("--json", metavar="FILE", help="write the full results here")
     e.add_argument("--plot", metavar="FILE.png", help="write the recall curves here")
+    e.add_argument("--compile", action="store_true", help=COMPILE_HELP)
     e.set_defaults(func=cmd_eval)
 
 
@@ -398,8 +400,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
         D=args.levels,
         sites=args.spiking,
     )
-    models = {name: m.model for name, m in loaded.items()}
-    result = evaluate_sequences(sequences, config, models)
+    result = evaluate_sequences(sequences, config, _models(loaded, args.compile))
     if args.json:
         result.write_json(args.json)
     if args.plot:
@@ -411,6 +412,18 @@ def cmd_eval(args: argparse.Namespace) -> None:
     for name, m in loaded.items():  # which weights each network scored with
         print(f"{name} weights: {m.weights}" + (f"; neuron bounds: {m.calibration}"
               if m.calibration else ""), file=sys.stderr)  # fmt: skip
+
+
+def _models(loaded: dict[str, Any], compile: bool) -> dict[str, Any]:
+    """The networks by name, compiled (:func:`neurofeat.models.optimize`) with ``--compile``."""
+    from torch import nn
+
+    from neurofeat.models import optimize
+
+    models = {name: m.model for name, m in loaded.items()}
+    if compile:
+        models = {n: optimize(m) if isinstance(m, nn.Module) else m for n, m in models.items()}
+    return models
 
 
 def _holds_prepared(path: str | Path) -> bool:
@@ -499,7 +512,7 @@ def _eval_matches(args: argparse.Namespace, methods: tuple[str, ...]) -> None:
         D=args.levels,
         sites=args.spiking,
     )
-    result = evaluate_prepared(sequences, config, {n: m.model for n, m in loaded.items()})
+    result = evaluate_prepared(sequences, config, _models(loaded, args.compile))
     if args.json:
         result.write_json(args.json)
     if args.format == "json":

@@ -11,6 +11,7 @@ from typing import Any
 from neurofeat.app.options import UsageError, size_hw
 
 __all__ = [
+    "COMPILE_HELP",
     "DEFAULT_HW",
     "RESOLUTION_HELP",
     "add_events_options",
@@ -23,6 +24,11 @@ DEFAULT_HW = (480, 640)
 RESOLUTION_HELP = (
     "network input size HxW, multiples of 40 (default 480x640, or the largest centred crop "
     "that fits a smaller sensor)"
+)
+
+COMPILE_HELP = (
+    "run the network compiled by torch.compile (neurofeat.models.optimize): faster forwards "
+    "after a compile of minutes on the first one per input size (cached on disk for later runs)"
 )
 
 EVENTS_HELP = (

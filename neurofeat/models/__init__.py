@@ -29,6 +29,7 @@ from .loading import (
     shipped_weights_path,
 )
 from .maxvit import MaxViTBackbone, MaxViTConfig, PartitionAttentionBlock, PartitionSelfAttention
+from .optimize import optimize
 from .registry import MODEL_NAMES, build_model, count_parameters, parameter_breakdown
 from .semantic import DescriptorSemanticFusion, SemanticAttention, SemanticHead
 from .superevent import FeatureOutputs, SuperEvent, check_input, nearest_valid_sizes
@@ -74,5 +75,6 @@ __all__ = [
     "dense_descriptors",
     "keypoint_probability",
     "nearest_valid_sizes",
+    "optimize",
     "parameter_breakdown",
 ]

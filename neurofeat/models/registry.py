@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from .es2feat import ES2Feat, convert_to_snn
+from .optimize import optimize
 from .superevent import SuperEvent
 
 __all__ = ["MODEL_NAMES", "build_model", "count_parameters", "parameter_breakdown"]
@@ -39,6 +40,7 @@ def build_model(
     calibration_method: str = "max",
     semantic: str = "paper",
     sites: str = "paper",
+    compile: bool = False,
 ) -> nn.Module:
     """Build a network by name, with weights drawn from ``torch.manual_seed(seed)``.
 
@@ -56,6 +58,8 @@ def build_model(
             see :mod:`neurofeat.models.es2feat`); ignored for ``"superevent"``.
         sites: for ``"snn"``, ``"paper"`` (the activation sites) or ``"all"`` (the spike-driven
             conversion, :func:`convert_to_snn`).
+        compile: return the network compiled for inference (:func:`neurofeat.models.optimize`;
+            compiled on its first forward).
 
     Raises:
         ValueError: unknown name, or calibration batches given for an ANN.
@@ -68,11 +72,11 @@ def build_model(
         torch.manual_seed(seed)
         ann: nn.Module = SuperEvent() if name == "superevent" else ES2Feat(semantic=semantic)
     ann.eval()
-    if name != "snn":
-        return ann
-    return convert_to_snn(
-        ann, calibration_batches, D=D, gamma=gamma, method=calibration_method, sites=sites
-    )
+    if name == "snn":
+        ann = convert_to_snn(
+            ann, calibration_batches, D=D, gamma=gamma, method=calibration_method, sites=sites
+        )
+    return optimize(ann) if compile else ann
 
 
 def count_parameters(model: nn.Module) -> int:

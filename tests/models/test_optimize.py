@@ -1,0 +1,59 @@
+"""The optimised inference path (issue 15): the full networks trace into one graph that keeps
+the neuron operators, with the eager outputs and spike counts. (Inductor's own numerics are
+tested on a small network in tests/neurons/test_compile_ops.py; a full-network inductor compile
+takes minutes here, so benchmarks/fps.py checks it on the sample, at every size it times.)"""
+
+from __future__ import annotations
+
+import torch
+
+import neurons
+from neurofeat.input.sample import load_sample
+from neurofeat.models import build_model, optimize, prepare_model
+
+
+def _graphs_backend(graphs: list):
+    def backend(gm, example_inputs):
+        graphs.append(gm)
+        from torch._dynamo.backends.debugging import aot_eager
+
+        return aot_eager(gm, example_inputs)  # the aten graph inductor would get, run eagerly
+
+    return backend
+
+
+def test_snn_on_the_sample_traces_whole_with_eager_counts() -> None:
+    torch._dynamo.reset()
+    rec = load_sample()
+    x = torch.from_numpy(rec.surface(rec.reference_times(1)[0], (40, 80)))[None]
+    model = prepare_model("snn", recording=rec, resolution=(40, 80), calibration_samples=2).model
+    nodes = {n: m for n, m in model.named_modules() if isinstance(m, neurons.MultiLevelNode)}
+    with torch.no_grad():
+        want = model(x).to_dict()
+        want_counts = {n: m.last_counts.clone() for n, m in nodes.items()}
+        graphs: list = []
+        compiled = torch.compile(model, backend=_graphs_backend(graphs), fullgraph=True)
+        got = compiled(x).to_dict()
+    assert len(graphs) == 1
+    calls = [str(n.target) for n in graphs[0].graph.nodes if n.op == "call_function"]
+    table = sum(isinstance(m, neurons.SpikingGELU | neurons.SpikingSiLU) for m in nodes.values())
+    assert calls.count("neurons.table_spike") == table > 0
+    assert calls.count("neurons.msf_spike") == len(nodes) - table > 0
+    for n, m in nodes.items():
+        assert torch.equal(m.last_counts, want_counts[n]), n
+    for key in want:
+        torch.testing.assert_close(got[key], want[key], rtol=1e-5, atol=1e-6)
+
+
+def test_optimize_and_build_model_compile_share_the_model() -> None:
+    model = build_model("superevent")
+    compiled = optimize(model)
+    assert isinstance(compiled, torch._dynamo.eval_frame.OptimizedModule)
+    assert compiled._orig_mod is model and not model.training
+    built = build_model("ann", compile=True)
+    assert isinstance(built, torch._dynamo.eval_frame.OptimizedModule)
+    ref = build_model("ann")
+    for (name, a), (_, b) in zip(
+        built._orig_mod.state_dict().items(), ref.state_dict().items(), strict=True
+    ):
+        assert torch.equal(a, b), name
