@@ -341,8 +341,16 @@ def _set_rng_state(state: dict[str, Any]) -> None:
     random.setstate((state["python"]["version"], tuple(state["python"]["state"]), None))
 
 
-def _save(model: nn.Module, cfg: TrainConfig, optimizer, epoch: int, step: int, history) -> Path:
+def _dataset_identity(dataset: Any) -> dict | None:
+    identity = getattr(dataset, "identity", None)
+    return identity() if callable(identity) else None
+
+
+def _save(
+    model: nn.Module, cfg: TrainConfig, optimizer, epoch: int, step: int, history, dataset=None
+) -> Path:
     extra = {
+        "dataset": _dataset_identity(dataset),
         "trainer": "neurofeat.train",
         "epoch": int(epoch),
         "global_step": int(step),
@@ -353,6 +361,24 @@ def _save(model: nn.Module, cfg: TrainConfig, optimizer, epoch: int, step: int, 
     }
     name = getattr(model, "model_name", cfg.model)
     return save_checkpoint(cfg.checkpoint_path, model, model_name=name, extra=extra)
+
+
+def _check_same_dataset(extra: dict, dataset: Any, path: Path) -> None:
+    """Refuse to resume on other data than the run began with (checkpoints written before the
+    dataset was recorded carry none and are not checked)."""
+    stored, now = extra.get("dataset"), _dataset_identity(dataset)
+    if not isinstance(stored, dict) or now is None:
+        return
+    diff = [
+        f"{k}: checkpoint {stored.get(k)!r}, now {now.get(k)!r}"
+        for k in sorted(set(stored) | set(now))
+        if stored.get(k) != now.get(k)
+    ]
+    if diff:
+        raise ValueError(
+            f"cannot resume from {path}: the dataset differs ({'; '.join(diff)}); resume on the "
+            "same sequences and labels, or start a new run (--overwrite)"
+        )
 
 
 def _check_resumable(extra: Any, cfg: TrainConfig, path: Path) -> None:
@@ -446,6 +472,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         model = built.model
         loaded = load_checkpoint(path, model)
         _check_resumable(loaded.extra, config, path)
+        _check_same_dataset(loaded.extra, dataset, path)
         extra = loaded.extra
         start_epoch, global_step = int(extra["epoch"]) + 1, int(extra["global_step"])
         history = {"steps": list(extra["history"]["steps"]),
@@ -456,7 +483,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         extra = None
     model.to(device)
     if config.epochs == 0:
-        path = _save(model, config, None, -1, 0, history) if ctx.is_main else None
+        path = _save(model, config, None, -1, 0, history, dataset) if ctx.is_main else None
         model.eval()
         return TrainResult(model, path, 0, history, init_weights=built.weights)
 
@@ -524,7 +551,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         summary.update({k: float(np.mean([r[k] for r in rows])) for k in _TERMS})
         history["epochs"].append(summary)
         if ctx.is_main:
-            _save(unwrap_model(net), config, optimizer, epoch, global_step, history)
+            _save(unwrap_model(net), config, optimizer, epoch, global_step, history, dataset)
             _write_logs(out_dir, history, config)
         if config.time_budget_s is not None:
             elapsed = time.monotonic() - t_start

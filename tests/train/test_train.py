@@ -76,6 +76,25 @@ def test_resume_refuses_other_settings_and_missing_checkpoints(
         train(TrainConfig(out_dir=str(tmp_path), epochs=1, resume=True, **TINY), tiny_dataset)
 
 
+def test_resume_refuses_another_dataset(straight_run, tiny_dataset, tiny_labelled):
+    # #16 item 3: the same settings on other data (here: the same sequence under another
+    # name, and fewer pairs) must not continue the run silently.
+    from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource
+
+    _, out = straight_run
+    source, store = tiny_labelled
+    stored = load_checkpoint(out / "last.pt", build_model("ann")).extra["dataset"]
+    assert stored == tiny_dataset.identity() and stored["pairs"] == len(tiny_dataset)
+    renamed = SequenceSource(**{**source.__dict__, "name": "other"})
+    other = PairDataset([renamed], [store], DatasetConfig(crop=(80, 120), seed=1))
+    with pytest.raises(ValueError, match=r"dataset differs \(sequences: checkpoint \['tiny'\]"):
+        train(TrainConfig(out_dir=str(out), epochs=3, resume=True, **TINY), other)
+    fewer = PairDataset([source], [store], DatasetConfig(crop=(80, 120), seed=1))
+    fewer.items = fewer.items[:-1]
+    with pytest.raises(ValueError, match="digest: checkpoint .*; pairs: checkpoint"):
+        train(TrainConfig(out_dir=str(out), epochs=3, resume=True, **TINY), fewer)
+
+
 def test_snn_fine_tuning_moves_weights_through_surrogate_gradients(
     straight_run, tiny_dataset, tmp_path
 ):
