@@ -1,29 +1,43 @@
-"""Forward time of superevent, ann and snn, measured side by side in one run.
+"""Forward time of superevent, ann and snn: eager, compiled and onnxruntime, side by side.
 
 Usage::
 
-    python benchmarks/fps.py                       # 160x240 and 480x640, 2 threads
-    python benchmarks/fps.py --resolutions 160x240 --repeats 20 --threads 2
-    python benchmarks/fps.py --weights trained     # the shipped ANN and its SNN
+    python benchmarks/fps.py                        # 160x240 and 480x640, 1 thread, all three
+    python benchmarks/fps.py --threads 2 --repeats 5 --backends eager compiled onnx
+    python benchmarks/fps.py --weights random       # seeded random weights, synthetic input
 
-Every model runs in eval mode under ``torch.no_grad`` on the same sparse MCTS-like input (10 % of
-the values non-zero, uniform in [0, 1]). Timings are interleaved (one forward of each model per
-round, in rotating order) so that machine noise hits all models alike; the median over rounds is
-reported, with the minimum (the least disturbed run). The SNN is E-S2Feat converted with the
-module-specific strategy and calibrated on four such inputs at the first resolution. With
-``--weights trained`` the ANN and SNN are those of ``neurofeat energy`` (the shipped trained ANN;
-the SNN calibrated on the shipped sample recording), SuperEvent keeps random weights, and the
-input is the MCTS that ``neurofeat energy`` profiles (the sample at its last event). The last
-lines print the ratios SNN/ANN (target <= 1.10) and ANN/SuperEvent per resolution.
+Every model runs in eval mode under ``torch.no_grad`` on one input per resolution. With the
+default ``--weights trained`` the ANN and SNN are those of ``neurofeat energy`` (the shipped
+trained ANN; the SNN calibrated on the shipped sample recording at the first resolution),
+SuperEvent has seeded random weights (none ship), and the input is the MCTS of the sample at its
+last event; ``--weights random`` takes seeded random weights and a sparse MCTS-like input (10 %
+of the values non-zero). Backends:
+
+* ``eager``: the model as built.
+* ``compiled``: :func:`neurofeat.models.optimize` (``torch.compile``, inductor). Its first call
+  (the compile, or the load from inductor's on-disk cache in a second run) is the ``warm-up``
+  column. Inductor bakes the thread count into its loops, so one run times one ``--threads``.
+* ``onnx``: :func:`neurofeat.models.export.export_onnx`, run by onnxruntime with as many
+  intra-op threads (the export time is the ``warm-up`` column).
+
+Rounds are interleaved (one forward of every model and backend per round, in rotating order) so
+that machine noise hits all alike; the median over rounds is reported. Before timing, every
+compiled and onnxruntime output is compared with eager (largest difference; for the SNN,
+compiled, also the number of neuron spike counts that differ). The compute limit is the model's
+FLOPs (``2 x MACs`` of its convolutions, matmuls and attention, by ``FlopCounterMode``) divided
+by the sgemm rate measured in the same run (1024^3 ``torch.mm``, median of 9). The last lines
+print the ratios the targets of issue 15 name.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
 import sys
+import tempfile
 import time
 
 # Running ``python benchmarks/fps.py`` puts benchmarks/ first on sys.path, where a sibling script
@@ -32,8 +46,12 @@ _here = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
 
 import torch  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
-from neurofeat.models import build_model  # noqa: E402
+import neurons  # noqa: E402
+from neurofeat.models import build_model, optimize  # noqa: E402
+
+BACKENDS = ("eager", "compiled", "onnx")
 
 
 def mcts_like(h: int, w: int, seed: int) -> torch.Tensor:
@@ -53,75 +71,174 @@ def parse_resolution(text: str) -> tuple[int, int]:
     return h, w
 
 
+def sgemm_gflops(n: int = 1024, rounds: int = 9) -> float:
+    """The ``torch.mm`` rate at the current thread count, GFLOP/s (median of ``rounds``)."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    torch.mm(a, b)
+    times = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        torch.mm(a, b)
+        times.append(time.perf_counter() - t0)
+    return 2 * n**3 / statistics.median(times) / 1e9
+
+
+def model_flops(model: torch.nn.Module, x: torch.Tensor) -> int:
+    counter = FlopCounterMode(display=False)
+    with counter, torch.no_grad():
+        model(x)
+    return int(counter.get_total_flops())
+
+
+def outputs(out: object) -> dict[str, torch.Tensor]:
+    return out.to_dict() if hasattr(out, "to_dict") else dict(out)
+
+
+def spike_counts(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {
+        n: m.last_counts.clone()
+        for n, m in model.named_modules()
+        if isinstance(m, neurons.MultiLevelNode) and m.last_counts is not None
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--resolutions", nargs="+", type=parse_resolution, default=[(160, 240), (480, 640)]
     )
-    parser.add_argument("--repeats", type=int, default=10, help="timed rounds per resolution")
-    parser.add_argument("--warmup", type=int, default=2, help="untimed rounds per resolution")
-    parser.add_argument("--threads", type=int, default=2, help="torch.set_num_threads")
-    parser.add_argument(
-        "--weights",
-        choices=["random", "trained"],
-        default="random",
-        help="seeded random weights, or the shipped trained ANN and its calibrated SNN",
-    )
+    parser.add_argument("--repeats", type=int, default=5, help="timed rounds per resolution")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed rounds after warm-up")
+    parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
+    parser.add_argument("--models", nargs="+", choices=("superevent", "ann", "snn"),
+                        default=["superevent", "ann", "snn"])  # fmt: skip
+    parser.add_argument("--backends", nargs="+", choices=BACKENDS, default=list(BACKENDS))
+    parser.add_argument("--weights", choices=["random", "trained"], default="trained")
+    parser.add_argument("--json", metavar="FILE", help="also write the results here")
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.warmup < 0 or args.threads < 1:
         parser.error("--repeats and --threads must be >= 1, --warmup >= 0")
+    if "onnx" in args.backends:
+        from neurofeat.models.export import export_onnx, onnx_session, run_onnx
     torch.set_num_threads(args.threads)
 
     h0, w0 = args.resolutions[0]
-    models = {"superevent": build_model("superevent"), "ann": build_model("ann")}
+    models: dict[str, torch.nn.Module] = {}
+    sample = None
     if args.weights == "trained":
         from neurofeat.input.sample import load_sample
         from neurofeat.workflows import prepare_model
 
         sample = load_sample()
-        for name in ("ann", "snn"):
-            models[name] = prepare_model(name, recording=sample, resolution=(h0, w0)).model
         t_last = sample.reference_times(1)[0]
+        for name in args.models:
+            models[name] = prepare_model(name, recording=sample, resolution=(h0, w0)).model
     else:
         calib = [mcts_like(h0, w0, seed=100 + i) for i in range(4)]
-        models["snn"] = build_model("snn", calibration_batches=calib)
+        for name in args.models:
+            models[name] = build_model(name, calibration_batches=calib if name == "snn" else None)
 
+    rate = sgemm_gflops()
     print(
-        f"torch {torch.__version__}, {args.threads} threads, {platform.processor() or 'cpu'}, "
-        f"{args.repeats} rounds (median), batch 1, {args.weights} weights"
+        f"torch {torch.__version__}, {args.threads} thread(s), {platform.processor() or 'cpu'}, "
+        f"sgemm {rate:.1f} GFLOP/s, {args.repeats} rounds (median), batch 1, {args.weights} "
+        f"weights, load average {os.getloadavg()[0]:.2f}",
+        flush=True,
     )
-    print(f"{'model':<11} {'resolution':>10} {'median ms':>10} {'min ms':>8} {'FPS':>8}")
-    medians: dict[tuple[str, tuple[int, int]], float] = {}
-    minima: dict[tuple[str, tuple[int, int]], float] = {}
-    names = list(models)
+    results: list[dict] = []
+    tmp = tempfile.TemporaryDirectory()
     with torch.no_grad():
         for h, w in args.resolutions:
-            if args.weights == "trained":
+            if sample is not None:
                 x = torch.from_numpy(sample.surface(t_last, (h, w)))[None]
             else:
                 x = mcts_like(h, w, seed=0)
-            times: dict[str, list[float]] = {n: [] for n in names}
-            for r in range(args.warmup + args.repeats):
-                order = names[r % len(names) :] + names[: r % len(names)]
-                for name in order:
+            runners, rows = {}, {}
+            for name, model in models.items():
+                flops = model_flops(model, x)
+                want = outputs(model(x))
+                want_counts = spike_counts(model)
+                row = {"model": name, "resolution": f"{h}x{w}", "threads": args.threads,
+                       "gflop": flops / 1e9, "limit_ms": 1e3 * flops / (rate * 1e9)}  # fmt: skip
+                runners[(name, "eager")] = lambda m=model, x=x: m(x)
+                if "compiled" in args.backends:
+                    compiled = optimize(model)
                     t0 = time.perf_counter()
-                    models[name](x)
+                    got = outputs(compiled(x))
+                    row["compiled_warmup_s"] = time.perf_counter() - t0
+                    row["compiled_max_diff"] = max(
+                        (want[k] - got[k]).abs().max().item() for k in want
+                    )
+                    counts = spike_counts(model)
+                    if want_counts:
+                        row["compiled_counts_differ"] = sum(
+                            int((want_counts[n] != counts[n]).sum()) for n in want_counts
+                        )
+                        row["counts"] = sum(c.numel() for c in want_counts.values())
+                    runners[(name, "compiled")] = lambda c=compiled, x=x: c(x)
+                if "onnx" in args.backends:
+                    path = os.path.join(tmp.name, f"{name}_{h}x{w}.onnx")
+                    t0 = time.perf_counter()
+                    export_onnx(model, x, path)
+                    row["onnx_export_s"] = time.perf_counter() - t0
+                    session = onnx_session(path, threads=args.threads)
+                    got = run_onnx(session, x)
+                    row["onnx_max_diff"] = max((want[k] - got[k]).abs().max().item() for k in want)
+                    runners[(name, "onnx")] = lambda s=session, x=x: run_onnx(s, x)
+                rows[name] = row
+                print(f"# {name} {h}x{w}: ready " + json.dumps(row), flush=True)
+            keys = list(runners)
+            times: dict[tuple[str, str], list[float]] = {k: [] for k in keys}
+            for r in range(args.warmup + args.repeats):
+                order = keys[r % len(keys) :] + keys[: r % len(keys)]
+                for key in order:
+                    t0 = time.perf_counter()
+                    runners[key]()
                     dt = time.perf_counter() - t0
                     if r >= args.warmup:
-                        times[name].append(dt)
-            for name in names:
-                med, low = statistics.median(times[name]), min(times[name])
-                medians[(name, (h, w))], minima[(name, (h, w))] = med, low
-                res = f"{h}x{w}"
-                print(f"{name:<11} {res:>10} {1e3 * med:>10.1f} {1e3 * low:>8.1f} {1 / med:>8.2f}")
+                        times[key].append(dt)
+            for (name, backend), ts in times.items():
+                rows[name][f"{backend}_ms"] = 1e3 * statistics.median(ts)
+                rows[name][f"{backend}_min_ms"] = 1e3 * min(ts)
+            results.extend(rows.values())
+    tmp.cleanup()
+
+    backends = [b for b in BACKENDS if b in args.backends]
+    head = f"{'model':<11} {'size':>8} {'limit ms':>9}"
+    head += "".join(f" {b + ' ms':>12}" for b in backends)
+    head += "".join(f" {b + '/limit':>15}" for b in backends)
+    head += f" {'eager/compiled':>15} {'eager/onnx':>11}"
+    print(head)
+    for row in results:
+        line = f"{row['model']:<11} {row['resolution']:>8} {row['limit_ms']:>9.1f}"
+        line += "".join(f" {row[b + '_ms']:>12.1f}" for b in backends)
+        line += "".join(f" {row[b + '_ms'] / row['limit_ms']:>15.2f}" for b in backends)
+        for b in ("compiled", "onnx"):
+            text = f"{row['eager_ms'] / row[b + '_ms']:.2f}" if b in backends else "-"
+            line += f" {text:>{15 if b == 'compiled' else 11}}"
+        print(line)
+    by = {(r["model"], r["resolution"]): r for r in results}
     for h, w in args.resolutions:
-        res = (h, w)
-        for label, table in (("median", medians), ("min", minima)):
-            ann = table[("ann", res)]
-            line = f"{h}x{w} ({label}): ann/superevent = {ann / table[('superevent', res)]:.3f}"
-            if ("snn", res) in table:
-                line += f", snn/ann = {table[('snn', res)] / ann:.3f} (target <= 1.10)"
-            print(line)
+        res = f"{h}x{w}"
+        if ("snn", res) in by and ("ann", res) in by:
+            ratios = ", ".join(
+                f"{b} {by[('snn', res)][b + '_ms'] / by[('ann', res)][b + '_ms']:.3f}"
+                for b in backends
+            )
+            print(f"{res}: snn/ann {ratios} (target for the optimised path <= 1.05)")
+    for row in results:
+        extra = [
+            f"{k} {row[k]:.3g}" for k in row if k.endswith(("_warmup_s", "_export_s", "_diff"))
+        ]
+        if "compiled_counts_differ" in row:
+            differ, total = row["compiled_counts_differ"], row["counts"]
+            extra.append(f"compiled spike counts differing {differ} of {total}")
+        print(f"# {row['model']} {row['resolution']}: " + ", ".join(extra))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(
+                {"sgemm_gflops": rate, "threads": args.threads, "results": results}, f, indent=1
+            )
     return 0
 
 
