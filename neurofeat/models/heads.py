@@ -62,10 +62,39 @@ def dense_descriptors(desc_raw: torch.Tensor, cell: int = 8, eps: float = 1e-6) 
         eps: added to the norm, :math:`d / (\lVert d \rVert + \epsilon)`.
 
     Returns:
-        ``[B, D, Hc·cell, Wc·cell]``, bilinear (``align_corners=False``) then L2-normalised.
+        ``[B, D, Hc·cell, Wc·cell]``, bilinear (``align_corners=False``) then L2-normalised, in
+        channels-last memory.
     """
+    if torch.compiler.is_compiling() and not torch.compiler.is_exporting():
+        # Opaque to inductor, whose fused loop for this was 5x slower than these two aten
+        # passes (benchmarks/README.md, "Optimised inference").
+        return torch.ops.neurofeat.dense_descriptors(desc_raw, cell, eps)
+    return _dense_descriptors(desc_raw, cell, eps)
+
+
+def _dense_descriptors(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.Tensor:
+    # Channels-last: each output pixel is a blend of whole D-vectors and its norm a sum over
+    # contiguous memory, which vectorises (1.6x faster than NCHW here).
+    desc_raw = desc_raw.contiguous(memory_format=torch.channels_last)
     desc = F.interpolate(desc_raw, scale_factor=float(cell), mode="bilinear", align_corners=False)
     return desc / (desc.square().sum(dim=1, keepdim=True).sqrt() + eps)
+
+
+@torch.library.custom_op("neurofeat::dense_descriptors", mutates_args=())
+def _dense_descriptors_op(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.Tensor:
+    """:func:`dense_descriptors` for inference: the norm by ``vector_norm`` (one read, not a
+    squared copy) and the division in place, 1.8x faster (equal within 5e-8)."""
+    desc_raw = desc_raw.contiguous(memory_format=torch.channels_last)
+    desc = F.interpolate(desc_raw, scale_factor=float(cell), mode="bilinear", align_corners=False)
+    return desc.div_(torch.linalg.vector_norm(desc, dim=1, keepdim=True).add_(eps))
+
+
+@_dense_descriptors_op.register_fake
+def _dense_descriptors_fake(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.Tensor:
+    b, d, h, w = desc_raw.shape
+    return desc_raw.new_empty((b, d, h * cell, w * cell)).contiguous(
+        memory_format=torch.channels_last
+    )
 
 
 class ConvBN(nn.Module):

@@ -154,6 +154,24 @@ class LayerScale(nn.Module):
         return f"dim={self.gamma.numel()}"
 
 
+@torch.library.custom_op("neurofeat::partition_attention", mutates_args=())
+def _partition_attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, scale: float
+) -> torch.Tensor:
+    """``softmax(q kᵀ · scale) v`` as two batched matmuls around a softmax: ``[N, h, L, d]``.
+
+    The compiled networks' attention: on these 25-token groups it is 2-2.4x faster than the
+    CPU flash-attention kernel of ``F.scaled_dot_product_attention`` (one thread, 160x240;
+    benchmarks/README.md, "Optimised inference"). As an opaque operator, inductor's pattern
+    matcher cannot turn it back into that kernel."""
+    return torch.softmax((q @ k.transpose(-2, -1)).mul_(scale), dim=-1) @ v
+
+
+@_partition_attention.register_fake
+def _partition_attention_fake(q, k, v, scale):
+    return q.new_empty((*q.shape[:-1], v.shape[-1]))
+
+
 class PartitionSelfAttention(nn.Module):
     r"""Multi-head self-attention over token groups, channels-last.
 
@@ -195,6 +213,8 @@ class PartitionSelfAttention(nn.Module):
             scores = self.q_site(q) @ self.k_site(k).transpose(-2, -1)
             weights = self.attn_site(torch.softmax(scores * self.dim_head**-0.5, dim=-1))
             out = weights @ self.v_site(v)
+        elif torch.compiler.is_compiling() and not torch.compiler.is_exporting():
+            out = torch.ops.neurofeat.partition_attention(q, k, v, self.dim_head**-0.5)
         else:
             out = F.scaled_dot_product_attention(q, k, v)
         return self.proj(self.proj_site(out.transpose(1, 2).reshape(n, length, c)))

@@ -16,13 +16,31 @@ process with the same model, shapes and torch reuses.
 
 from __future__ import annotations
 
+import ctypes
+
 import torch
 from torch import nn
 
-__all__ = ["optimize"]
+__all__ = ["keep_freed_memory", "optimize"]
 
 
-def optimize(model: nn.Module, *, dynamic: bool = False) -> nn.Module:
+def keep_freed_memory() -> bool:
+    """Have glibc's allocator serve every block from the process heap and keep freed memory
+    there (``mallopt(M_MMAP_MAX, 0)``, ``mallopt(M_TRIM_THRESHOLD, 2**31 - 1)``), for the rest
+    of the process. By default each block above 32 MB (a dense descriptor map is 39 MB at
+    160x240, 315 MB at 480x640) is a fresh ``mmap`` whose pages fault in one by one at every
+    forward: ``torch.empty(1, 256, 160, 240).fill_(1)`` took 46.5 ms here, 7.2 ms with this.
+    The price: the process keeps its peak memory instead of returning it. Returns whether the
+    allocator took the settings (``False`` off glibc)."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_max = -1, -4
+    return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, 2**31 - 1))
+
+
+def optimize(model: nn.Module, *, dynamic: bool = False, keep_memory: bool = True) -> nn.Module:
     """``model`` compiled for inference (eval mode): call it like the model, under
     ``torch.no_grad()``.
 
@@ -34,6 +52,8 @@ def optimize(model: nn.Module, *, dynamic: bool = False) -> nn.Module:
     Args:
         model: a network (``build_model`` / ``load_model``), or any module.
         dynamic: compile once for all input sizes (``True``) instead of once per size.
+        keep_memory: call :func:`keep_freed_memory` (process-wide; it speeds up eager
+            forwards as much as compiled ones, see ``benchmarks/README.md``).
 
     Raises:
         RuntimeError: no C++ compiler for inductor (from torch, on the first forward).
@@ -41,4 +61,6 @@ def optimize(model: nn.Module, *, dynamic: bool = False) -> nn.Module:
     if not isinstance(model, nn.Module):
         raise TypeError(f"optimize expects a torch.nn.Module, got {type(model).__name__}")
     model.eval()
+    if keep_memory:
+        keep_freed_memory()
     return torch.compile(model, dynamic=dynamic)

@@ -45,7 +45,9 @@ def test_snn_on_the_sample_traces_whole_with_eager_counts() -> None:
         torch.testing.assert_close(got[key], want[key], rtol=1e-5, atol=1e-6)
 
 
-def test_optimize_and_build_model_compile_share_the_model() -> None:
+def test_optimize_and_build_model_compile_share_the_model(monkeypatch) -> None:
+    # Not the process-wide allocator setting in the test process (its own test is below).
+    monkeypatch.setattr("neurofeat.models.optimize.keep_freed_memory", lambda: True)
     model = build_model("superevent")
     compiled = optimize(model)
     assert isinstance(compiled, torch._dynamo.eval_frame.OptimizedModule)
@@ -57,3 +59,34 @@ def test_optimize_and_build_model_compile_share_the_model() -> None:
         built._orig_mod.state_dict().items(), ref.state_dict().items(), strict=True
     ):
         assert torch.equal(a, b), name
+
+
+_FAULTS = """
+import resource, sys, torch
+from neurofeat.models.optimize import keep_freed_memory
+if sys.argv[1] == "keep":
+    assert keep_freed_memory()
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+torch.empty(1, 256, 160, 240).fill_(1.0)  # 39 MB, a dense descriptor map at 160x240
+before = faults()
+for _ in range(5):
+    torch.empty(1, 256, 160, 240).fill_(1.0)
+print(faults() - before)
+"""
+
+
+def test_keep_freed_memory_stops_the_page_faults_of_large_activations() -> None:
+    import subprocess
+    import sys
+
+    def faults(mode: str) -> int:
+        run = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True,
+                             text=True, check=True, timeout=120)  # fmt: skip
+        return int(run.stdout.split()[-1])
+
+    fresh, kept = faults("default"), faults("keep")
+    # Each fresh 39 MB block faults in page by page (9,600 faults with 4 KiB pages, 20 with
+    # transparent huge pages); kept blocks are reused without faults.
+    assert fresh >= 5 * 19
+    assert kept <= fresh / 10
