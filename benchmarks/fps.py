@@ -20,8 +20,12 @@ of the values non-zero). Backends:
 * ``onnx``: :func:`neurofeat.models.export.export_onnx`, run by onnxruntime with as many
   intra-op threads (the export time is the ``warm-up`` column).
 
-Rounds are interleaved (one forward of every model and backend per round, in rotating order) so
-that machine noise hits all alike; the median over rounds is reported. Before timing, every
+The run has two phases. First ``eager_default``: the eager models as a fresh process runs them
+today. Then the process keeps freed memory (:func:`neurofeat.models.optimize.keep_freed_memory`,
+which ``optimize`` calls: large activations are no longer page-faulted in at every forward) and
+``eager``, ``compiled`` and ``onnx`` run side by side. Rounds are interleaved within a phase
+(one forward of every model and backend per round, in rotating order) so that machine noise
+hits all alike; the median over rounds is reported. Before timing, every
 compiled and onnxruntime output is compared with eager (largest difference; for the SNN,
 compiled, also the number of neuron spike counts that differ). The compute limit is the model's
 FLOPs (``2 x MACs`` of its convolutions, matmuls and attention, by ``FlopCounterMode``) divided
@@ -50,6 +54,7 @@ from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 import neurons  # noqa: E402
 from neurofeat.models import build_model, optimize  # noqa: E402
+from neurofeat.models.optimize import keep_freed_memory  # noqa: E402
 
 BACKENDS = ("eager", "compiled", "onnx")
 
@@ -102,6 +107,22 @@ def spike_counts(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     }
 
 
+def time_rounds(runners: dict, warmup: int, repeats: int) -> dict:
+    """Median ms of each runner over ``repeats`` interleaved rounds (rotating order), after
+    ``warmup`` untimed rounds."""
+    keys = list(runners)
+    times: dict = {k: [] for k in keys}
+    for r in range(warmup + repeats):
+        order = keys[r % len(keys) :] + keys[: r % len(keys)]
+        for key in order:
+            t0 = time.perf_counter()
+            runners[key]()
+            dt = time.perf_counter() - t0
+            if r >= warmup:
+                times[key].append(dt)
+    return {k: 1e3 * statistics.median(v) for k, v in times.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -145,21 +166,35 @@ def main(argv: list[str] | None = None) -> int:
         f"weights, load average {os.getloadavg()[0]:.2f}",
         flush=True,
     )
-    results: list[dict] = []
-    tmp = tempfile.TemporaryDirectory()
+    inputs = {}
+    for h, w in args.resolutions:
+        inputs[(h, w)] = (
+            torch.from_numpy(sample.surface(t_last, (h, w)))[None]
+            if sample is not None
+            else mcts_like(h, w, seed=0)
+        )
+    rows: dict[tuple[str, tuple[int, int]], dict] = {}
     with torch.no_grad():
-        for h, w in args.resolutions:
-            if sample is not None:
-                x = torch.from_numpy(sample.surface(t_last, (h, w)))[None]
-            else:
-                x = mcts_like(h, w, seed=0)
-            runners, rows = {}, {}
+        # Phase 1: today's eager forward, with the allocator as a process starts.
+        for (h, w), x in inputs.items():
+            runners = {
+                (name, "eager_default"): (lambda m=m, x=x: m(x)) for name, m in models.items()
+            }
+            for (name, key), ms in time_rounds(runners, args.warmup, args.repeats).items():
+                rows[(name, (h, w))] = {"model": name, "resolution": f"{h}x{w}",
+                                        "threads": args.threads, f"{key}_ms": ms}  # fmt: skip
+        # Phase 2: the process keeps freed memory (as optimize() does), then eager, compiled and
+        # onnxruntime side by side.
+        keep_freed_memory()
+        tmp = tempfile.TemporaryDirectory()
+        for (h, w), x in inputs.items():
+            runners = {}
             for name, model in models.items():
+                row = rows[(name, (h, w))]
                 flops = model_flops(model, x)
                 want = outputs(model(x))
                 want_counts = spike_counts(model)
-                row = {"model": name, "resolution": f"{h}x{w}", "threads": args.threads,
-                       "gflop": flops / 1e9, "limit_ms": 1e3 * flops / (rate * 1e9)}  # fmt: skip
+                row.update(gflop=flops / 1e9, limit_ms=1e3 * flops / (rate * 1e9))
                 runners[(name, "eager")] = lambda m=model, x=x: m(x)
                 if "compiled" in args.backends:
                     compiled = optimize(model)
@@ -185,37 +220,23 @@ def main(argv: list[str] | None = None) -> int:
                     got = run_onnx(session, x)
                     row["onnx_max_diff"] = max((want[k] - got[k]).abs().max().item() for k in want)
                     runners[(name, "onnx")] = lambda s=session, x=x: run_onnx(s, x)
-                rows[name] = row
                 print(f"# {name} {h}x{w}: ready " + json.dumps(row), flush=True)
-            keys = list(runners)
-            times: dict[tuple[str, str], list[float]] = {k: [] for k in keys}
-            for r in range(args.warmup + args.repeats):
-                order = keys[r % len(keys) :] + keys[: r % len(keys)]
-                for key in order:
-                    t0 = time.perf_counter()
-                    runners[key]()
-                    dt = time.perf_counter() - t0
-                    if r >= args.warmup:
-                        times[key].append(dt)
-            for (name, backend), ts in times.items():
-                rows[name][f"{backend}_ms"] = 1e3 * statistics.median(ts)
-                rows[name][f"{backend}_min_ms"] = 1e3 * min(ts)
-            results.extend(rows.values())
-    tmp.cleanup()
+            for (name, key), ms in time_rounds(runners, args.warmup, args.repeats).items():
+                rows[(name, (h, w))][f"{key}_ms"] = ms
+        tmp.cleanup()
+    results = list(rows.values())
 
-    backends = [b for b in BACKENDS if b in args.backends]
+    backends = ["eager_default"] + [b for b in BACKENDS if b in args.backends]
     head = f"{'model':<11} {'size':>8} {'limit ms':>9}"
-    head += "".join(f" {b + ' ms':>12}" for b in backends)
-    head += "".join(f" {b + '/limit':>15}" for b in backends)
-    head += f" {'eager/compiled':>15} {'eager/onnx':>11}"
+    head += "".join(f" {b + ' ms':>17}" for b in backends)
+    head += "".join(f" {b + '/limit':>15}" for b in backends[2:])
+    head += "".join(f" {'eager_default/' + b:>25}" for b in backends[1:])
     print(head)
     for row in results:
         line = f"{row['model']:<11} {row['resolution']:>8} {row['limit_ms']:>9.1f}"
-        line += "".join(f" {row[b + '_ms']:>12.1f}" for b in backends)
-        line += "".join(f" {row[b + '_ms'] / row['limit_ms']:>15.2f}" for b in backends)
-        for b in ("compiled", "onnx"):
-            text = f"{row['eager_ms'] / row[b + '_ms']:.2f}" if b in backends else "-"
-            line += f" {text:>{15 if b == 'compiled' else 11}}"
+        line += "".join(f" {row[b + '_ms']:>17.1f}" for b in backends)
+        line += "".join(f" {row[b + '_ms'] / row['limit_ms']:>15.2f}" for b in backends[2:])
+        line += "".join(f" {row['eager_default_ms'] / row[b + '_ms']:>25.2f}" for b in backends[1:])
         print(line)
     by = {(r["model"], r["resolution"]): r for r in results}
     for h, w in args.resolutions:
