@@ -1,17 +1,27 @@
 """The optimised inference path: :func:`optimize` compiles a network with ``torch.compile``.
 
-Inductor (the default backend; it needs the C++ compiler that is on the machine) fuses the
-elementwise work around the convolutions and matmuls into generated C++ loops; most of the eager
-time outside them is the dense descriptor (bilinear x8 upsampling and the L2 norm over 256
-channels at full resolution, about 40 % of SuperEvent's eager forward at 160x240), which it
-computes in one pass per output instead of four. Spiking neurons stay the fused numba kernels:
-under compilation each calibrated neuron calls its custom operator (:mod:`neurons.ops`), which
-the compiler keeps as one opaque call, so the compiled SNN's spike counts are the eager ones.
+What it does, each measured on this project's CPU (``benchmarks/README.md``, "Optimised
+inference"):
 
-Compilation happens on the first forward per input shape (minutes on a 2-core CPU for a full
-network; see ``benchmarks/README.md``), and inductor keeps its generated code in its on-disk
-cache (``TORCHINDUCTOR_CACHE_DIR``, by default under the system temp folder), which a second
-process with the same model, shapes and torch reuses.
+* **Inductor** (the default backend; it needs the C++ compiler that is on the machine) fuses the
+  elementwise work around the convolutions and matmuls (norms, GELU/SiLU, residuals, the heads'
+  softmax and pixel shuffle) into generated C++ loops.
+* **The neurons stay the fused numba kernels**: under compilation each calibrated neuron calls its
+  custom operator (:mod:`neurons.ops`), which the compiler keeps as one opaque call, so the whole
+  SNN traces into one graph.
+* **Two operators are kept out of inductor** because its code for them was slower: the
+  partition attention (``neurofeat::partition_attention``: two batched matmuls around a softmax,
+  2-2.4x faster than the CPU flash-attention kernel that inductor's pattern matcher would put
+  back) and the dense descriptor (``neurofeat::dense_descriptors``).
+* **Freed memory is kept** (:func:`keep_freed_memory`, process-wide), so the large activations
+  are not page-faulted in afresh at every forward; this alone makes eager forwards 1.6-1.7x
+  faster at 160x240.
+
+Compilation happens on the first forward per input shape (one to two minutes per network on
+this 2-core CPU), and inductor keeps its generated code in its on-disk cache
+(``TORCHINDUCTOR_CACHE_DIR``, by default under the system temp folder), which a later process
+with the same model, shapes, thread count and torch reuses. Inductor fixes the thread count
+of its loops when it compiles: set ``torch.set_num_threads`` before the first forward.
 """
 
 from __future__ import annotations
