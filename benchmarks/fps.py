@@ -21,7 +21,7 @@ of the values non-zero). Backends:
   intra-op threads (the export time is the ``warm-up`` column).
 
 The run has two phases. First ``eager_default``: the eager models as a fresh process runs them
-today. Then the process keeps freed memory (:func:`neurofeat.models.optimize.keep_freed_memory`,
+today. Then the process keeps freed memory (:func:`neurofeat.models.keep_freed_memory`,
 which ``optimize`` calls: large activations are no longer page-faulted in at every forward) and
 ``eager``, ``compiled`` and ``onnx`` run side by side. Rounds are interleaved within a phase
 (one forward of every model and backend per round, in rotating order) so that machine noise
@@ -54,7 +54,7 @@ from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 import neurons  # noqa: E402
 from neurofeat.models import build_model, optimize  # noqa: E402
-from neurofeat.models.optimize import keep_freed_memory  # noqa: E402
+from neurofeat.models.inference import keep_freed_memory  # noqa: E402
 
 BACKENDS = ("eager", "compiled", "onnx")
 

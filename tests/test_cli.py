@@ -159,6 +159,25 @@ def test_detect_draws_keypoints_and_matches(recording, tmp_path, capsys):
     assert image.shape == (H, 2 * W, 3)
 
 
+def test_detect_compile_gives_the_eager_keypoints(recording, tmp_path, capsys, monkeypatch):
+    # --compile through torch.compile with the aot_eager backend (the graph inductor would get,
+    # run by aten: seconds, not the minutes of an inductor compile, which benchmarks/fps.py
+    # checks). The process-wide allocator setting is left off in the test process.
+    import torch
+
+    monkeypatch.setenv("NEUROFEAT_COMPILE_BACKEND", "aot_eager")
+    monkeypatch.setattr("neurofeat.models.inference.keep_freed_memory", lambda: True)
+    torch._dynamo.reset()
+    texts = []
+    for extra in ((), ("--compile",)):
+        out = tmp_path / f"m{len(extra)}.png"
+        code, text, err = run(capsys, "detect", recording, "--out", out, "--model", "ann", *extra)
+        assert code == 0, err
+        texts.append(text.replace(str(out), "OUT"))
+    assert texts[0] == texts[1]  # the same keypoint and match counts
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] >= 1  # it did compile
+
+
 def test_load_recording_reads_an_ecd_folder(tmp_path, capsys):
     seq = simulate(SimulatorConfig(width=W, height=H, duration_s=0.12, seed=2, with_depth=False))
     write_ecd_sequence(seq, tmp_path / "seq")

@@ -22,6 +22,7 @@ from neurofeat.app.inputs import (
     RESOLUTION_HELP,
     add_events_options,
     check_request_memory,
+    prepare_network,
     profiled_input,
     recording,
     resolution,
@@ -224,24 +225,6 @@ def _emit(text: str, out: str | None) -> None:
         print(text, end="" if text.endswith("\n") else "\n")
 
 
-def _prepare(args: argparse.Namespace, name: str, recording: Any, resolution: Any) -> Any:
-    from neurofeat.models import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, prepare_model
-
-    return prepare_model(
-        name,
-        recording=recording,
-        resolution=resolution,
-        # A --compare model gets the default weights, or random ones when --weights random.
-        weights=args.weights
-        if name == args.model or args.weights == RANDOM_WEIGHTS
-        else DEFAULT_WEIGHTS,
-        seed=args.seed,
-        calibration_samples=args.calibration_samples,
-        D=args.levels,
-        sites=args.spiking,
-    )
-
-
 def _include(args: argparse.Namespace) -> tuple[str, ...] | None:
     """``--include`` as a tuple of categories (UsageError naming a bad one and the choices)."""
     import energy
@@ -321,12 +304,12 @@ def _cmd_energy(args: argparse.Namespace) -> None:
         energy.get_costs(args.preset)
     except (KeyError, ValueError) as err:
         raise UsageError(str(err).strip("'\"")) from None
-    prepared = _prepare(args, args.model, rec, res)
+    prepared = prepare_network(args, args.model, rec, res)
     report = _profile(args, prepared, x, args.preset)
     doc = energy_document(prepared, report, res, args.preset, source)
     other = None
     if args.compare:
-        other_prepared = _prepare(args, args.compare, rec, res)
+        other_prepared = prepare_network(args, args.compare, rec, res)
         other = (other_prepared, _profile(args, other_prepared, x, args.preset))
         doc["compare"] = compare_document(report, *other)
     if args.recipe == "all":
@@ -427,7 +410,7 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
     check_outputs(args.out, args.plot)
     check_plot_path(args.plot)
     rec, x, source = profiled_input(args)
-    prepared = _prepare(args, "snn", rec, args.resolution)
+    prepared = prepare_network(args, "snn", rec, args.resolution)
     report = energy.profile(prepared.model, x)
     table = firing_rate_table(report)
     if args.plot:
@@ -451,7 +434,7 @@ def _cmd_info(args: argparse.Namespace) -> None:
     rec = recording(args) if args.model == "snn" or args.events else None
     args.resolution = resolution(args, rec)
     check_request_memory(args, args.model, rec, args.resolution)
-    prepared = _prepare(args, args.model, rec, args.resolution)
+    prepared = prepare_network(args, args.model, rec, args.resolution)
     info = model_info(prepared)
     if args.format == "json":
         _emit(json.dumps(info, indent=2) + "\n", args.out)
@@ -526,7 +509,7 @@ def _cmd_detect(args: argparse.Namespace) -> None:
     check_request_memory(args, args.model, rec, res)
     s0 = torch.from_numpy(rec.surface(t0, res))
     s1 = torch.from_numpy(rec.surface(t1, res))
-    prepared = _prepare(args, args.model, rec, res)
+    prepared = prepare_network(args, args.model, rec, res)
     matches = detect_and_match(
         _optimized(prepared.model) if args.compile else prepared.model,
         s0,

@@ -14,7 +14,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from neurofeat.app.inputs import RESOLUTION_HELP, profiled_input
+from neurofeat.app.inputs import RESOLUTION_HELP, prepare_network, profiled_input
 from neurofeat.app.options import UsageError, check_outputs, network_size
 
 __all__ = ["cmd_export", "register"]
@@ -39,7 +39,6 @@ def cmd_export(args: argparse.Namespace) -> None:
     """Handler of ``neurofeat export``."""
     import importlib.util
 
-    from neurofeat.models import prepare_model
     from neurofeat.models.export import export_onnx, onnx_session, run_onnx
 
     check_outputs(args.out)
@@ -49,16 +48,7 @@ def cmd_export(args: argparse.Namespace) -> None:
             f"export needs {' and '.join(missing)}, not installed: pip install 'neurofeat[onnx]'"
         )
     rec, x, source = profiled_input(args)
-    prepared = prepare_model(
-        args.model,
-        recording=rec,
-        resolution=args.resolution,
-        weights=args.weights,
-        seed=args.seed,
-        calibration_samples=args.calibration_samples,
-        D=args.levels,
-        sites=args.spiking,
-    )
+    prepared = prepare_network(args, args.model, rec, args.resolution)
     import torch
 
     with torch.no_grad():

@@ -15,6 +15,7 @@ __all__ = [
     "DEFAULT_HW",
     "RESOLUTION_HELP",
     "add_events_options",
+    "prepare_network",
     "profiled_input",
     "recording",
     "resolution",
@@ -157,4 +158,25 @@ def check_request_memory(args: argparse.Namespace, name: str, rec: Any, res: Any
     check_memory(
         activation_bytes(h, w) + n * 10 * 4 * (sensor[0] * sensor[1] + h * w),
         f"{name} at {h}x{w} with {n - 2} calibration surfaces of a {sensor[0]}x{sensor[1]} sensor",
+    )
+
+
+def prepare_network(args: argparse.Namespace, name: str, recording: Any, resolution: Any) -> Any:
+    """The network ``name`` as the commands build it (:func:`neurofeat.models.prepare_model`)
+    from ``--weights``, ``--seed``, ``--calibration-samples``, ``--levels`` and ``--spiking``,
+    the SNN calibrated on ``recording`` at ``resolution``."""
+    from neurofeat.models import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, prepare_model
+
+    return prepare_model(
+        name,
+        recording=recording,
+        resolution=resolution,
+        # A --compare model gets the default weights, or random ones when --weights random.
+        weights=args.weights
+        if name == args.model or args.weights == RANDOM_WEIGHTS
+        else DEFAULT_WEIGHTS,
+        seed=args.seed,
+        calibration_samples=args.calibration_samples,
+        D=args.levels,
+        sites=args.spiking,
     )

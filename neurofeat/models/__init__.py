@@ -16,6 +16,7 @@ from .checkpoint import (
 from .es2feat import ES2Feat, convert_to_snn
 from .fpn import PAFPN, BaseConv, Bottleneck, CSPLayer
 from .heads import ConvBN, DescriptorHead, DetectorHead, dense_descriptors, keypoint_probability
+from .inference import keep_freed_memory, optimize
 from .introspection import spiking_sites
 from .loading import (
     DEFAULT_WEIGHTS,
@@ -29,7 +30,6 @@ from .loading import (
     shipped_weights_path,
 )
 from .maxvit import MaxViTBackbone, MaxViTConfig, PartitionAttentionBlock, PartitionSelfAttention
-from .optimize import optimize
 from .registry import MODEL_NAMES, build_model, count_parameters, parameter_breakdown
 from .semantic import DescriptorSemanticFusion, SemanticAttention, SemanticHead
 from .superevent import FeatureOutputs, SuperEvent, check_input, nearest_valid_sizes
@@ -75,6 +75,7 @@ __all__ = [
     "dense_descriptors",
     "keypoint_probability",
     "nearest_valid_sizes",
+    "keep_freed_memory",
     "optimize",
     "parameter_breakdown",
 ]

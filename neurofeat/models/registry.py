@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from .es2feat import ES2Feat, convert_to_snn
-from .optimize import optimize
+from .inference import optimize
 from .superevent import SuperEvent
 
 __all__ = ["MODEL_NAMES", "build_model", "count_parameters", "parameter_breakdown"]

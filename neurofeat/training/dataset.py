@@ -418,22 +418,6 @@ class PairDataset(Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
-    def identity(self) -> dict[str, object]:
-        """What a resumed run must train on again (``train --resume`` compares it): the
-        sequences by name with their frame counts, the number of pairs, the crop, and a digest
-        of the pairs and frame times."""
-        digest = hashlib.sha256(repr(self.items).encode())
-        for source in self.sources:
-            digest.update(np.ascontiguousarray(source.frame_t_us, dtype=np.int64).tobytes())
-        return {
-            "kind": "sequences",
-            "sequences": [s.name for s in self.sources],
-            "frames": [len(s.frame_t_us) for s in self.sources],
-            "pairs": len(self.items),
-            "crop": list(self.crop),
-            "digest": digest.hexdigest()[:16],
-        }
-
     def set_epoch(self, epoch: int) -> None:
         """Select the augmentation draws of ``epoch`` (call before each epoch)."""
         self.epoch = int(epoch)

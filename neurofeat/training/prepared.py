@@ -25,9 +25,7 @@ Item ``k``'s randomness is ``numpy.random.default_rng([seed, epoch, k])``, as in
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -90,17 +88,6 @@ class PreparedPairDataset(Dataset):
 
     def __len__(self) -> int:
         return len(self.items)
-
-    def identity(self) -> dict[str, object]:
-        """What a resumed run must train on again (``train --resume`` compares it): the
-        sequence folders by name, the number of pairs, the crop, a digest of the pair list."""
-        return {
-            "kind": "prepared",
-            "sequences": [Path(s.folder).name for s in self.sequences],
-            "pairs": len(self.items),
-            "crop": list(self.crop),
-            "digest": hashlib.sha256(repr(self.items).encode()).hexdigest()[:16],
-        }
 
     def set_epoch(self, epoch: int) -> None:
         """Select the augmentation draws of ``epoch`` (call before each epoch)."""

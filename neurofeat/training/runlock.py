@@ -23,15 +23,18 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import os
 import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
+
 from energy.atomic import process_alive
 
-__all__ = ["RUN_LOCK", "RunLockedError", "check_run_folder", "run_lock"]
+__all__ = ["RUN_LOCK", "RunLockedError", "check_run_folder", "run_lock", "dataset_identity"]
 
 RUN_LOCK = "run.lock"
 """Name of the lock file inside a run folder."""
@@ -117,3 +120,27 @@ def run_lock(
         if created and _holder(path) == (me, host):
             with contextlib.suppress(FileNotFoundError):
                 path.unlink()
+
+
+def dataset_identity(dataset: object) -> dict[str, object] | None:
+    """What ``train --resume`` compares with the run's checkpoint: the sequences by name (with
+    their frame counts), the number of pairs, the crop, and a digest of the pair list (and the
+    frame times), for a ``PairDataset`` (``sources``) or ``PreparedPairDataset``
+    (``sequences``); ``None`` for a dataset of another kind."""
+    items = getattr(dataset, "items", None)
+    digest = hashlib.sha256(repr(items).encode())
+    if items is None or not hasattr(dataset, "crop"):
+        return None
+    if hasattr(dataset, "sources"):
+        for source in dataset.sources:
+            digest.update(np.ascontiguousarray(source.frame_t_us, dtype=np.int64).tobytes())
+        names = [s.name for s in dataset.sources]
+        identity = {"kind": "sequences", "sequences": names,
+                    "frames": [len(s.frame_t_us) for s in dataset.sources]}  # fmt: skip
+    elif hasattr(dataset, "sequences"):
+        names = [Path(s.folder).name for s in dataset.sequences]
+        identity = {"kind": "prepared", "sequences": names}
+    else:
+        return None
+    identity.update(pairs=len(items), crop=list(dataset.crop), digest=digest.hexdigest()[:16])
+    return identity

@@ -66,7 +66,7 @@ from neurofeat.training.distributed import (
 )
 from neurofeat.training.losses import LossConfig
 from neurofeat.training.prepared import PreparedPairDataset
-from neurofeat.training.runlock import check_run_folder, run_lock
+from neurofeat.training.runlock import check_run_folder, dataset_identity, run_lock
 from neurofeat.training.step import SpikeCounts, compute_loss, reset_states
 
 __all__ = [
@@ -341,16 +341,11 @@ def _set_rng_state(state: dict[str, Any]) -> None:
     random.setstate((state["python"]["version"], tuple(state["python"]["state"]), None))
 
 
-def _dataset_identity(dataset: Any) -> dict | None:
-    identity = getattr(dataset, "identity", None)
-    return identity() if callable(identity) else None
-
-
 def _save(
     model: nn.Module, cfg: TrainConfig, optimizer, epoch: int, step: int, history, dataset=None
 ) -> Path:
     extra = {
-        "dataset": _dataset_identity(dataset),
+        "dataset": dataset_identity(dataset),
         "trainer": "neurofeat.train",
         "epoch": int(epoch),
         "global_step": int(step),
@@ -366,7 +361,7 @@ def _save(
 def _check_same_dataset(extra: dict, dataset: Any, path: Path) -> None:
     """Refuse to resume on other data than the run began with (checkpoints written before the
     dataset was recorded carry none and are not checked)."""
-    stored, now = extra.get("dataset"), _dataset_identity(dataset)
+    stored, now = extra.get("dataset"), dataset_identity(dataset)
     if not isinstance(stored, dict) or now is None:
         return
     diff = [

@@ -47,7 +47,7 @@ def test_snn_on_the_sample_traces_whole_with_eager_counts() -> None:
 
 def test_optimize_and_build_model_compile_share_the_model(monkeypatch) -> None:
     # Not the process-wide allocator setting in the test process (its own test is below).
-    monkeypatch.setattr("neurofeat.models.optimize.keep_freed_memory", lambda: True)
+    monkeypatch.setattr("neurofeat.models.inference.keep_freed_memory", lambda: True)
     model = build_model("superevent")
     compiled = optimize(model)
     assert isinstance(compiled, torch._dynamo.eval_frame.OptimizedModule)
@@ -63,14 +63,15 @@ def test_optimize_and_build_model_compile_share_the_model(monkeypatch) -> None:
 
 _FAULTS = """
 import resource, sys, torch
-from neurofeat.models.optimize import keep_freed_memory
+from neurofeat.models.inference import keep_freed_memory
 if sys.argv[1] == "keep":
     assert keep_freed_memory()
 def faults():
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-torch.empty(1, 256, 160, 240).fill_(1.0)  # 39 MB, a dense descriptor map at 160x240
+for _ in range(10):  # 39 MB, a dense descriptor map at 160x240; the heap settles
+    torch.empty(1, 256, 160, 240).fill_(1.0)
 before = faults()
-for _ in range(5):
+for _ in range(10):
     torch.empty(1, 256, 160, 240).fill_(1.0)
 print(faults() - before)
 """
@@ -87,6 +88,7 @@ def test_keep_freed_memory_stops_the_page_faults_of_large_activations() -> None:
 
     fresh, kept = faults("default"), faults("keep")
     # Each fresh 39 MB block faults in page by page (9,600 faults with 4 KiB pages, 20 with
-    # transparent huge pages); kept blocks are reused without faults.
-    assert fresh >= 5 * 19
-    assert kept <= fresh / 10
+    # transparent huge pages); kept blocks are reused without faults (once in a while a small
+    # allocation splits the free block and the heap grows by one more).
+    assert fresh >= 10 * 19
+    assert kept <= fresh / 4

@@ -45,7 +45,9 @@ def test_superglue_keypoints_are_the_detector_targets_after_the_crop(tmp_path):
     seq = PreparedSequence(_write(tmp_path / "seq"))
     data = PreparedPairDataset([seq], DatasetConfig.no_augmentation())
     assert data.crop == (80, 120) and len(data) == 1
-    identity = data.identity()  # what train --resume compares
+    from neurofeat.training.runlock import dataset_identity
+
+    identity = dataset_identity(data)  # what train --resume compares
     assert identity["sequences"] == ["seq"] and identity["pairs"] == 1
     assert identity["crop"] == [80, 120] and len(identity["digest"]) == 16
     item = data[0]

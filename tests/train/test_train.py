@@ -80,11 +80,12 @@ def test_resume_refuses_another_dataset(straight_run, tiny_dataset, tiny_labelle
     # #16 item 3: the same settings on other data (here: the same sequence under another
     # name, and fewer pairs) must not continue the run silently.
     from neurofeat.training.dataset import DatasetConfig, PairDataset, SequenceSource
+    from neurofeat.training.runlock import dataset_identity
 
     _, out = straight_run
     source, store = tiny_labelled
     stored = load_checkpoint(out / "last.pt", build_model("ann")).extra["dataset"]
-    assert stored == tiny_dataset.identity() and stored["pairs"] == len(tiny_dataset)
+    assert stored == dataset_identity(tiny_dataset) and stored["pairs"] == len(tiny_dataset)
     renamed = SequenceSource(**{**source.__dict__, "name": "other"})
     other = PairDataset([renamed], [store], DatasetConfig(crop=(80, 120), seed=1))
     with pytest.raises(ValueError, match=r"dataset differs \(sequences: checkpoint \['tiny'\]"):

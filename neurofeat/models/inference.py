@@ -27,6 +27,7 @@ of its loops when it compiles: set ``torch.set_num_threads`` before the first fo
 from __future__ import annotations
 
 import ctypes
+import os
 
 import torch
 from torch import nn
@@ -50,7 +51,13 @@ def keep_freed_memory() -> bool:
     return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, 2**31 - 1))
 
 
-def optimize(model: nn.Module, *, dynamic: bool = False, keep_memory: bool = True) -> nn.Module:
+def optimize(
+    model: nn.Module,
+    *,
+    dynamic: bool = False,
+    keep_memory: bool = True,
+    backend: str | None = None,
+) -> nn.Module:
     """``model`` compiled for inference (eval mode): call it like the model, under
     ``torch.no_grad()``.
 
@@ -64,6 +71,9 @@ def optimize(model: nn.Module, *, dynamic: bool = False, keep_memory: bool = Tru
         dynamic: compile once for all input sizes (``True``) instead of once per size.
         keep_memory: call :func:`keep_freed_memory` (process-wide; it speeds up eager
             forwards as much as compiled ones, see ``benchmarks/README.md``).
+        backend: the ``torch.compile`` backend; default ``NEUROFEAT_COMPILE_BACKEND`` if set,
+            else ``"inductor"`` (``"aot_eager"`` traces the same graph and runs it eagerly:
+            no speed-up, seconds instead of minutes to compile, for checking a model traces).
 
     Raises:
         RuntimeError: no C++ compiler for inductor (from torch, on the first forward).
@@ -73,4 +83,6 @@ def optimize(model: nn.Module, *, dynamic: bool = False, keep_memory: bool = Tru
     model.eval()
     if keep_memory:
         keep_freed_memory()
-    return torch.compile(model, dynamic=dynamic)
+    if backend is None:
+        backend = os.environ.get("NEUROFEAT_COMPILE_BACKEND", "inductor")
+    return torch.compile(model, dynamic=dynamic, backend=backend)
