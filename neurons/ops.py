@@ -24,9 +24,9 @@ import weakref
 import torch
 
 from .functional import msf_reconstruct
-from .kernels import _lookup_served, _msf_served, serves_step
+from .kernels import _msf_served, serves_step
 
-__all__ = ["op_key", "table_spike", "msf_spike_op", "compiled_path_enabled"]
+__all__ = ["op_key", "table_spike", "msf_spike_op", "compiling", "compiled_path_enabled"]
 
 _NODES: weakref.WeakValueDictionary[int, torch.nn.Module] = weakref.WeakValueDictionary()
 _KEYS = itertools.count(1)
@@ -44,13 +44,18 @@ def op_key(node: torch.nn.Module, fresh: bool = False) -> int:
     return key
 
 
+def compiling() -> bool:
+    """Whether ``torch.compile`` is tracing the caller, and not ``torch.export`` (which also
+    reports compiling, and whose graphs must hold standard operators): where custom operators
+    take the place of the eager code."""
+    return torch.compiler.is_compiling() and not torch.compiler.is_exporting()
+
+
 def compiled_path_enabled(node: torch.nn.Module, x: torch.Tensor) -> bool:
-    """Whether ``node`` should call its custom operator: traced by ``torch.compile`` (not by
-    ``torch.export``, whose graphs must hold standard operators), a calibrated single-step
-    inference that needs no gradient."""
+    """Whether ``node`` should call its custom operator: :func:`compiling`, a calibrated
+    single-step inference that needs no gradient."""
     return (
-        torch.compiler.is_compiling()
-        and not torch.compiler.is_exporting()
+        compiling()
         and not node.calibrating
         and node.step_mode == "s"
         and node.bound is not None
@@ -59,11 +64,11 @@ def compiled_path_enabled(node: torch.nn.Module, x: torch.Tensor) -> bool:
 
 
 def _like(x: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
-    """``out`` in the layout of ``empty_like(x)``, the layout the fake implementation promises."""
-    want = torch.empty_like(x)
-    if want.stride() == out.stride():
+    """``out`` in the layout of ``empty_like(x)``, the layout the fake implementation promises
+    (the strides come from a meta tensor: nothing is allocated when they already match)."""
+    if torch.empty_like(x, device="meta").stride() == out.stride():
         return out
-    return want.copy_(out)
+    return torch.empty_like(x).copy_(out)
 
 
 @torch.library.custom_op("neurons::table_spike", mutates_args=())
@@ -75,9 +80,7 @@ def table_spike(x: torch.Tensor, key: int) -> torch.Tensor:
             f"neurons::table_spike: no live neuron has key {key}; the compiled model outlived the "
             "neurons it was compiled from: compile the model again"
         )
-    table = node._served_table(x)
-    out = _lookup_served(x, table) if table is not None else node._evaluate(x, node._table(x))
-    return _like(x, out)
+    return _like(x, node._lookup(x))
 
 
 @table_spike.register_fake

@@ -37,12 +37,16 @@ def register(subparsers: Any, add_model_options: Callable[[argparse.ArgumentPars
 
 def cmd_export(args: argparse.Namespace) -> None:
     """Handler of ``neurofeat export``."""
-    import importlib.util
-
-    from neurofeat.models.export import export_onnx, onnx_session, run_onnx
+    from neurofeat.models.export import (
+        ONNX_OPSET,
+        export_onnx,
+        missing_packages,
+        onnx_session,
+        run_onnx,
+    )
 
     check_outputs(args.out)
-    missing = [m for m in ("onnxscript", "onnxruntime") if importlib.util.find_spec(m) is None]
+    missing = missing_packages()
     if missing:
         raise UsageError(
             f"export needs {' and '.join(missing)}, not installed: pip install 'neurofeat[onnx]'"
@@ -60,10 +64,11 @@ def cmd_export(args: argparse.Namespace) -> None:
     got = run_onnx(onnx_session(args.out), x)
     worst = max((want[n] - got[n]).abs().max().item() for n in names)
     h, w = args.resolution
+    outputs = ", ".join(names)
     print(
-        f"{prepared.name} ({prepared.weights}) at {h}x{w} -> {args.out} (ONNX opset 26; outputs "
-        f"{', '.join(names)}); onnxruntime on the {source}: largest difference from PyTorch "
-        f"{worst:.3g}"
+        f"{prepared.name} ({prepared.weights}) at {h}x{w} -> {args.out} (ONNX opset "
+        f"{ONNX_OPSET}; outputs {outputs}); onnxruntime on the {source}: largest "
+        f"difference from PyTorch {worst:.3g}"
     )
     if worst > 1e-4:
         print(f"warning: onnxruntime differs from PyTorch by {worst:.3g}", file=sys.stderr)

@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-__all__ = ["ONNX_OPSET", "export_onnx", "onnx_session", "run_onnx"]
+__all__ = ["ONNX_OPSET", "export_onnx", "missing_packages", "onnx_session", "run_onnx"]
 
 #: The first opset with ``BitCast``, which the exact spiking GELU / SiLU lookup needs.
 ONNX_OPSET = 26
@@ -64,10 +64,16 @@ def _bitcast(x, dtype):
     return onnxscript.values.Opset("", ONNX_OPSET).BitCast(x, to=int(dtype))
 
 
-def _need(module: str, what: str) -> None:
+def missing_packages(*modules: str) -> list[str]:
+    """Those of the onnx extra's ``modules`` (default: all of them) that are not installed."""
     import importlib.util
 
-    if importlib.util.find_spec(module) is None:
+    wanted = modules or ("onnxscript", "onnxruntime")
+    return [m for m in wanted if importlib.util.find_spec(m) is None]
+
+
+def _need(module: str, what: str) -> None:
+    if missing_packages(module):
         raise RuntimeError(f"{what} needs the package {module!r}: pip install 'neurofeat[onnx]'")
 
 

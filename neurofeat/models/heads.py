@@ -23,6 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from neurons.ops import compiling
+
 from .sites import SpikeSite
 
 __all__ = [
@@ -65,18 +67,22 @@ def dense_descriptors(desc_raw: torch.Tensor, cell: int = 8, eps: float = 1e-6) 
         ``[B, D, Hc·cell, Wc·cell]``, bilinear (``align_corners=False``) then L2-normalised, in
         channels-last memory.
     """
-    if torch.compiler.is_compiling() and not torch.compiler.is_exporting():
+    if compiling():
         # Opaque to inductor, whose fused loop for this was 5x slower than these two aten
         # passes (benchmarks/README.md, "Optimised inference").
         return torch.ops.neurofeat.dense_descriptors(desc_raw, cell, eps)
     return _dense_descriptors(desc_raw, cell, eps)
 
 
-def _dense_descriptors(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.Tensor:
+def _upsampled(desc_raw: torch.Tensor, cell: int) -> torch.Tensor:
     # Channels-last: each output pixel is a blend of whole D-vectors and its norm a sum over
     # contiguous memory, which vectorises (1.6x faster than NCHW here).
     desc_raw = desc_raw.contiguous(memory_format=torch.channels_last)
-    desc = F.interpolate(desc_raw, scale_factor=float(cell), mode="bilinear", align_corners=False)
+    return F.interpolate(desc_raw, scale_factor=float(cell), mode="bilinear", align_corners=False)
+
+
+def _dense_descriptors(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.Tensor:
+    desc = _upsampled(desc_raw, cell)
     return desc / (desc.square().sum(dim=1, keepdim=True).sqrt() + eps)
 
 
@@ -84,8 +90,7 @@ def _dense_descriptors(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.T
 def _dense_descriptors_op(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.Tensor:
     """:func:`dense_descriptors` for inference: the norm by ``vector_norm`` (one read, not a
     squared copy) and the division in place, 1.8x faster (equal within 5e-8)."""
-    desc_raw = desc_raw.contiguous(memory_format=torch.channels_last)
-    desc = F.interpolate(desc_raw, scale_factor=float(cell), mode="bilinear", align_corners=False)
+    desc = _upsampled(desc_raw, cell)
     return desc.div_(torch.linalg.vector_norm(desc, dim=1, keepdim=True).add_(eps))
 
 

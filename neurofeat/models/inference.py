@@ -62,15 +62,18 @@ def optimize(
     ``torch.no_grad()``.
 
     The returned module shares ``model``'s parameters and neurons (``last_counts`` of the SNN's
-    neurons are those of the last compiled forward). Outputs equal the eager model's within
-    float tolerance (inductor reorders float sums); the SNN's spike counts are identical
-    (``tests/models/test_optimize.py``; ``benchmarks/fps.py`` checks the full networks).
+    neurons are those of the last compiled forward). ANN outputs equal the eager model's within
+    float tolerance (inductor reorders float sums). The SNN's neurons compute what they do
+    eagerly, but those reordered sums now and then put a neuron's input on the other side of a
+    breakpoint, and that one count changes what follows: 0.10-0.20 % of the counts differ on
+    the sample (``benchmarks/fps.py`` measures it; ``tests/models/test_optimize.py`` and
+    ``tests/neurons/test_compile_ops.py`` check the traced graph and the operators).
 
     Args:
         model: a network (``build_model`` / ``load_model``), or any module.
         dynamic: compile once for all input sizes (``True``) instead of once per size.
         keep_memory: call :func:`keep_freed_memory` (process-wide; it speeds up eager
-            forwards as much as compiled ones, see ``benchmarks/README.md``).
+            forwards too, 1.4-1.9x, see ``benchmarks/README.md``).
         backend: the ``torch.compile`` backend; default ``NEUROFEAT_COMPILE_BACKEND`` if set,
             else ``"inductor"`` (``"aot_eager"`` traces the same graph and runs it eagerly:
             no speed-up, seconds instead of minutes to compile, for checking a model traces).

@@ -40,6 +40,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from neurons.ops import compiling
+
 from .sites import SpikeSite
 
 __all__ = [
@@ -213,7 +215,7 @@ class PartitionSelfAttention(nn.Module):
             scores = self.q_site(q) @ self.k_site(k).transpose(-2, -1)
             weights = self.attn_site(torch.softmax(scores * self.dim_head**-0.5, dim=-1))
             out = weights @ self.v_site(v)
-        elif torch.compiler.is_compiling() and not torch.compiler.is_exporting():
+        elif compiling():
             out = torch.ops.neurofeat.partition_attention(q, k, v, self.dim_head**-0.5)
         else:
             out = F.scaled_dot_product_attention(q, k, v)

@@ -128,9 +128,9 @@ def dataset_identity(dataset: object) -> dict[str, object] | None:
     frame times), for a ``PairDataset`` (``sources``) or ``PreparedPairDataset``
     (``sequences``); ``None`` for a dataset of another kind."""
     items = getattr(dataset, "items", None)
-    digest = hashlib.sha256(repr(items).encode())
     if items is None or not hasattr(dataset, "crop"):
         return None
+    digest = hashlib.sha256(repr(items).encode())
     if hasattr(dataset, "sources"):
         for source in dataset.sources:
             digest.update(np.ascontiguousarray(source.frame_t_us, dtype=np.int64).tobytes())

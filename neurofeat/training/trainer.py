@@ -342,10 +342,10 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 
 
 def _save(
-    model: nn.Module, cfg: TrainConfig, optimizer, epoch: int, step: int, history, dataset=None
+    model: nn.Module, cfg: TrainConfig, optimizer, epoch: int, step: int, history, identity
 ) -> Path:
     extra = {
-        "dataset": dataset_identity(dataset),
+        "dataset": identity,  # dataset_identity of the run's dataset
         "trainer": "neurofeat.train",
         "epoch": int(epoch),
         "global_step": int(step),
@@ -358,10 +358,11 @@ def _save(
     return save_checkpoint(cfg.checkpoint_path, model, model_name=name, extra=extra)
 
 
-def _check_same_dataset(extra: dict, dataset: Any, path: Path) -> None:
-    """Refuse to resume on other data than the run began with (checkpoints written before the
-    dataset was recorded carry none and are not checked)."""
-    stored, now = extra.get("dataset"), dataset_identity(dataset)
+def _check_same_dataset(extra: dict, now: dict | None, path: Path) -> None:
+    """Refuse to resume on other data than the run began with (``now``: its
+    :func:`dataset_identity`; checkpoints written before the dataset was recorded carry none and
+    are not checked)."""
+    stored = extra.get("dataset")
     if not isinstance(stored, dict) or now is None:
         return
     diff = [
@@ -458,6 +459,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
     random.seed(config.seed)
 
     history: dict[str, list[dict[str, float]]] = {"steps": [], "epochs": []}
+    identity = dataset_identity(dataset)  # recorded in every checkpoint, checked on resume
     start_epoch, global_step = 0, 0
     if config.resume:
         path = config.checkpoint_path
@@ -467,7 +469,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         model = built.model
         loaded = load_checkpoint(path, model)
         _check_resumable(loaded.extra, config, path)
-        _check_same_dataset(loaded.extra, dataset, path)
+        _check_same_dataset(loaded.extra, identity, path)
         extra = loaded.extra
         start_epoch, global_step = int(extra["epoch"]) + 1, int(extra["global_step"])
         history = {"steps": list(extra["history"]["steps"]),
@@ -478,7 +480,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         extra = None
     model.to(device)
     if config.epochs == 0:
-        path = _save(model, config, None, -1, 0, history, dataset) if ctx.is_main else None
+        path = _save(model, config, None, -1, 0, history, identity) if ctx.is_main else None
         model.eval()
         return TrainResult(model, path, 0, history, init_weights=built.weights)
 
@@ -546,7 +548,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         summary.update({k: float(np.mean([r[k] for r in rows])) for k in _TERMS})
         history["epochs"].append(summary)
         if ctx.is_main:
-            _save(unwrap_model(net), config, optimizer, epoch, global_step, history, dataset)
+            _save(unwrap_model(net), config, optimizer, epoch, global_step, history, identity)
             _write_logs(out_dir, history, config)
         if config.time_budget_s is not None:
             elapsed = time.monotonic() - t_start
