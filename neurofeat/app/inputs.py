@@ -28,8 +28,9 @@ RESOLUTION_HELP = (
 )
 
 COMPILE_HELP = (
-    "run the network compiled by torch.compile (neurofeat.models.optimize): faster forwards "
-    "after a compile of minutes on the first one per input size (cached on disk for later runs)"
+    "run the network compiled by torch.compile (neurofeat.models.optimize): the eager model's "
+    "spike counts, faster forwards after a compile of minutes on the first one per input size "
+    "(cached on disk for later runs)"
 )
 
 EVENTS_HELP = (

@@ -137,7 +137,12 @@ class ES2Feat(SuperEvent):
         f = self.features(x)
         sem_logits = self.semantic_head(f)  # [B, 1, H, W]
         sem_prob = torch.sigmoid(sem_logits)
-        sem_cells = self.semantic_site(F.pixel_unshuffle(sem_prob, self.cell))  # [B, 64, Hc, Wc]
+        # Channels-last, as every other convolution input: the compiled network's sums then
+        # equal the eager ones (neurofeat.models.inference).
+        sem_cells = F.pixel_unshuffle(sem_prob, self.cell).contiguous(
+            memory_format=torch.channels_last
+        )
+        sem_cells = self.semantic_site(sem_cells)  # [B, 64, Hc, Wc]
         logits = self.detector(f, modulation=self.semantic_attention(sem_cells))
         desc_raw = self.semantic_fusion(self.descriptor(f), sem_cells)
         return FeatureOutputs(

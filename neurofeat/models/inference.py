@@ -9,10 +9,23 @@ inference"):
 * **The neurons stay the fused numba kernels**: under compilation each calibrated neuron calls its
   custom operator (:mod:`neurons.ops`), which the compiler keeps as one opaque call, so the whole
   SNN traces into one graph.
-* **Two operators are kept out of inductor** because its code for them was slower: the
-  partition attention (``neurofeat::partition_attention``: two batched matmuls around a softmax,
-  2-2.4x faster than the CPU flash-attention kernel that inductor's pattern matcher would put
-  back) and the dense descriptor (``neurofeat::dense_descriptors``).
+* **Exact by default** (``exact=True``): the compiled model computes the eager model's values
+  bit for bit wherever no activation is recomputed in inductor's own code, so the SNN's spike
+  counts are the eager ones (0 of 8.16 M differ on the sample at 160x240 and 480x640; with
+  ``exact=False`` 7,880 and 113,971 did, one count moved across a breakpoint changing what
+  follows). Three things make it so: LayerNorm and BatchNorm keep their eager kernels
+  (inductor's decompositions sum in another order); every 2-D convolution runs channels-last
+  (mkldnn's sums depend on the input's memory format, and inductor picks its own layouts for
+  intermediate tensors, so this project's networks run every convolution channels-last eagerly
+  too and inductor is told to do the same); the partition attention runs the eager model's
+  ``F.scaled_dot_product_attention`` kernel. The ANN's GELU and SiLU are fused by inductor and
+  agree within float tolerance.
+* **``exact=False``** lets inductor decompose the norms and choose layouts, and runs the
+  partition attention as ``neurofeat::partition_attention`` (two batched matmuls around a
+  softmax, opaque so that inductor's pattern matcher cannot turn it back into the flash kernel);
+  3-6 % faster at 160x240, not faster at 480x640 (``benchmarks/README.md``).
+* **The dense descriptor is kept out of inductor** (``neurofeat::dense_descriptors``): inductor's
+  fused loop for it was 8-12x slower than interpolate + norm + division.
 * **Freed memory is kept** (:func:`keep_freed_memory`, process-wide), so the large activations
   are not page-faulted in afresh at every forward; this alone makes eager forwards 1.6-1.7x
   faster at 160x240.
@@ -51,9 +64,39 @@ def keep_freed_memory() -> bool:
     return bool(mallopt(m_mmap_max, 0)) and bool(mallopt(m_trim_threshold, 2**31 - 1))
 
 
+#: Operators that the exact compile leaves to their eager kernels: inductor's own code for them
+#: sums in another order (last bits differ), which now and then moves a neuron's input across a
+#: breakpoint. Their neighbours are convolutions, matmuls and the opaque neurons, so little
+#: fusion is lost.
+_EAGER_KERNELS = (
+    "native_layer_norm",
+    "native_batch_norm",
+    "_native_batch_norm_legit",
+    "_native_batch_norm_legit_no_training",
+)
+
+
+def _exact_inductor(gm: torch.fx.GraphModule, example_inputs: list) -> object:
+    """Inductor with the eager values: the norms keep their eager kernels (not decomposed, so
+    inductor calls them), and every 2-D convolution runs channels-last, as this project's
+    networks run them eagerly (mkldnn's sums depend on the input's memory format)."""
+    from torch._inductor.compile_fx import compile_fx
+    from torch._inductor.decomposition import select_decomp_table
+
+    table = {
+        op: fn
+        for op, fn in select_decomp_table().items()
+        if getattr(op, "_overloadpacket", None) is None
+        or op._overloadpacket.__name__ not in _EAGER_KERNELS
+    }
+    patches = {"layout_optimization": True, "force_layout_optimization": True}
+    return compile_fx(gm, example_inputs, decompositions=table, config_patches=patches)
+
+
 def optimize(
     model: nn.Module,
     *,
+    exact: bool = True,
     dynamic: bool = False,
     keep_memory: bool = True,
     backend: str | None = None,
@@ -62,15 +105,18 @@ def optimize(
     ``torch.no_grad()``.
 
     The returned module shares ``model``'s parameters and neurons (``last_counts`` of the SNN's
-    neurons are those of the last compiled forward). ANN outputs equal the eager model's within
-    float tolerance (inductor reorders float sums). The SNN's neurons compute what they do
-    eagerly, but those reordered sums now and then put a neuron's input on the other side of a
-    breakpoint, and that one count changes what follows: 0.10-0.20 % of the counts differ on
-    the sample (``benchmarks/fps.py`` measures it; ``tests/models/test_optimize.py`` and
-    ``tests/neurons/test_compile_ops.py`` check the traced graph and the operators).
+    neurons are those of the last compiled forward). With ``exact`` (the default) the SNN's
+    outputs and spike counts equal the eager model's bit for bit, and the ANN's within float
+    tolerance (its GELU / SiLU are inductor's code); see the module docstring for how, and
+    ``benchmarks/fps.py`` / ``tests/models/test_optimize.py`` for the checks. The guarantee
+    holds for networks whose eager convolutions read channels-last tensors, as this project's
+    do; another model's NCHW convolutions run channels-last when compiled, within float
+    tolerance of eager.
 
     Args:
         model: a network (``build_model`` / ``load_model``), or any module.
+        exact: keep the eager values (above); ``False``: inductor's own norms, layouts and an
+            explicit attention, 0.10-2.8 % of the SNN's counts differing from eager.
         dynamic: compile once for all input sizes (``True``) instead of once per size.
         keep_memory: call :func:`keep_freed_memory` (process-wide; it speeds up eager
             forwards too, 1.4-1.9x, see ``benchmarks/README.md``).
@@ -86,6 +132,11 @@ def optimize(
     model.eval()
     if keep_memory:
         keep_freed_memory()
+    for module in model.modules():
+        if hasattr(module, "fast_attention"):
+            module.fast_attention = not exact
     if backend is None:
         backend = os.environ.get("NEUROFEAT_COMPILE_BACKEND", "inductor")
+    if backend == "inductor" and exact:
+        backend = _exact_inductor
     return torch.compile(model, dynamic=dynamic, backend=backend)

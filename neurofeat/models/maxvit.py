@@ -185,7 +185,13 @@ class PartitionSelfAttention(nn.Module):
     along the channel axis, as in the public SuperEvent weights.
 
     Input and output ``[N, L, C]`` (N token groups of L tokens).
+
+    ``fast_attention`` (set by ``optimize(..., exact=False)``): under ``torch.compile`` run the
+    attention as the opaque ``neurofeat::partition_attention`` instead of the eager model's
+    ``F.scaled_dot_product_attention`` kernel: faster, but not bit for bit the eager values.
     """
+
+    fast_attention = False
 
     def __init__(self, dim: int, dim_head: int = 8) -> None:
         super().__init__()
@@ -215,7 +221,7 @@ class PartitionSelfAttention(nn.Module):
             scores = self.q_site(q) @ self.k_site(k).transpose(-2, -1)
             weights = self.attn_site(torch.softmax(scores * self.dim_head**-0.5, dim=-1))
             out = weights @ self.v_site(v)
-        elif compiling():
+        elif self.fast_attention and compiling():
             out = torch.ops.neurofeat.partition_attention(q, k, v, self.dim_head**-0.5)
         else:
             out = F.scaled_dot_product_attention(q, k, v)
@@ -324,6 +330,9 @@ class MaxViTBackbone(nn.Module):
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         features = []
+        # Every convolution reads channels-last (the later stages' inputs are permuted views of
+        # channels-last tensors): compiled and eager sums then agree (neurofeat.models.inference).
+        x = x.contiguous(memory_format=torch.channels_last)
         for stage in self.stages:
             x = stage(x)
             features.append(x)

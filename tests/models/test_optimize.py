@@ -5,11 +5,16 @@ takes minutes here, so benchmarks/fps.py checks it on the sample, at every size 
 
 from __future__ import annotations
 
+import copy
+
 import torch
+from torch import nn
 
 import neurons
 from neurofeat.input.sample import load_sample
 from neurofeat.models import build_model, optimize, prepare_model
+from neurofeat.models.fpn import BaseConv
+from neurofeat.models.maxvit import MaxViTBackbone, MaxViTConfig
 
 
 def _graphs_backend(graphs: list):
@@ -41,8 +46,11 @@ def test_snn_on_the_sample_traces_whole_with_eager_counts() -> None:
     assert calls.count("neurons.msf_spike") == len(nodes) - table > 0
     for n, m in nodes.items():
         assert torch.equal(m.last_counts, want_counts[n]), n
+    # The traced graph runs a few operators in another memory layout than eager (the strides
+    # torch's meta functions give), so the analogue outputs agree within float tolerance; the
+    # exact path is inductor's, tested below.
     for key in want:
-        torch.testing.assert_close(got[key], want[key], rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(got[key], want[key], rtol=1e-4, atol=1e-5)
 
 
 def test_optimize_and_build_model_compile_share_the_model(monkeypatch) -> None:
@@ -92,3 +100,51 @@ def test_keep_freed_memory_stops_the_page_faults_of_large_activations() -> None:
     # allocation splits the free block and the heap grows by one more).
     assert fresh >= 10 * 19
     assert kept <= fresh / 4
+
+
+class _StageAndConv(nn.Module):
+    """The project's pieces whose compiled sums differ from eager ones unless ``exact``: a
+    stride-2 conv on an NCHW input, LayerNorms, the partition attention, a conv + BatchNorm +
+    SiLU."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        config = MaxViTConfig(stage_channels=(16,))
+        self.backbone = MaxViTBackbone(config)
+        self.head = BaseConv(16, 16, 3)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.backbone(x)[-1])
+
+
+def test_exact_compile_gives_the_eager_bits_and_counts(monkeypatch) -> None:
+    monkeypatch.setattr("neurofeat.models.inference.keep_freed_memory", lambda: True)
+    torch.manual_seed(0)
+    ann = _StageAndConv().eval()
+    for module in ann.modules():  # trained-looking norms, not the identity at initialisation
+        if isinstance(module, nn.BatchNorm2d | nn.LayerNorm):
+            nn.init.normal_(module.weight, 1.0, 0.3)
+            nn.init.normal_(module.bias, 0.0, 0.3)
+        if isinstance(module, nn.BatchNorm2d):
+            module.running_var.uniform_(0.5, 2.0)
+    x = torch.rand(1, 10, 20, 40)
+    # Without the activations (whose ANN forms inductor computes its own way, within float
+    # tolerance), what is left must be bit for bit the eager values.
+    identity = {nn.GELU: lambda m: nn.Identity(), nn.SiLU: lambda m: nn.Identity()}
+    linear = neurons.convert(ann, identity)
+    snn = neurons.convert(ann, D=8)
+    neurons.calibrate(snn, [x])
+    nodes = [m for m in snn.modules() if isinstance(m, neurons.MultiLevelNode)]
+    with torch.no_grad():
+        want_linear, want_snn = linear(x), snn(x)
+        want_counts = [n.last_counts.clone() for n in nodes]
+        torch._dynamo.reset()
+        fast = optimize(copy.deepcopy(linear), exact=False)(x)
+        exact_linear = optimize(linear)(x)
+        exact_snn = optimize(snn)(x)
+    assert not torch.equal(fast, want_linear)  # inductor's own sums: the last bits differ
+    assert torch.equal(exact_linear, want_linear)
+    assert torch.equal(exact_snn, want_snn)
+    for node, want in zip(nodes, want_counts, strict=True):
+        assert torch.equal(node.last_counts, want), node
+        assert want.abs().sum() > 0  # the neurons fire: the comparison is not between zeros
