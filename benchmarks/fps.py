@@ -14,7 +14,9 @@ last event; ``--weights random`` takes seeded random weights and a sparse MCTS-l
 of the values non-zero). Backends:
 
 * ``eager``: the model as built.
-* ``compiled``: :func:`neurofeat.models.optimize` (``torch.compile``, inductor). Its first call
+* ``compiled``: :func:`neurofeat.models.optimize` (``torch.compile``, inductor, ``exact=True``:
+  the eager model's values and spike counts). ``compiled_fast``: ``optimize(...,
+  exact=False)``, inductor's own norms and layouts and the explicit attention. Their first call
   (the compile, or the load from inductor's on-disk cache in a second run) is the ``warm-up``
   column. Inductor bakes the thread count into its loops, so one run times one ``--threads``.
 * ``onnx``: :func:`neurofeat.models.export.export_onnx`, run by onnxruntime with as many
@@ -36,6 +38,7 @@ print the ratios the targets of issue 15 name.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -56,7 +59,7 @@ import neurons  # noqa: E402
 from neurofeat.models import build_model, optimize  # noqa: E402
 from neurofeat.models.inference import keep_freed_memory  # noqa: E402
 
-BACKENDS = ("eager", "compiled", "onnx")
+BACKENDS = ("eager", "compiled", "compiled_fast", "onnx")
 
 
 def mcts_like(h: int, w: int, seed: int) -> torch.Tensor:
@@ -196,21 +199,25 @@ def main(argv: list[str] | None = None) -> int:
                 want_counts = spike_counts(model)
                 row.update(gflop=flops / 1e9, limit_ms=1e3 * flops / (rate * 1e9))
                 runners[(name, "eager")] = lambda m=model, x=x: m(x)
-                if "compiled" in args.backends:
-                    compiled = optimize(model)
+                for backend, exact in (("compiled", True), ("compiled_fast", False)):
+                    if backend not in args.backends:
+                        continue
+                    # its own copy: optimize sets the attention flag on the model it is given
+                    target = model if exact else copy.deepcopy(model)
+                    compiled = optimize(target, exact=exact)
                     t0 = time.perf_counter()
                     got = outputs(compiled(x))
-                    row["compiled_warmup_s"] = time.perf_counter() - t0
-                    row["compiled_max_diff"] = max(
+                    row[f"{backend}_warmup_s"] = time.perf_counter() - t0
+                    row[f"{backend}_max_diff"] = max(
                         (want[k] - got[k]).abs().max().item() for k in want
                     )
-                    counts = spike_counts(model)
+                    counts = spike_counts(target)
                     if want_counts:
-                        row["compiled_counts_differ"] = sum(
+                        row[f"{backend}_counts_differ"] = sum(
                             int((want_counts[n] != counts[n]).sum()) for n in want_counts
                         )
                         row["counts"] = sum(c.numel() for c in want_counts.values())
-                    runners[(name, "compiled")] = lambda c=compiled, x=x: c(x)
+                    runners[(name, backend)] = lambda c=compiled, x=x: c(x)
                 if "onnx" in args.backends:
                     path = os.path.join(tmp.name, f"{name}_{h}x{w}.onnx")
                     t0 = time.perf_counter()
@@ -251,9 +258,10 @@ def main(argv: list[str] | None = None) -> int:
         extra = [
             f"{k} {row[k]:.3g}" for k in row if k.endswith(("_warmup_s", "_export_s", "_diff"))
         ]
-        if "compiled_counts_differ" in row:
-            differ, total = row["compiled_counts_differ"], row["counts"]
-            extra.append(f"compiled spike counts differing {differ} of {total}")
+        for backend in ("compiled", "compiled_fast"):
+            if f"{backend}_counts_differ" in row:
+                differ, total = row[f"{backend}_counts_differ"], row["counts"]
+                extra.append(f"{backend} spike counts differing {differ} of {total}")
         print(f"# {row['model']} {row['resolution']}: " + ", ".join(extra))
     if args.json:
         with open(args.json, "w") as f:
