@@ -72,7 +72,6 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from .heads import dense_descriptors, keypoint_probability
@@ -137,12 +136,7 @@ class ES2Feat(SuperEvent):
         f = self.features(x)
         sem_logits = self.semantic_head(f)  # [B, 1, H, W]
         sem_prob = torch.sigmoid(sem_logits)
-        # Channels-last, as every other convolution input: the compiled network's sums then
-        # equal the eager ones (neurofeat.models.inference).
-        sem_cells = F.pixel_unshuffle(sem_prob, self.cell).contiguous(
-            memory_format=torch.channels_last
-        )
-        sem_cells = self.semantic_site(sem_cells)  # [B, 64, Hc, Wc]
+        sem_cells = self.semantic_site(cells_channels_last(sem_prob, self.cell))  # [B, 64, Hc, Wc]
         logits = self.detector(f, modulation=self.semantic_attention(sem_cells))
         desc_raw = self.semantic_fusion(self.descriptor(f), sem_cells)
         return FeatureOutputs(
@@ -153,6 +147,17 @@ class ES2Feat(SuperEvent):
             semantic_logits=sem_logits.squeeze(1),
             semantic_prob=sem_prob.squeeze(1),
         )
+
+
+def cells_channels_last(x: torch.Tensor, cell: int) -> torch.Tensor:
+    """``F.pixel_unshuffle(x, cell)`` laid out channels-last, as every other convolution input
+    of the networks: compiled and eager sums then agree (``neurofeat.models.inference``). Built
+    by views and one copy, so that a traced graph keeps the layout (a traced
+    ``.contiguous(memory_format=...)`` after ``pixel_unshuffle`` did not)."""
+    b, c, h, w = x.shape
+    hc, wc = h // cell, w // cell
+    blocks = x.reshape(b, c, hc, cell, wc, cell).permute(0, 2, 4, 1, 3, 5)
+    return blocks.reshape(b, hc, wc, c * cell * cell).permute(0, 3, 1, 2)
 
 
 def _site_neuron(D: int) -> Callable[[nn.Module], nn.Module]:

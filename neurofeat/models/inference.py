@@ -9,21 +9,25 @@ inference"):
 * **The neurons stay the fused numba kernels**: under compilation each calibrated neuron calls its
   custom operator (:mod:`neurons.ops`), which the compiler keeps as one opaque call, so the whole
   SNN traces into one graph.
-* **Exact by default** (``exact=True``): the compiled model computes the eager model's values
-  bit for bit wherever no activation is recomputed in inductor's own code, so the SNN's spike
-  counts are the eager ones (0 of 8.16 M differ on the sample at 160x240 and 480x640; with
-  ``exact=False`` 7,880 and 113,971 did, one count moved across a breakpoint changing what
-  follows). Three things make it so: LayerNorm and BatchNorm keep their eager kernels
-  (inductor's decompositions sum in another order); every 2-D convolution runs channels-last
-  (mkldnn's sums depend on the input's memory format, and inductor picks its own layouts for
-  intermediate tensors, so this project's networks run every convolution channels-last eagerly
-  too and inductor is told to do the same); the partition attention runs the eager model's
-  ``F.scaled_dot_product_attention`` kernel. The ANN's GELU and SiLU are fused by inductor and
-  agree within float tolerance.
+* **Exact by default** (``exact=True``, with the inductor backend): the compiled model computes
+  the eager model's values bit for bit wherever no activation is recomputed in inductor's own
+  code, so the SNN's spike counts are the eager ones (on the sample, 0 of 8.16 M differ at
+  160x240 and 0 of 65.3 M at 480x640; with ``exact=False`` 7,880 and 132,184 did on one
+  thread: one count moved across a breakpoint changes what follows). Three things make it so:
+  LayerNorm and BatchNorm keep their eager kernels (inductor's decompositions sum in another
+  order); every 2-D convolution runs channels-last (mkldnn's sums depend on the input's memory
+  format, and inductor picks its own layouts for intermediate tensors: this project's networks
+  run every convolution channels-last eagerly, and inductor's layout optimisation, which its
+  CPU heuristics already choose for graphs with convolutions, is forced on); the partition
+  attention runs the eager model's ``F.scaled_dot_product_attention`` kernel. Not covered by
+  construction: the ANN's GELU and SiLU, and in a spike-driven SNN (``sites="all"``) the
+  softmax and sigmoid in front of its attention and semantic neurons, which inductor computes
+  its own way (within float tolerance; such an SNN's counts can then differ).
 * **``exact=False``** lets inductor decompose the norms and choose layouts, and runs the
   partition attention as ``neurofeat::partition_attention`` (two batched matmuls around a
   softmax, opaque so that inductor's pattern matcher cannot turn it back into the flash kernel);
-  3-6 % faster at 160x240, not faster at 480x640 (``benchmarks/README.md``).
+  in the runs of ``benchmarks/README.md`` it was 0-6 % faster at 160x240 and not faster at
+  480x640.
 * **The dense descriptor is kept out of inductor** (``neurofeat::dense_descriptors``): inductor's
   fused loop for it was 8-12x slower than interpolate + norm + division.
 * **Freed memory is kept** (:func:`keep_freed_memory`, process-wide), so the large activations
@@ -44,6 +48,8 @@ import os
 
 import torch
 from torch import nn
+
+from .maxvit import PartitionSelfAttention
 
 __all__ = ["keep_freed_memory", "optimize"]
 
@@ -89,6 +95,8 @@ def _exact_inductor(gm: torch.fx.GraphModule, example_inputs: list) -> object:
         if getattr(op, "_overloadpacket", None) is None
         or op._overloadpacket.__name__ not in _EAGER_KERNELS
     }
+    # Forced, not left to inductor's heuristics (which pick it on CPU graphs with convolutions
+    # today); the patch also keeps these graphs' cache keys apart from default compiles'.
     patches = {"layout_optimization": True, "force_layout_optimization": True}
     return compile_fx(gm, example_inputs, decompositions=table, config_patches=patches)
 
@@ -105,18 +113,23 @@ def optimize(
     ``torch.no_grad()``.
 
     The returned module shares ``model``'s parameters and neurons (``last_counts`` of the SNN's
-    neurons are those of the last compiled forward). With ``exact`` (the default) the SNN's
-    outputs and spike counts equal the eager model's bit for bit, and the ANN's within float
-    tolerance (its GELU / SiLU are inductor's code); see the module docstring for how, and
-    ``benchmarks/fps.py`` / ``tests/models/test_optimize.py`` for the checks. The guarantee
-    holds for networks whose eager convolutions read channels-last tensors, as this project's
-    do; another model's NCHW convolutions run channels-last when compiled, within float
-    tolerance of eager.
+    neurons are those of the last compiled forward). With ``exact`` (the default) and inductor,
+    the SNN's outputs and spike counts (paper conversion) equal the eager model's bit for bit,
+    and the ANN's within float tolerance (its GELU / SiLU are inductor's code); see the module
+    docstring for how and what is not covered, and ``benchmarks/fps.py`` /
+    ``tests/models/test_optimize.py`` for the checks. The guarantee holds for networks whose
+    eager convolutions read channels-last tensors, as this project's do; another model's NCHW
+    convolutions run channels-last when compiled, within float tolerance of eager. Other
+    backends compile as they do.
+
+    ``exact`` is recorded on the model's attention modules, which a compiled model reads: one
+    model is optimised one way; to compile it both ways, optimise a ``copy.deepcopy`` of it.
 
     Args:
         model: a network (``build_model`` / ``load_model``), or any module.
         exact: keep the eager values (above); ``False``: inductor's own norms, layouts and an
-            explicit attention, 0.10-2.8 % of the SNN's counts differing from eager.
+            explicit attention, 0.10-0.20 % of the SNN's counts differing from eager on the
+            sample at 160x240 and 480x640 (2.8 % at 40x80).
         dynamic: compile once for all input sizes (``True``) instead of once per size.
         keep_memory: call :func:`keep_freed_memory` (process-wide; it speeds up eager
             forwards too, 1.4-1.9x, see ``benchmarks/README.md``).
@@ -125,16 +138,25 @@ def optimize(
             no speed-up, seconds instead of minutes to compile, for checking a model traces).
 
     Raises:
+        TypeError: ``model`` is not an ``nn.Module``.
+        ValueError: ``model`` was optimised before with the other ``exact``.
         RuntimeError: no C++ compiler for inductor (from torch, on the first forward).
     """
     if not isinstance(model, nn.Module):
         raise TypeError(f"optimize expects a torch.nn.Module, got {type(model).__name__}")
+    attention = [m for m in model.modules() if isinstance(m, PartitionSelfAttention)]
+    earlier = {m.__dict__["fast_attention"] for m in attention if "fast_attention" in m.__dict__}
+    if earlier and earlier != {not exact}:
+        raise ValueError(
+            f"optimize(exact={exact}): this model was optimised with exact={not exact} before, "
+            "and a compiled model reads the setting from the model it was compiled from; "
+            "optimise a copy (copy.deepcopy(model)) to compile it both ways"
+        )
     model.eval()
     if keep_memory:
         keep_freed_memory()
-    for module in model.modules():
-        if hasattr(module, "fast_attention"):
-            module.fast_attention = not exact
+    for module in attention:
+        module.fast_attention = not exact
     if backend is None:
         backend = os.environ.get("NEUROFEAT_COMPILE_BACKEND", "inductor")
     if backend == "inductor" and exact:

@@ -140,3 +140,13 @@ def test_ann_site_names_put_relus_in_heads_and_semantic_branch(ann):
     ]
     assert sum(isinstance(m, nn.GELU) for m in ann.modules()) == 6
     assert sum(isinstance(m, nn.SiLU) for m in ann.modules()) == 32
+
+
+def test_semantic_cells_are_pixel_unshuffle_laid_out_channels_last() -> None:
+    from neurofeat.models.es2feat import cells_channels_last
+
+    for shape in [(2, 1, 40, 80), (1, 3, 16, 24)]:
+        x = torch.rand(*shape)
+        cells = cells_channels_last(x, 8)
+        assert torch.equal(cells, F.pixel_unshuffle(x, 8))
+        assert cells.is_contiguous(memory_format=torch.channels_last)

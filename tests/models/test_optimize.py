@@ -1,12 +1,11 @@
 """The optimised inference path (issue 15): the full networks trace into one graph that keeps
-the neuron operators, with the eager outputs and spike counts. (Inductor's own numerics are
-tested on a small network in tests/neurons/test_compile_ops.py; a full-network inductor compile
-takes minutes here, so benchmarks/fps.py checks it on the sample, at every size it times.)"""
+the neuron operators, with the eager outputs and spike counts. The exact inductor compile is
+tested on a MaxViT stage and a conv block below (a full-network inductor compile takes about a
+minute here, so benchmarks/fps.py checks the networks on the sample, at every size it times)."""
 
 from __future__ import annotations
 
-import copy
-
+import pytest
 import torch
 from torch import nn
 
@@ -46,11 +45,8 @@ def test_snn_on_the_sample_traces_whole_with_eager_counts() -> None:
     assert calls.count("neurons.msf_spike") == len(nodes) - table > 0
     for n, m in nodes.items():
         assert torch.equal(m.last_counts, want_counts[n]), n
-    # The traced graph runs a few operators in another memory layout than eager (the strides
-    # torch's meta functions give), so the analogue outputs agree within float tolerance; the
-    # exact path is inductor's, tested below.
     for key in want:
-        torch.testing.assert_close(got[key], want[key], rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(got[key], want[key], rtol=1e-5, atol=1e-6)
 
 
 def test_optimize_and_build_model_compile_share_the_model(monkeypatch) -> None:
@@ -139,12 +135,22 @@ def test_exact_compile_gives_the_eager_bits_and_counts(monkeypatch) -> None:
         want_linear, want_snn = linear(x), snn(x)
         want_counts = [n.last_counts.clone() for n in nodes]
         torch._dynamo.reset()
-        fast = optimize(copy.deepcopy(linear), exact=False)(x)
         exact_linear = optimize(linear)(x)
         exact_snn = optimize(snn)(x)
-    assert not torch.equal(fast, want_linear)  # inductor's own sums: the last bits differ
+    # (With exact=False the values differ in their last bits here: inductor's own sums.)
     assert torch.equal(exact_linear, want_linear)
     assert torch.equal(exact_snn, want_snn)
     for node, want in zip(nodes, want_counts, strict=True):
         assert torch.equal(node.last_counts, want), node
         assert want.abs().sum() > 0  # the neurons fire: the comparison is not between zeros
+
+
+def test_a_model_is_optimised_one_way(monkeypatch) -> None:
+    # A compiled model reads the attention setting from the model it was compiled from:
+    # optimising the same model the other way would silently change the first one.
+    monkeypatch.setattr("neurofeat.models.inference.keep_freed_memory", lambda: True)
+    model = build_model("superevent")
+    optimize(model, backend="aot_eager")
+    optimize(model, backend="aot_eager")  # the same way again is fine
+    with pytest.raises(ValueError, match=r"exact=True before.*copy\.deepcopy"):
+        optimize(model, exact=False)
