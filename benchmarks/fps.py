@@ -258,10 +258,10 @@ def main(argv: list[str] | None = None) -> int:
         extra = [
             f"{k} {row[k]:.3g}" for k in row if k.endswith(("_warmup_s", "_export_s", "_diff"))
         ]
-        for backend in ("compiled", "compiled_fast"):
-            if f"{backend}_counts_differ" in row:
-                differ, total = row[f"{backend}_counts_differ"], row["counts"]
-                extra.append(f"{backend} spike counts differing {differ} of {total}")
+        for key in row:
+            if key.endswith("_counts_differ"):
+                backend = key.removesuffix("_counts_differ")
+                extra.append(f"{backend} spike counts differing {row[key]} of {row['counts']}")
         print(f"# {row['model']} {row['resolution']}: " + ", ".join(extra))
     if args.json:
         with open(args.json, "w") as f:

@@ -4,8 +4,8 @@ What it does, each measured on this project's CPU (``benchmarks/README.md``, "Op
 inference"):
 
 * **Inductor** (the default backend; it needs the C++ compiler that is on the machine) fuses the
-  elementwise work around the convolutions and matmuls (norms, GELU/SiLU, residuals, the heads'
-  softmax and pixel shuffle) into generated C++ loops.
+  elementwise work around the convolutions and matmuls (GELU/SiLU, residuals, the heads'
+  softmax and pixel shuffle; the norms too with ``exact=False``) into generated C++ loops.
 * **The neurons stay the fused numba kernels**: under compilation each calibrated neuron calls its
   custom operator (:mod:`neurons.ops`), which the compiler keeps as one opaque call, so the whole
   SNN traces into one graph.
@@ -144,9 +144,10 @@ def optimize(
     """
     if not isinstance(model, nn.Module):
         raise TypeError(f"optimize expects a torch.nn.Module, got {type(model).__name__}")
-    attention = [m for m in model.modules() if isinstance(m, PartitionSelfAttention)]
-    earlier = {m.__dict__["fast_attention"] for m in attention if "fast_attention" in m.__dict__}
-    if earlier and earlier != {not exact}:
+    # (id of the model, exact) of its last optimize; a copy carries the original's id, so a
+    # copy counts as fresh.
+    earlier = model.__dict__.get("_neurofeat_optimized")
+    if earlier is not None and earlier[0] == id(model) and earlier[1] != exact:
         raise ValueError(
             f"optimize(exact={exact}): this model was optimised with exact={not exact} before, "
             "and a compiled model reads the setting from the model it was compiled from; "
@@ -155,8 +156,10 @@ def optimize(
     model.eval()
     if keep_memory:
         keep_freed_memory()
-    for module in attention:
-        module.fast_attention = not exact
+    for module in model.modules():
+        if isinstance(module, PartitionSelfAttention):
+            module.fast_attention = not exact
+    model._neurofeat_optimized = (id(model), exact)
     if backend is None:
         backend = os.environ.get("NEUROFEAT_COMPILE_BACKEND", "inductor")
     if backend == "inductor" and exact:

@@ -5,6 +5,8 @@ minute here, so benchmarks/fps.py checks the networks on the sample, at every si
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from torch import nn
@@ -154,3 +156,7 @@ def test_a_model_is_optimised_one_way(monkeypatch) -> None:
     optimize(model, backend="aot_eager")  # the same way again is fine
     with pytest.raises(ValueError, match=r"exact=True before.*copy\.deepcopy"):
         optimize(model, exact=False)
+    twin = copy.deepcopy(model)  # what the message advises, even after the first optimize
+    optimize(twin, exact=False, backend="aot_eager")
+    assert all(not m.fast_attention for m in model.modules() if hasattr(m, "fast_attention"))
+    assert all(m.fast_attention for m in twin.modules() if hasattr(m, "fast_attention"))
