@@ -82,6 +82,37 @@ _EAGER_KERNELS = (
 )
 
 
+def _register_eager_fallbacks(table: dict) -> None:
+    """Give inductor a fallback lowering (a call of the eager kernel) for each operator that
+    ``table`` leaves undecomposed. Inductor would make the same fallback itself at lowering
+    time, but where the environment variable ``CI`` is set (GitHub Actions and most CI
+    services set it) it raises instead, to catch its own missing decompositions. Registering
+    the lowering once is process-wide and changes no other compile: the default table
+    decomposes these operators before lowering, so they never reach it."""
+    from torch._inductor.lowering import (
+        get_layout_constraint_tag,
+        lowerings,
+        make_fallback,
+        tag_to_layout_constraint,
+    )
+
+    for op in _table_exclusions(table):
+        if op in lowerings:
+            continue
+        constraint = tag_to_layout_constraint(get_layout_constraint_tag(op, with_default=True))
+        make_fallback(op, layout_constraint=constraint, warn=False, get_decomp_fn=lambda: table)
+
+
+def _table_exclusions(table: dict) -> list:
+    """The functional overloads of :data:`_EAGER_KERNELS` that ``table`` does not decompose
+    (the ``out=`` forms never reach inductor's lowering)."""
+    ops = []
+    for name in _EAGER_KERNELS:
+        packet = getattr(torch.ops.aten, name)
+        ops += [getattr(packet, o) for o in packet.overloads() if not o.endswith("out")]
+    return [op for op in ops if op not in table]
+
+
 def _exact_inductor(gm: torch.fx.GraphModule, example_inputs: list) -> object:
     """Inductor with the eager values: the norms keep their eager kernels (not decomposed, so
     inductor calls them), and every 2-D convolution runs channels-last, as this project's
@@ -95,6 +126,7 @@ def _exact_inductor(gm: torch.fx.GraphModule, example_inputs: list) -> object:
         if getattr(op, "_overloadpacket", None) is None
         or op._overloadpacket.__name__ not in _EAGER_KERNELS
     }
+    _register_eager_fallbacks(table)
     # Forced, not left to inductor's heuristics (which pick it on CPU graphs with convolutions
     # today); the patch also keeps these graphs' cache keys apart from default compiles'.
     patches = {"layout_optimization": True, "force_layout_optimization": True}

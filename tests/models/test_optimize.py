@@ -117,6 +117,10 @@ class _StageAndConv(nn.Module):
 
 def test_exact_compile_gives_the_eager_bits_and_counts(monkeypatch) -> None:
     monkeypatch.setattr("neurofeat.models.inference.keep_freed_memory", lambda: True)
+    # Where CI is set (as on GitHub Actions), inductor raises on an implicit fallback for an
+    # operator it could decompose; the exact compile must register its fallbacks itself.
+    monkeypatch.setenv("CI", "1")
+    torch._dynamo.reset()
     torch.manual_seed(0)
     ann = _StageAndConv().eval()
     for module in ann.modules():  # trained-looking norms, not the identity at initialisation
