@@ -44,6 +44,7 @@ of its loops when it compiles: set ``torch.set_num_threads`` before the first fo
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 
 import torch
@@ -113,11 +114,10 @@ def _table_exclusions(table: dict) -> list:
     return [op for op in ops if op not in table]
 
 
-def _exact_inductor(gm: torch.fx.GraphModule, example_inputs: list) -> object:
-    """Inductor with the eager values: the norms keep their eager kernels (not decomposed, so
-    inductor calls them), and every 2-D convolution runs channels-last, as this project's
-    networks run them eagerly (mkldnn's sums depend on the input's memory format)."""
-    from torch._inductor.compile_fx import compile_fx
+@functools.cache
+def _exact_table() -> dict:
+    """Inductor's decomposition table less :data:`_EAGER_KERNELS`, built (and its fallbacks
+    registered) once per process."""
     from torch._inductor.decomposition import select_decomp_table
 
     table = {
@@ -127,6 +127,16 @@ def _exact_inductor(gm: torch.fx.GraphModule, example_inputs: list) -> object:
         or op._overloadpacket.__name__ not in _EAGER_KERNELS
     }
     _register_eager_fallbacks(table)
+    return table
+
+
+def _exact_inductor(gm: torch.fx.GraphModule, example_inputs: list) -> object:
+    """Inductor with the eager values: the norms keep their eager kernels (not decomposed, so
+    inductor calls them), and every 2-D convolution runs channels-last, as this project's
+    networks run them eagerly (mkldnn's sums depend on the input's memory format)."""
+    from torch._inductor.compile_fx import compile_fx
+
+    table = _exact_table()
     # Forced, not left to inductor's heuristics (which pick it on CPU graphs with convolutions
     # today); the patch also keeps these graphs' cache keys apart from default compiles'.
     patches = {"layout_optimization": True, "force_layout_optimization": True}

@@ -164,3 +164,39 @@ def test_a_model_is_optimised_one_way(monkeypatch) -> None:
     optimize(twin, exact=False, backend="aot_eager")
     assert all(not m.fast_attention for m in model.modules() if hasattr(m, "fast_attention"))
     assert all(m.fast_attention for m in twin.modules() if hasattr(m, "fast_attention"))
+
+
+class _ConvLayouts(torch.utils._python_dispatch.TorchDispatchMode):
+    """Records the memory format of every 2-D convolution's input."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.nchw: list[tuple[int, ...]] = []
+        self.seen = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func is torch.ops.aten.convolution.default and args[0].ndim == 4:
+            self.seen += 1
+            x = args[0]
+            if not x.is_contiguous(memory_format=torch.channels_last):
+                self.nchw.append(tuple(x.shape))
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.mark.parametrize("name", ["superevent", "ann", "snn"])
+def test_every_eager_convolution_reads_channels_last(name: str) -> None:
+    # The exact compile's guarantee rests on this: inductor lays convolutions out channels-last,
+    # and mkldnn's sums depend on the layout, so an eager NCHW convolution would part the
+    # compiled SNN's counts from the eager ones.
+    rec = load_sample()
+    x = torch.from_numpy(rec.surface(rec.reference_times(1)[0], (40, 80)))[None]
+    if name == "snn":
+        model = prepare_model(name, recording=rec, resolution=(40, 80), calibration_samples=1)
+        model = model.model
+    else:
+        model = build_model(name).eval()
+    mode = _ConvLayouts()
+    with torch.no_grad(), mode:
+        model(x)
+    assert mode.seen > 10
+    assert mode.nchw == []
