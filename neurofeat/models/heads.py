@@ -25,6 +25,7 @@ from torch import nn
 
 from neurons.ops import compiling
 
+from .descriptor_kernel import dense_descriptors_fused, serves_dense_descriptors
 from .sites import SpikeSite
 
 __all__ = [
@@ -88,8 +89,12 @@ def _dense_descriptors(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.T
 
 @torch.library.custom_op("neurofeat::dense_descriptors", mutates_args=())
 def _dense_descriptors_op(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.Tensor:
-    """:func:`dense_descriptors` for inference: the norm by ``vector_norm`` (one read, not a
-    squared copy) and the division in place, 1.8x faster (equal within 5e-8)."""
+    """:func:`dense_descriptors` for inference: one fused pass
+    (:mod:`~neurofeat.models.descriptor_kernel`) where it serves, else the norm by
+    ``vector_norm`` (one read, not a squared copy) and the division in place (1.8x faster than
+    the eager ops, equal within 5e-8)."""
+    if serves_dense_descriptors(desc_raw):
+        return dense_descriptors_fused(desc_raw, cell, eps)
     desc = _upsampled(desc_raw, cell)
     return desc.div_(torch.linalg.vector_norm(desc, dim=1, keepdim=True).add_(eps))
 

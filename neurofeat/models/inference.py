@@ -28,8 +28,10 @@ inference"):
   softmax, opaque so that inductor's pattern matcher cannot turn it back into the flash kernel);
   in the runs of ``benchmarks/README.md`` it was 0-6 % faster at 160x240 and not faster at
   480x640.
-* **The dense descriptor is kept out of inductor** (``neurofeat::dense_descriptors``): inductor's
-  fused loop for it was 8-12x slower than interpolate + norm + division.
+* **The dense descriptor is one fused pass** (``neurofeat::dense_descriptors``, opaque to
+  inductor, whose own fused loop for it was 8-12x slower than interpolate + norm + division):
+  :mod:`~neurofeat.models.descriptor_kernel` blends, normalises and writes each
+  full-resolution vector once, 2.1-2.3x faster than those torch ops (within 1e-7 of them).
 * **Freed memory is kept** (:func:`keep_freed_memory`, process-wide), so the large activations
   are not page-faulted in afresh at every forward; this alone makes eager forwards 1.6-1.7x
   faster at 160x240.
@@ -156,8 +158,10 @@ def optimize(
 
     The returned module shares ``model``'s parameters and neurons (``last_counts`` of the SNN's
     neurons are those of the last compiled forward). With ``exact`` (the default) and inductor,
-    the SNN's outputs and spike counts (paper conversion) equal the eager model's bit for bit,
-    and the ANN's within float tolerance (its GELU / SiLU are inductor's code); see the module
+    the SNN's spike counts (paper conversion) equal the eager model's bit for bit and its
+    outputs agree within 2e-7 (the heads' sigmoid and softmax are inductor's code, the dense
+    descriptors one fused pass), the ANN's within float tolerance (its GELU / SiLU are
+    inductor's code too); see the module
     docstring for how and what is not covered, and ``benchmarks/fps.py`` /
     ``tests/models/test_optimize.py`` for the checks. The guarantee holds for networks whose
     eager convolutions read channels-last tensors, as this project's do; another model's NCHW

@@ -81,6 +81,42 @@ def test_dense_descriptors_are_bilinear_x8_and_unit_norm():
     torch.testing.assert_close(const, torch.full((1, 4, 16, 16), 0.5), atol=1e-6, rtol=0)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fused_dense_descriptors_equal_the_torch_ops(threads, dtype, monkeypatch):
+    from neurofeat.models import descriptor_kernel
+    from neurofeat.models.heads import _dense_descriptors, _dense_descriptors_op
+
+    # Small maps split over threads too, so that the row split is exercised.
+    monkeypatch.setattr(descriptor_kernel, "_VALUES_PER_THREAD", 1)
+    monkeypatch.setattr(torch, "get_num_threads", lambda: threads)
+    torch.manual_seed(0)
+    raw = torch.randn(2, 24, 6, 4, dtype=dtype).permute(0, 1, 3, 2)  # a non-contiguous view
+    raw[0, :, 1, 2] = 0.0  # a zero vector: eps keeps it 0
+    raw[1, 3, 0, 0] = float("nan")  # NaN spreads to the pixels it blends into
+    assert descriptor_kernel.serves_dense_descriptors(raw)
+    fused = _dense_descriptors_op(raw, 8, 1e-6)
+    want = _dense_descriptors(raw, 8, 1e-6)
+    assert fused.shape == want.shape == (2, 24, 32, 48) and fused.dtype == dtype
+    assert fused.stride() == want.stride()  # channels-last, as the fake implementation says
+    assert torch.equal(fused.isnan(), want.isnan()) and fused.isnan().any()
+    ok = ~want.isnan()
+    tol = 2e-7 if dtype == torch.float32 else 1e-15
+    torch.testing.assert_close(fused[ok], want[ok], atol=tol, rtol=0)
+
+
+def test_dense_descriptors_op_takes_the_torch_ops_when_kernels_are_off(monkeypatch):
+    from neurofeat.models import descriptor_kernel
+
+    raw = torch.randn(1, 8, 2, 3)
+    monkeypatch.setenv("NEUROFEAT_KERNELS", "torch")
+    assert not descriptor_kernel.serves_dense_descriptors(raw)
+    monkeypatch.delenv("NEUROFEAT_KERNELS")
+    assert descriptor_kernel.serves_dense_descriptors(raw)
+    assert not descriptor_kernel.serves_dense_descriptors(raw.half())
+    assert not descriptor_kernel.serves_dense_descriptors(raw[0])
+
+
 def test_every_activation_site_is_its_own_module_and_runs_once(superevent):
     acts = [
         (n, m) for n, m in superevent.named_modules() if isinstance(m, (nn.ReLU, nn.GELU, nn.SiLU))

@@ -1,0 +1,138 @@
+r"""The dense descriptors of the compiled networks in one pass: bilinear ×cell, then L2-normalised.
+
+:func:`~neurofeat.models.heads.dense_descriptors` upsamples the cell descriptors
+``[B, D, Hc, Wc]`` bilinearly (``align_corners=False``) and divides each full-resolution vector
+by its norm plus ``eps``:
+
+.. math::
+    d(y, x) = \sum_{i, j \in \{0, 1\}} w^y_i\, w^x_j\, d_c(y_i, x_j), \qquad
+    \hat d(y, x) = \frac{d(y, x)}{\lVert d(y, x) \rVert_2 + \epsilon}
+
+with the source row :math:`s_y = \max(0, (y + 1/2)/\text{cell} - 1/2)`, :math:`y_0 = \lfloor s_y
+\rfloor`, :math:`y_1 = \min(y_0 + 1, H_c - 1)`, :math:`w^y_1 = s_y - y_0`, :math:`w^y_0 = 1 -
+w^y_1` (ATen's source index and weights), and the same along x. With torch ops that is three
+passes over the full-resolution map (the upsampling writes it, the norm reads it, the division
+reads and writes it): 315 MB at 480x640, the largest tensor of the forward. This kernel blends
+each output vector, sums its squares while it is in cache and writes it once, scaled: 2.1-2.6x
+faster than the torch ops (``benchmarks/dense_descriptors.py``). The values agree with them
+within float rounding (the sums run in another order): within 2e-7 for unit vectors.
+
+It serves the compiled networks' opaque ``neurofeat::dense_descriptors`` (CPU, float32 or
+float64, numba importable, ``NEUROFEAT_KERNELS`` not off); the eager networks keep the torch
+ops, which the energy counter bills and autograd differentiates. Rows are split over
+``torch.get_num_threads()`` Python threads (the kernel releases the GIL) when the map is large.
+"""
+
+from __future__ import annotations
+
+import functools
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import torch
+
+__all__ = ["serves_dense_descriptors", "dense_descriptors_fused"]
+
+#: Fewest output values per thread (below this, one thread: a thread hand-off costs more).
+_VALUES_PER_THREAD = 1 << 20
+
+
+def serves_dense_descriptors(desc_raw: torch.Tensor) -> bool:
+    """Whether :func:`dense_descriptors_fused` takes ``desc_raw``: a plain CPU float32/float64
+    ``[B, D, Hc, Wc]`` tensor, the neurons' fused kernels enabled (numba imports and
+    ``NEUROFEAT_KERNELS`` is not off)."""
+    from neurons.kernels import kernels_enabled
+
+    return (
+        type(desc_raw) is torch.Tensor
+        and desc_raw.is_cpu
+        and desc_raw.dtype in (torch.float32, torch.float64)
+        and desc_raw.ndim == 4
+        and desc_raw.numel() > 0
+        and kernels_enabled()
+    )
+
+
+def dense_descriptors_fused(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.Tensor:
+    """``[B, D, Hc, Wc]`` -> ``[B, D, Hc·cell, Wc·cell]`` unit descriptors, channels-last, as
+    the module docstring describes (check :func:`serves_dense_descriptors` first)."""
+    b, d, hc, wc = desc_raw.shape
+    src = desc_raw.detach().permute(0, 2, 3, 1).contiguous()  # [B, Hc, Wc, D]
+    out = torch.empty((b, hc * cell, wc * cell, d), dtype=desc_raw.dtype)
+    src_np, out_np = src.numpy(), out.numpy()
+    eps = src_np.dtype.type(eps)
+    rows = b * hc * cell
+    threads = max(1, min(torch.get_num_threads(), out.numel() // _VALUES_PER_THREAD, rows))
+    kernel = _kernel()
+    if threads == 1:
+        kernel(src_np, cell, eps, out_np, 0, rows)
+    else:
+        parts = [rows * t // threads for t in range(threads + 1)]
+        pool = _pool(threads - 1)
+        rest = [
+            pool.submit(kernel, src_np, cell, eps, out_np, parts[t], parts[t + 1])
+            for t in range(1, threads)
+        ]
+        kernel(src_np, cell, eps, out_np, parts[0], parts[1])
+        for job in rest:
+            job.result()
+    return out.permute(0, 3, 1, 2)
+
+
+@functools.cache
+def _pool(workers: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(workers, thread_name_prefix="neurofeat-descriptors")
+
+
+@functools.cache
+def _kernel():
+    import numba
+
+    # reassoc: the sum of squares vectorises (its order is not torch's anyway); no other fast
+    # math, so NaN and inf propagate as in torch.
+    options = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
+    options["fastmath"] = {"reassoc"}
+    try:
+        return numba.njit(cache=True, **options)(_rows)
+    except RuntimeError:  # no writable cache location
+        return numba.njit(cache=False, **options)(_rows)
+
+
+def _rows(src, cell, eps, out, row_start, row_stop):  # pragma: no cover - compiled by numba
+    """Output rows ``[row_start, row_stop)`` of the flattened ``B·H`` rows; ``src`` is
+    ``[B, Hc, Wc, D]``, ``out`` ``[B, H, W, D]``."""
+    _, hc, wc, depth = src.shape
+    h, w = out.shape[1], out.shape[2]
+    one, half, zero = src.dtype.type(1.0), src.dtype.type(0.5), src.dtype.type(0.0)
+    inv = one / src.dtype.type(cell)
+    for r in range(row_start, row_stop):
+        bi = r // h
+        y = r - bi * h
+        sy = (src.dtype.type(y) + half) * inv - half
+        if sy < zero:
+            sy = zero
+        y0 = int(sy)
+        ly = sy - src.dtype.type(y0)
+        y1 = y0 + 1 if y0 < hc - 1 else y0
+        for x in range(w):
+            sx = (src.dtype.type(x) + half) * inv - half
+            if sx < zero:
+                sx = zero
+            x0 = int(sx)
+            lx = sx - src.dtype.type(x0)
+            x1 = x0 + 1 if x0 < wc - 1 else x0
+            w00, w01 = (one - ly) * (one - lx), (one - ly) * lx
+            w10, w11 = ly * (one - lx), ly * lx
+            total = zero
+            for k in range(depth):
+                v = (
+                    w00 * src[bi, y0, x0, k]
+                    + w01 * src[bi, y0, x1, k]
+                    + w10 * src[bi, y1, x0, k]
+                    + w11 * src[bi, y1, x1, k]
+                )
+                out[bi, y, x, k] = v
+                total += v * v
+            scale = one / (np.sqrt(total) + eps)
+            for k in range(depth):
+                out[bi, y, x, k] *= scale
