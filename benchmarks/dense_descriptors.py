@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/dense_descriptors.py [--threads 1 2] [--rounds 15]
+    python benchmarks/dense_descriptors.py [--threads 1 2] [--rounds 15] [--networks]
 
 For the raw descriptors of a 160x240 and a 480x640 input (``[1, 256, H/8, W/8]``, random) it
 times, interleaved round by round after a parallel torch op (as inside a forward):
@@ -12,6 +12,12 @@ times, interleaved round by round after a parallel torch op (as inside a forward
 * ``ops``: the compiled networks' operator on its torch path (``NEUROFEAT_KERNELS=torch``):
   ``vector_norm`` and an in-place division;
 * ``fused``: the same operator on :mod:`neurofeat.models.descriptor_kernel`'s one pass.
+
+With ``--networks`` it also times the compiled SuperEvent and ANN (``optimize``, the shipped
+weights, the sample's MCTS at its last event) with the fused pass and without it
+(``NEUROFEAT_KERNELS=torch``, read at every call, switches it off; these networks have no
+neurons, so nothing else changes), interleaved in the same process: the forward-level gain.
+Inductor fixes its thread count when it compiles, so run it once per ``--threads`` value.
 
 The process keeps freed memory (:func:`neurofeat.models.keep_freed_memory`, as ``optimize``
 does), so no time goes to page faults. Prints medians in ms, the ratios ``ops / fused`` and
@@ -47,8 +53,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--rounds", type=int, default=15)
+    parser.add_argument("--networks", action="store_true")
     args = parser.parse_args(argv)
     keep_freed_memory()
+    if args.networks:
+        return _networks(args)
     busy = torch.rand(512, 512)
     print("| threads | size | eager ms | ops ms | fused ms | ops / fused | eager / fused | diff |")
     print("|---|---|---|---|---|---|---|---|")
@@ -77,6 +86,49 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
     return 0
+
+
+def _networks(args: argparse.Namespace) -> int:
+    from neurofeat.input.sample import load_sample
+    from neurofeat.models import optimize, prepare_model
+
+    if len(args.threads) != 1:
+        raise SystemExit("--networks times one --threads value per run (inductor fixes it)")
+    torch.set_num_threads(args.threads[0])
+    rec = load_sample()
+    print(f"compiled forward, {args.threads[0]} thread(s), median of {args.rounds} rounds")
+    print("| model | size | without ms | fused ms | without / fused |\n|---|---|---|---|---|")
+    for h, w in [(160, 240), (480, 640)]:
+        x = torch.from_numpy(rec.surface(rec.t_range_us[1], (h, w)))[None]
+        for name in ("superevent", "ann"):
+            model = optimize(prepare_model(name, recording=rec, resolution=(h, w)).model)
+            with torch.no_grad():
+                model(x)  # compile
+                ways = {
+                    "without": lambda m=model, x=x: _without_kernel(m, x),
+                    "fused": lambda m=model, x=x: m(x),
+                }
+                times: dict[str, list[float]] = {k: [] for k in ways}
+                for r in range(args.rounds):
+                    for name_ in list(ways)[r % 2 :] + list(ways)[: r % 2]:
+                        t = time.perf_counter()
+                        ways[name_]()
+                        times[name_].append(time.perf_counter() - t)
+            ms = {k: statistics.median(v) * 1e3 for k, v in times.items()}
+            print(
+                f"| {name} | {h}x{w} | {ms['without']:.1f} | {ms['fused']:.1f} "
+                f"| {ms['without'] / ms['fused']:.3f} |",
+                flush=True,
+            )
+    return 0
+
+
+def _without_kernel(model: torch.nn.Module, x: torch.Tensor) -> object:
+    os.environ["NEUROFEAT_KERNELS"] = "torch"
+    try:
+        return model(x)
+    finally:
+        del os.environ["NEUROFEAT_KERNELS"]
 
 
 if __name__ == "__main__":
