@@ -16,7 +16,7 @@ of the values non-zero). Backends:
 * ``eager``: the model as built.
 * ``compiled``: :func:`neurofeat.models.optimize` (``torch.compile``, inductor, ``exact=True``:
   the eager model's values and spike counts). ``compiled_fast``: ``optimize(...,
-  exact=False)``, inductor's own norms and layouts and the explicit attention. Their first call
+  exact=False)``, inductor's own norms and layouts. Their first call
   (the compile, or the load from inductor's on-disk cache in a second run) is the ``warm-up``
   column. Inductor bakes the thread count into its loops, so one run times one ``--threads``.
 * ``onnx``: :func:`neurofeat.models.export.export_onnx`, run by onnxruntime with as many
@@ -202,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
                 for backend, exact in (("compiled", True), ("compiled_fast", False)):
                     if backend not in args.backends:
                         continue
-                    # its own copy: optimize sets the attention flag on the model it is given
+                    # its own copy, so that its neurons hold its own counts
                     target = model if exact else copy.deepcopy(model)
                     compiled = optimize(target, exact=exact)
                     t0 = time.perf_counter()

@@ -19,15 +19,14 @@ inference"):
   format, and inductor picks its own layouts for intermediate tensors: this project's networks
   run every convolution channels-last eagerly, and inductor's layout optimisation, which its
   CPU heuristics already choose for graphs with convolutions, is forced on); the partition
-  attention runs the eager model's ``F.scaled_dot_product_attention`` kernel. Not covered by
+  attention is the eager model's own code as one opaque operator,
+  ``neurofeat::partition_attention`` (two batched matmuls around a softmax, which inductor
+  would otherwise fuse its own way). Not covered by
   construction: the ANN's GELU and SiLU, and in a spike-driven SNN (``sites="all"``) the
   softmax and sigmoid in front of its attention and semantic neurons, which inductor computes
   its own way (within float tolerance; such an SNN's counts can then differ).
-* **``exact=False``** lets inductor decompose the norms and choose layouts, and runs the
-  partition attention as ``neurofeat::partition_attention`` (two batched matmuls around a
-  softmax, opaque so that inductor's pattern matcher cannot turn it back into the flash kernel);
-  in the runs of ``benchmarks/README.md`` it was 0-6 % faster at 160x240 and not faster at
-  480x640.
+* **``exact=False``** lets inductor decompose the norms and choose layouts; in the runs of
+  ``benchmarks/README.md`` it was not faster.
 * **The dense descriptor is one fused pass** (``neurofeat::dense_descriptors``, opaque to
   inductor, whose own fused loop for it was 8-12x slower than interpolate + norm + division):
   :mod:`~neurofeat.models.descriptor_kernel` blends, normalises and writes each
@@ -51,8 +50,6 @@ import os
 
 import torch
 from torch import nn
-
-from .maxvit import PartitionSelfAttention
 
 __all__ = ["keep_freed_memory", "optimize"]
 
@@ -168,14 +165,11 @@ def optimize(
     convolutions run channels-last when compiled, within float tolerance of eager. Other
     backends compile as they do.
 
-    ``exact`` is recorded on the model's attention modules, which a compiled model reads: one
-    model is optimised one way; to compile it both ways, optimise a ``copy.deepcopy`` of it.
-
     Args:
         model: a network (``build_model`` / ``load_model``), or any module.
-        exact: keep the eager values (above); ``False``: inductor's own norms, layouts and an
-            explicit attention, 0.10-0.20 % of the SNN's counts differing from eager on the
-            sample at 160x240 and 480x640 (2.8 % at 40x80).
+        exact: keep the eager values (above); ``False``: inductor's own norms and layouts,
+            0.10-0.20 % of the SNN's counts differing from eager on the sample at 160x240 and
+            480x640 (2.8 % at 40x80).
         dynamic: compile once for all input sizes (``True``) instead of once per size.
         keep_memory: call :func:`keep_freed_memory` (process-wide; it speeds up eager
             forwards too, 1.4-1.9x, see ``benchmarks/README.md``).
@@ -185,27 +179,13 @@ def optimize(
 
     Raises:
         TypeError: ``model`` is not an ``nn.Module``.
-        ValueError: ``model`` was optimised before with the other ``exact``.
         RuntimeError: no C++ compiler for inductor (from torch, on the first forward).
     """
     if not isinstance(model, nn.Module):
         raise TypeError(f"optimize expects a torch.nn.Module, got {type(model).__name__}")
-    # (id of the model, exact) of its last optimize; a copy carries the original's id, so a
-    # copy counts as fresh.
-    earlier = model.__dict__.get("_neurofeat_optimized")
-    if earlier is not None and earlier[0] == id(model) and earlier[1] != exact:
-        raise ValueError(
-            f"optimize(exact={exact}): this model was optimised with exact={not exact} before, "
-            "and a compiled model reads the setting from the model it was compiled from; "
-            "optimise a copy (copy.deepcopy(model)) to compile it both ways"
-        )
     model.eval()
     if keep_memory:
         keep_freed_memory()
-    for module in model.modules():
-        if isinstance(module, PartitionSelfAttention):
-            module.fast_attention = not exact
-    model._neurofeat_optimized = (id(model), exact)
     if backend is None:
         backend = os.environ.get("NEUROFEAT_COMPILE_BACKEND", "inductor")
     if backend == "inductor" and exact:

@@ -24,9 +24,10 @@ Every GELU is its own ``nn.GELU`` module (one per block, six in the backbone) so
 ``neurons.convert`` can replace each site by a spiking GELU. The inputs of the other linear
 operators pass through :class:`~neurofeat.models.sites.SpikeSite` identities (each stage's
 input, each block's ``qkv`` / ``fc1`` / ``proj`` inputs, q, k, v and the attention weights),
-which the spike-driven conversion (``sites="all"``) makes neurons. While they are identities the
-attention runs as ``F.scaled_dot_product_attention``; once any is a neuron it runs as the explicit
-``softmax(q kᵀ / √d_h) v`` that those neurons sit inside.
+which the spike-driven conversion (``sites="all"``) makes neurons. The attention is the explicit
+``softmax(q kᵀ / √d_h) v`` (two batched matmuls around a softmax; the neurons of ``"all"`` sit
+inside it), or ``F.scaled_dot_product_attention`` with
+``PartitionSelfAttention.kernel = "sdpa"`` and on other devices than the CPU.
 
 Tensors: the backbone takes and returns channels-first ``[B, C, H, W]``; the attention blocks work
 channels-last ``[B, H, W, C]``.
@@ -162,10 +163,13 @@ def _partition_attention(
 ) -> torch.Tensor:
     """``softmax(q kᵀ · scale) v`` as two batched matmuls around a softmax: ``[N, h, L, d]``.
 
-    The compiled networks' attention: on these 25-token groups it is 2-2.4x faster than the
-    CPU flash-attention kernel of ``F.scaled_dot_product_attention`` (one thread, 160x240;
-    benchmarks/README.md, "Optimised inference"). As an opaque operator, inductor's pattern
-    matcher cannot turn it back into that kernel."""
+    The compiled networks' attention: the eager model's own code (:func:`_attention`) as one
+    opaque operator, so that inductor neither fuses the softmax its own way (other sums) nor
+    lets its pattern matcher turn it back into the flash kernel."""
+    return _attention(q, k, v, scale)
+
+
+def _attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, scale: float) -> torch.Tensor:
     return torch.softmax((q @ k.transpose(-2, -1)).mul_(scale), dim=-1) @ v
 
 
@@ -186,12 +190,15 @@ class PartitionSelfAttention(nn.Module):
 
     Input and output ``[N, L, C]`` (N token groups of L tokens).
 
-    ``fast_attention`` (set by ``optimize(..., exact=False)``): under ``torch.compile`` run the
-    attention as the opaque ``neurofeat::partition_attention`` instead of the eager model's
-    ``F.scaled_dot_product_attention`` kernel: faster, but not bit for bit the eager values.
+    ``kernel`` (a class attribute; set it on an instance to change one model): ``"explicit"``
+    (default) computes the attention as two batched matmuls around a softmax, on the CPU
+    1.4-1.8x faster than the flash kernel of ``F.scaled_dot_product_attention`` on these
+    25-token groups of head size 8 (``benchmarks/attention.py``); compiled networks call the
+    same code as the opaque ``neurofeat::partition_attention``, so they keep the eager values.
+    ``"sdpa"`` runs ``F.scaled_dot_product_attention``, as every device but the CPU does.
     """
 
-    fast_attention = False
+    kernel = "explicit"
 
     def __init__(self, dim: int, dim_head: int = 8) -> None:
         super().__init__()
@@ -221,10 +228,14 @@ class PartitionSelfAttention(nn.Module):
             scores = self.q_site(q) @ self.k_site(k).transpose(-2, -1)
             weights = self.attn_site(torch.softmax(scores * self.dim_head**-0.5, dim=-1))
             out = weights @ self.v_site(v)
-        elif self.fast_attention and compiling():
+        elif self.kernel not in ("explicit", "sdpa"):
+            raise ValueError(f"kernel must be 'explicit' or 'sdpa', got {self.kernel!r}")
+        elif self.kernel == "sdpa" or not q.is_cpu:
+            out = F.scaled_dot_product_attention(q, k, v)
+        elif compiling():
             out = torch.ops.neurofeat.partition_attention(q, k, v, self.dim_head**-0.5)
         else:
-            out = F.scaled_dot_product_attention(q, k, v)
+            out = _attention(q, k, v, self.dim_head**-0.5)
         return self.proj(self.proj_site(out.transpose(1, 2).reshape(n, length, c)))
 
     def extra_repr(self) -> str:

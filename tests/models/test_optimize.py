@@ -5,8 +5,6 @@ minute here, so benchmarks/fps.py checks the networks on the sample, at every si
 
 from __future__ import annotations
 
-import copy
-
 import pytest
 import torch
 from torch import nn
@@ -149,21 +147,6 @@ def test_exact_compile_gives_the_eager_bits_and_counts(monkeypatch) -> None:
     for node, want in zip(nodes, want_counts, strict=True):
         assert torch.equal(node.last_counts, want), node
         assert want.abs().sum() > 0  # the neurons fire: the comparison is not between zeros
-
-
-def test_a_model_is_optimised_one_way(monkeypatch) -> None:
-    # A compiled model reads the attention setting from the model it was compiled from:
-    # optimising the same model the other way would silently change the first one.
-    monkeypatch.setattr("neurofeat.models.inference.keep_freed_memory", lambda: True)
-    model = build_model("superevent")
-    optimize(model, backend="aot_eager")
-    optimize(model, backend="aot_eager")  # the same way again is fine
-    with pytest.raises(ValueError, match=r"exact=True before.*copy\.deepcopy"):
-        optimize(model, exact=False)
-    twin = copy.deepcopy(model)  # what the message advises, even after the first optimize
-    optimize(twin, exact=False, backend="aot_eager")
-    assert all(not m.fast_attention for m in model.modules() if hasattr(m, "fast_attention"))
-    assert all(m.fast_attention for m in twin.modules() if hasattr(m, "fast_attention"))
 
 
 class _ConvLayouts(torch.utils._python_dispatch.TorchDispatchMode):

@@ -72,15 +72,23 @@ def test_the_stem_site_quantises_the_mcts_to_D_levels(ann):
 
 
 def test_explicit_attention_equals_sdpa():
-    # The path the neurons sit inside computes what scaled_dot_product_attention computes.
+    # The default explicit kernel, the path the neurons sit inside, and SDPA agree.
     torch.manual_seed(0)
     attn = PartitionSelfAttention(32, 8).eval()
     x = torch.randn(6, 25, 32)
     with torch.no_grad():
-        fused = attn(x)
-        attn.q_site = nn.Identity()  # any non-SpikeSite module selects the explicit path
         explicit = attn(x)
+        attn.kernel = "sdpa"  # this instance only
+        fused = attn(x)
+        assert PartitionSelfAttention.kernel == "explicit"
+        attn.q_site = nn.Identity()  # any non-SpikeSite module selects the neurons' path
+        sites = attn(x)
+        attn.kernel = "SDPA"
+        attn.q_site = SpikeSite()
+        with pytest.raises(ValueError, match="kernel must be 'explicit' or 'sdpa', got 'SDPA'"):
+            attn(x)
     torch.testing.assert_close(explicit, fused, rtol=1e-5, atol=1e-6)
+    assert torch.equal(sites, explicit)  # the same ops in the same order
 
 
 def test_the_counter_bills_every_linear_operator_as_synaptic_operations(ann, snn_all):
