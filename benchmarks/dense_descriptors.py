@@ -71,21 +71,28 @@ def main(argv: list[str] | None = None) -> int:
                 "fused": lambda raw=raw: _dense_descriptors_op(raw, 8, 1e-6),
             }
             diff = (ways["fused"]() - ways["eager"]()).abs().max().item()
-            times: dict[str, list[float]] = {k: [] for k in ways}
-            for r in range(args.rounds):
-                order = list(ways)[r % 3 :] + list(ways)[: r % 3]
-                for name in order:
-                    busy @ busy
-                    t = time.perf_counter()
-                    ways[name]()
-                    times[name].append(time.perf_counter() - t)
-            ms = {k: statistics.median(v) * 1e3 for k, v in times.items()}
+            ms = _interleaved(ways, args.rounds, before=lambda: busy @ busy)
             print(
                 f"| {threads} | {h}x{w} | {ms['eager']:.1f} | {ms['ops']:.1f} | {ms['fused']:.1f} "
                 f"| {ms['ops'] / ms['fused']:.2f} | {ms['eager'] / ms['fused']:.2f} | {diff:.1e} |",
                 flush=True,
             )
     return 0
+
+
+def _interleaved(ways: dict, rounds: int, before=None) -> dict[str, float]:
+    """Median ms of each way, one call of every way per round in rotating order (``before``
+    runs untimed before each call)."""
+    times: dict[str, list[float]] = {k: [] for k in ways}
+    names = list(ways)
+    for r in range(rounds):
+        for name in names[r % len(names) :] + names[: r % len(names)]:
+            if before is not None:
+                before()
+            t = time.perf_counter()
+            ways[name]()
+            times[name].append(time.perf_counter() - t)
+    return {k: statistics.median(v) * 1e3 for k, v in times.items()}
 
 
 def _networks(args: argparse.Namespace) -> int:
@@ -108,13 +115,7 @@ def _networks(args: argparse.Namespace) -> int:
                     "without": lambda m=model, x=x: _without_kernel(m, x),
                     "fused": lambda m=model, x=x: m(x),
                 }
-                times: dict[str, list[float]] = {k: [] for k in ways}
-                for r in range(args.rounds):
-                    for name_ in list(ways)[r % 2 :] + list(ways)[: r % 2]:
-                        t = time.perf_counter()
-                        ways[name_]()
-                        times[name_].append(time.perf_counter() - t)
-            ms = {k: statistics.median(v) * 1e3 for k, v in times.items()}
+                ms = _interleaved(ways, args.rounds)
             print(
                 f"| {name} | {h}x{w} | {ms['without']:.1f} | {ms['fused']:.1f} "
                 f"| {ms['without'] / ms['fused']:.3f} |",
