@@ -15,7 +15,7 @@ of the values non-zero). Backends:
 
 * ``eager``: the model as built.
 * ``compiled``: :func:`neurofeat.models.optimize` (``torch.compile``, inductor, ``exact=True``:
-  the eager model's values and spike counts). ``compiled_fast``: ``optimize(...,
+  the eager model's spike counts, its values within 2e-7). ``compiled_fast``: ``optimize(...,
   exact=False)``, inductor's own norms and layouts. Their first call
   (the compile, or the load from inductor's on-disk cache in a second run) is the ``warm-up``
   column. Inductor bakes the thread count into its loops, so one run times one ``--threads``.

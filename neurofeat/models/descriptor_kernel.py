@@ -13,9 +13,11 @@ with the source row :math:`s_y = \max(0, (y + 1/2)/\text{cell} - 1/2)`, :math:`y
 w^y_1` (ATen's source index and weights), and the same along x. With torch ops that is three
 passes over the full-resolution map (the upsampling writes it, the norm reads it, the division
 reads and writes it): 315 MB at 480x640, the largest tensor of the forward. This kernel blends
-each output vector, sums its squares while it is in cache and writes it once, scaled: 2.1-2.6x
-faster than the torch ops (``benchmarks/dense_descriptors.py``). The values agree with them
-within float rounding (the sums run in another order): within 2e-7 for unit vectors.
+each output vector, sums its squares while it is in cache and writes it once, scaled: 2.1-2.5x
+faster than those torch ops here, 1.4-1.6x at two threads on a 160x240 map
+(``benchmarks/dense_descriptors.py``). The values agree with them within float rounding (the
+sums run in another order): within 2e-7 for the ×8 of the networks (other factors reorder
+more: up to 4e-7 was seen at ×3, ×5, ×7).
 
 It serves the compiled networks' opaque ``neurofeat::dense_descriptors`` (CPU, float32 or
 float64, numba importable, ``NEUROFEAT_KERNELS`` not off); the eager networks keep the torch
@@ -26,6 +28,7 @@ ops, which the energy counter bills and autograd differentiates. Rows are split 
 from __future__ import annotations
 
 import functools
+import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -82,6 +85,10 @@ def dense_descriptors_fused(desc_raw: torch.Tensor, cell: int, eps: float) -> to
 @functools.cache
 def _pool(workers: int) -> ThreadPoolExecutor:
     return ThreadPoolExecutor(workers, thread_name_prefix="neurofeat-descriptors")
+
+
+# A forked child inherits the pool without its threads (a submit there would wait forever).
+os.register_at_fork(after_in_child=_pool.cache_clear)
 
 
 @functools.cache

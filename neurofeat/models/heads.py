@@ -68,9 +68,10 @@ def dense_descriptors(desc_raw: torch.Tensor, cell: int = 8, eps: float = 1e-6) 
         ``[B, D, Hc·cell, Wc·cell]``, bilinear (``align_corners=False``) then L2-normalised, in
         channels-last memory.
     """
-    if compiling():
-        # Opaque to inductor, whose fused loop for this was 5x slower than these two aten
-        # passes (benchmarks/README.md, "Optimised inference").
+    if compiling() and not (torch.is_grad_enabled() and desc_raw.requires_grad):
+        # Inference only (the operator has no autograd formula): one fused pass, opaque to
+        # inductor, whose own fused loop for this was 8-12x slower than the torch ops
+        # (benchmarks/README.md, "Optimised inference").
         return torch.ops.neurofeat.dense_descriptors(desc_raw, cell, eps)
     return _dense_descriptors(desc_raw, cell, eps)
 
@@ -89,10 +90,11 @@ def _dense_descriptors(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.T
 
 @torch.library.custom_op("neurofeat::dense_descriptors", mutates_args=())
 def _dense_descriptors_op(desc_raw: torch.Tensor, cell: int, eps: float) -> torch.Tensor:
-    """:func:`dense_descriptors` for inference: one fused pass
+    """:func:`dense_descriptors` for compiled inference: one fused pass
     (:mod:`~neurofeat.models.descriptor_kernel`) where it serves, else the norm by
     ``vector_norm`` (one read, not a squared copy) and the division in place (1.8x faster than
-    the eager ops, equal within 5e-8)."""
+    the eager ops, equal within 5e-8). No autograd formula: traced with gradients,
+    :func:`dense_descriptors` keeps the torch ops."""
     if serves_dense_descriptors(desc_raw):
         return dense_descriptors_fused(desc_raw, cell, eps)
     desc = _upsampled(desc_raw, cell)

@@ -11,7 +11,8 @@ inference"):
   SNN traces into one graph.
 * **Exact by default** (``exact=True``, with the inductor backend): the compiled model computes
   the eager model's values bit for bit wherever no activation is recomputed in inductor's own
-  code, so the SNN's spike counts are the eager ones (on the sample, 0 of 8.16 M differ at
+  code (and but for the dense descriptors, within 2e-7, below), so the SNN's spike counts are
+  the eager ones (on the sample, 0 of 8.16 M differ at
   160x240 and 0 of 65.3 M at 480x640; with ``exact=False`` 7,880 and 132,184 did on one
   thread: one count moved across a breakpoint changes what follows). Three things make it so:
   LayerNorm and BatchNorm keep their eager kernels (inductor's decompositions sum in another
@@ -30,7 +31,7 @@ inference"):
 * **The dense descriptor is one fused pass** (``neurofeat::dense_descriptors``, opaque to
   inductor, whose own fused loop for it was 8-12x slower than interpolate + norm + division):
   :mod:`~neurofeat.models.descriptor_kernel` blends, normalises and writes each
-  full-resolution vector once, 2.1-2.3x faster than those torch ops (within 1e-7 of them).
+  full-resolution vector once, 1.4-2.5x faster than those torch ops (within 2e-7 of them).
 * **Freed memory is kept** (:func:`keep_freed_memory`, process-wide), so the large activations
   are not page-faulted in afresh at every forward; this alone makes eager forwards 1.6-1.7x
   faster at 160x240.
@@ -113,10 +114,18 @@ def _table_exclusions(table: dict) -> list:
     return [op for op in ops if op not in table]
 
 
-@functools.cache
 def _exact_table() -> dict:
     """Inductor's decomposition table less :data:`_EAGER_KERNELS`, built (and its fallbacks
-    registered) once per process."""
+    registered) once per process and inductor setting that the table depends on."""
+    from torch._inductor import config
+
+    return _exact_table_for(config.fallback_random, config.fallback_embedding_bag_byte_unpack)
+
+
+@functools.cache
+def _exact_table_for(fallback_random: bool, fallback_embedding_bag: bool) -> dict:
+    """The table for these two inductor settings (the arguments are the cache key:
+    ``select_decomp_table`` reads the settings themselves)."""
     from torch._inductor.decomposition import select_decomp_table
 
     table = {

@@ -192,9 +192,10 @@ class PartitionSelfAttention(nn.Module):
 
     ``kernel`` (a class attribute; set it on an instance to change one model): ``"explicit"``
     (default) computes the attention as two batched matmuls around a softmax, on the CPU
-    1.4-1.8x faster than the flash kernel of ``F.scaled_dot_product_attention`` on these
+    1.2-1.7x faster than the flash kernel of ``F.scaled_dot_product_attention`` on these
     25-token groups of head size 8 (``benchmarks/attention.py``); compiled networks call the
-    same code as the opaque ``neurofeat::partition_attention``, so they keep the eager values.
+    same code as the opaque ``neurofeat::partition_attention`` in inference, so they keep the
+    eager values.
     ``"sdpa"`` runs ``F.scaled_dot_product_attention``, as every device but the CPU does.
     """
 
@@ -232,7 +233,9 @@ class PartitionSelfAttention(nn.Module):
             raise ValueError(f"kernel must be 'explicit' or 'sdpa', got {self.kernel!r}")
         elif self.kernel == "sdpa" or not q.is_cpu:
             out = F.scaled_dot_product_attention(q, k, v)
-        elif compiling():
+        elif compiling() and not (torch.is_grad_enabled() and qkv.requires_grad):
+            # Inference only: the operator has no autograd formula (a compiled training step
+            # traces the explicit ops below instead).
             out = torch.ops.neurofeat.partition_attention(q, k, v, self.dim_head**-0.5)
         else:
             out = _attention(q, k, v, self.dim_head**-0.5)

@@ -116,8 +116,10 @@ class _StageAndConv(nn.Module):
 def test_exact_compile_gives_the_eager_bits_and_counts(monkeypatch) -> None:
     monkeypatch.setattr("neurofeat.models.inference.keep_freed_memory", lambda: True)
     # Where CI is set (as on GitHub Actions), inductor raises on an implicit fallback for an
-    # operator it could decompose; the exact compile must register its fallbacks itself.
+    # operator it could decompose; the exact compile must register its fallbacks itself
+    # (caches off: a warm on-disk cache would skip the lowering that raises).
     monkeypatch.setenv("CI", "1")
+    monkeypatch.setattr(torch._inductor.config, "force_disable_caches", True)
     torch._dynamo.reset()
     torch.manual_seed(0)
     ann = _StageAndConv().eval()
@@ -149,6 +151,49 @@ def test_exact_compile_gives_the_eager_bits_and_counts(monkeypatch) -> None:
         assert want.abs().sum() > 0  # the neurons fire: the comparison is not between zeros
 
 
+def test_exact_compile_registers_a_lowering_for_every_eager_kernel() -> None:
+    from torch._inductor.lowering import lowerings
+
+    from neurofeat.models.inference import _exact_table, _table_exclusions
+
+    kept = _table_exclusions(_exact_table())
+    names = {op._overloadpacket.__name__ for op in kept}
+    assert names == {"native_layer_norm", "native_batch_norm", "_native_batch_norm_legit",
+                     "_native_batch_norm_legit_no_training"}  # fmt: skip
+    assert all(op in lowerings for op in kept)
+
+
+def test_compiled_attention_and_descriptors_train_through_the_explicit_ops() -> None:
+    # The opaque operators have no autograd formula: with gradients the compiled model
+    # traces the torch ops instead, and its gradients are eager's.
+    from neurofeat.models.heads import dense_descriptors
+    from neurofeat.models.maxvit import PartitionSelfAttention
+
+    torch.manual_seed(0)
+    attn = PartitionSelfAttention(16, 8)
+    x = torch.randn(3, 25, 16, requires_grad=True)
+
+    def loss(module, x):
+        return dense_descriptors(module(x).reshape(3, 5, 5, 16).permute(0, 3, 1, 2)).sum()
+
+    compiled = torch.compile(lambda x: loss(attn, x), backend="aot_eager", fullgraph=True)
+    (got,) = torch.autograd.grad(compiled(x), x)
+    (want,) = torch.autograd.grad(loss(attn, x), x)
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
+
+
+def test_custom_operators_match_their_fake_implementations() -> None:
+    from neurofeat.models import maxvit  # noqa: F401  (registers the operators)
+
+    qkv = torch.randn(4, 25, 2, 24).transpose(1, 2)  # the strided q / k / v of the networks
+    q, k, v = qkv.chunk(3, dim=-1)
+    torch.library.opcheck(torch.ops.neurofeat.partition_attention, (q, k, v, 8**-0.5),
+                          test_utils=("test_schema", "test_faketensor"))  # fmt: skip
+    raw = torch.randn(2, 16, 3, 5).contiguous(memory_format=torch.channels_last)
+    torch.library.opcheck(torch.ops.neurofeat.dense_descriptors, (raw, 8, 1e-6),
+                          test_utils=("test_schema", "test_faketensor"))  # fmt: skip
+
+
 class _ConvLayouts(torch.utils._python_dispatch.TorchDispatchMode):
     """Records the memory format of every 2-D convolution's input."""
 
@@ -161,7 +206,7 @@ class _ConvLayouts(torch.utils._python_dispatch.TorchDispatchMode):
         if func is torch.ops.aten.convolution.default and args[0].ndim == 4:
             self.seen += 1
             x = args[0]
-            if not x.is_contiguous(memory_format=torch.channels_last):
+            if torch._prims_common.suggest_memory_format(x) != torch.channels_last:
                 self.nchw.append(tuple(x.shape))
         return func(*args, **(kwargs or {}))
 

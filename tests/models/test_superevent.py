@@ -81,7 +81,7 @@ def test_dense_descriptors_are_bilinear_x8_and_unit_norm():
     torch.testing.assert_close(const, torch.full((1, 4, 16, 16), 0.5), atol=1e-6, rtol=0)
 
 
-@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("threads", [1, 2, 3])  # 3: a thread's rows start inside an image
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_fused_dense_descriptors_equal_the_torch_ops(threads, dtype, monkeypatch):
     from neurofeat.models import descriptor_kernel
@@ -107,12 +107,17 @@ def test_fused_dense_descriptors_equal_the_torch_ops(threads, dtype, monkeypatch
 
 def test_dense_descriptors_op_takes_the_torch_ops_when_kernels_are_off(monkeypatch):
     from neurofeat.models import descriptor_kernel
+    from neurofeat.models.heads import _dense_descriptors_op, _upsampled
 
     raw = torch.randn(1, 8, 2, 3)
+    up = _upsampled(raw, 8)
+    torch_ops = up / (torch.linalg.vector_norm(up, dim=1, keepdim=True) + 1e-6)
     monkeypatch.setenv("NEUROFEAT_KERNELS", "torch")
     assert not descriptor_kernel.serves_dense_descriptors(raw)
+    assert torch.equal(_dense_descriptors_op(raw, 8, 1e-6), torch_ops)
     monkeypatch.delenv("NEUROFEAT_KERNELS")
     assert descriptor_kernel.serves_dense_descriptors(raw)
+    assert not torch.equal(_dense_descriptors_op(raw, 8, 1e-6), torch_ops)  # the fused pass
     assert not descriptor_kernel.serves_dense_descriptors(raw.half())
     assert not descriptor_kernel.serves_dense_descriptors(raw[0])
 
