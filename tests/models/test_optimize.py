@@ -118,8 +118,8 @@ def test_exact_compile_gives_the_eager_bits_and_counts(monkeypatch) -> None:
     # Where CI is set (as on GitHub Actions), inductor raises on an implicit fallback for an
     # operator it could decompose; the exact compile must register its fallbacks itself
     # (caches off: a warm on-disk cache would skip the lowering that raises).
+    # (The config's own patch: monkeypatch cannot restore a torch config attribute.)
     monkeypatch.setenv("CI", "1")
-    monkeypatch.setattr(torch._inductor.config, "force_disable_caches", True)
     torch._dynamo.reset()
     torch.manual_seed(0)
     ann = _StageAndConv().eval()
@@ -137,7 +137,7 @@ def test_exact_compile_gives_the_eager_bits_and_counts(monkeypatch) -> None:
     snn = neurons.convert(ann, D=8)
     neurons.calibrate(snn, [x])
     nodes = [m for m in snn.modules() if isinstance(m, neurons.MultiLevelNode)]
-    with torch.no_grad():
+    with torch.no_grad(), torch.compiler.config.patch(force_disable_caches=True):
         want_linear, want_snn = linear(x), snn(x)
         want_counts = [n.last_counts.clone() for n in nodes]
         torch._dynamo.reset()
