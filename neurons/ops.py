@@ -26,7 +26,14 @@ import torch
 from .functional import msf_reconstruct
 from .kernels import _msf_served, serves_step
 
-__all__ = ["op_key", "table_spike", "msf_spike_op", "compiling", "compiled_path_enabled"]
+__all__ = [
+    "op_key",
+    "table_spike",
+    "msf_spike_op",
+    "compiling",
+    "compiling_inference",
+    "compiled_path_enabled",
+]
 
 _NODES: weakref.WeakValueDictionary[int, torch.nn.Module] = weakref.WeakValueDictionary()
 _KEYS = itertools.count(1)
@@ -51,15 +58,20 @@ def compiling() -> bool:
     return torch.compiler.is_compiling() and not torch.compiler.is_exporting()
 
 
+def compiling_inference(x: torch.Tensor) -> bool:
+    """:func:`compiling`, and ``x`` needs no gradient: where an inference operator (a custom
+    operator without an autograd formula) may stand in for the torch ops it fuses."""
+    return compiling() and not (torch.is_grad_enabled() and x.requires_grad)
+
+
 def compiled_path_enabled(node: torch.nn.Module, x: torch.Tensor) -> bool:
-    """Whether ``node`` should call its custom operator: :func:`compiling`, a calibrated
-    single-step inference that needs no gradient."""
+    """Whether ``node`` should call its custom operator: :func:`compiling_inference` of a
+    calibrated single-step neuron."""
     return (
-        compiling()
+        compiling_inference(x)
         and not node.calibrating
         and node.step_mode == "s"
         and node.bound is not None
-        and not (torch.is_grad_enabled() and x.requires_grad)
     )
 
 

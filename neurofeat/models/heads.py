@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from neurons.ops import compiling
+from neurons.ops import compiling_inference
 
 from .descriptor_kernel import dense_descriptors_fused, serves_dense_descriptors
 from .sites import SpikeSite
@@ -68,7 +68,7 @@ def dense_descriptors(desc_raw: torch.Tensor, cell: int = 8, eps: float = 1e-6) 
         ``[B, D, Hc·cell, Wc·cell]``, bilinear (``align_corners=False``) then L2-normalised, in
         channels-last memory.
     """
-    if compiling() and not (torch.is_grad_enabled() and desc_raw.requires_grad):
+    if compiling_inference(desc_raw):
         # Inference only (the operator has no autograd formula): one fused pass, opaque to
         # inductor, whose own fused loop for this was 8-12x slower than the torch ops
         # (benchmarks/README.md, "Optimised inference").

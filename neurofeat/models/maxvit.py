@@ -41,7 +41,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from neurons.ops import compiling
+from neurons.ops import compiling_inference
 
 from .sites import SpikeSite
 
@@ -169,8 +169,22 @@ def _partition_attention(
     return _attention(q, k, v, scale)
 
 
-def _attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, scale: float) -> torch.Tensor:
-    return torch.softmax((q @ k.transpose(-2, -1)).mul_(scale), dim=-1) @ v
+def _attention(
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    scale: float,
+    weights_site: nn.Module | None = None,
+    v_site: nn.Module | None = None,
+) -> torch.Tensor:
+    """``softmax(q kᵀ · scale) v``; the spike sites of ``sites="all"``, if given, see the
+    attention weights and then ``v`` before the two meet."""
+    weights = torch.softmax((q @ k.transpose(-2, -1)).mul_(scale), dim=-1)
+    if weights_site is not None:
+        weights = weights_site(weights)
+    if v_site is not None:
+        v = v_site(v)
+    return weights @ v
 
 
 @_partition_attention.register_fake
@@ -225,20 +239,19 @@ class PartitionSelfAttention(nn.Module):
         n, length, c = x.shape
         qkv = self.qkv(x).view(n, length, self.num_heads, 3 * self.dim_head).transpose(1, 2)
         q, k, v = qkv.chunk(3, dim=-1)  # each [N, heads, L, d_h]
+        scale = self.dim_head**-0.5
         if self._sites_spiking():
-            scores = self.q_site(q) @ self.k_site(k).transpose(-2, -1)
-            weights = self.attn_site(torch.softmax(scores * self.dim_head**-0.5, dim=-1))
-            out = weights @ self.v_site(v)
+            q, k = self.q_site(q), self.k_site(k)
+            out = _attention(q, k, v, scale, self.attn_site, self.v_site)
         elif self.kernel not in ("explicit", "sdpa"):
             raise ValueError(f"kernel must be 'explicit' or 'sdpa', got {self.kernel!r}")
         elif self.kernel == "sdpa" or not q.is_cpu:
             out = F.scaled_dot_product_attention(q, k, v)
-        elif compiling() and not (torch.is_grad_enabled() and qkv.requires_grad):
-            # Inference only: the operator has no autograd formula (a compiled training step
-            # traces the explicit ops below instead).
-            out = torch.ops.neurofeat.partition_attention(q, k, v, self.dim_head**-0.5)
+        elif compiling_inference(qkv):
+            # (A compiled training step traces the explicit ops below instead.)
+            out = torch.ops.neurofeat.partition_attention(q, k, v, scale)
         else:
-            out = _attention(q, k, v, self.dim_head**-0.5)
+            out = _attention(q, k, v, scale)
         return self.proj(self.proj_site(out.transpose(1, 2).reshape(n, length, c)))
 
     def extra_repr(self) -> str:
