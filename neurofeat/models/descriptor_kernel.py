@@ -64,22 +64,33 @@ def dense_descriptors_fused(desc_raw: torch.Tensor, cell: int, eps: float) -> to
     out = torch.empty((b, hc * cell, wc * cell, d), dtype=desc_raw.dtype)
     src_np, out_np = src.numpy(), out.numpy()
     eps = src_np.dtype.type(eps)
+    ys, xs = _sources(hc, cell, src_np.dtype), _sources(wc, cell, src_np.dtype)
     rows = b * hc * cell
     threads = max(1, min(torch.get_num_threads(), out.numel() // _VALUES_PER_THREAD, rows))
     kernel = _kernel()
     if threads == 1:
-        kernel(src_np, cell, eps, out_np, 0, rows)
+        kernel(src_np, ys, xs, eps, out_np, 0, rows)
     else:
         parts = [rows * t // threads for t in range(threads + 1)]
         pool = _pool(threads - 1)
         rest = [
-            pool.submit(kernel, src_np, cell, eps, out_np, parts[t], parts[t + 1])
+            pool.submit(kernel, src_np, ys, xs, eps, out_np, parts[t], parts[t + 1])
             for t in range(1, threads)
         ]
-        kernel(src_np, cell, eps, out_np, parts[0], parts[1])
+        kernel(src_np, ys, xs, eps, out_np, parts[0], parts[1])
         for job in rest:
             job.result()
     return out.permute(0, 3, 1, 2)
+
+
+def _sources(size: int, cell: int, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ATen's bilinear sources along one axis of ``size`` cells upsampled ``cell`` times:
+    ``(i0, i1, w1)`` per output index, in the input's dtype (the module docstring's formula)."""
+    one, half = dtype.type(1.0), dtype.type(0.5)
+    inv = one / dtype.type(cell)
+    s = np.maximum((np.arange(size * cell).astype(dtype) + half) * inv - half, dtype.type(0))
+    i0 = s.astype(np.int64)  # s >= 0: truncation is the floor
+    return i0, np.minimum(i0 + 1, size - 1), s - i0.astype(dtype)
 
 
 @functools.cache
@@ -105,29 +116,20 @@ def _kernel():
         return numba.njit(cache=False, **options)(_rows)
 
 
-def _rows(src, cell, eps, out, row_start, row_stop):  # pragma: no cover - compiled by numba
+def _rows(src, ys, xs, eps, out, row_start, row_stop):  # pragma: no cover - compiled by numba
     """Output rows ``[row_start, row_stop)`` of the flattened ``B·H`` rows; ``src`` is
-    ``[B, Hc, Wc, D]``, ``out`` ``[B, H, W, D]``."""
-    _, hc, wc, depth = src.shape
+    ``[B, Hc, Wc, D]``, ``out`` ``[B, H, W, D]``, ``ys`` / ``xs`` the :func:`_sources` of the
+    two axes."""
+    depth = src.shape[3]
     h, w = out.shape[1], out.shape[2]
-    one, half, zero = src.dtype.type(1.0), src.dtype.type(0.5), src.dtype.type(0.0)
-    inv = one / src.dtype.type(cell)
+    (y0s, y1s, lys), (x0s, x1s, lxs) = ys, xs
+    one, zero = src.dtype.type(1.0), src.dtype.type(0.0)
     for r in range(row_start, row_stop):
         bi = r // h
         y = r - bi * h
-        sy = (src.dtype.type(y) + half) * inv - half
-        if sy < zero:
-            sy = zero
-        y0 = int(sy)
-        ly = sy - src.dtype.type(y0)
-        y1 = y0 + 1 if y0 < hc - 1 else y0
+        y0, y1, ly = y0s[y], y1s[y], lys[y]
         for x in range(w):
-            sx = (src.dtype.type(x) + half) * inv - half
-            if sx < zero:
-                sx = zero
-            x0 = int(sx)
-            lx = sx - src.dtype.type(x0)
-            x1 = x0 + 1 if x0 < wc - 1 else x0
+            x0, x1, lx = x0s[x], x1s[x], lxs[x]
             w00, w01 = (one - ly) * (one - lx), (one - ly) * lx
             w10, w11 = ly * (one - lx), ly * lx
             total = zero
