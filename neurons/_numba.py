@@ -184,9 +184,85 @@ def cost_map(x, sizes, step, level_max, popcount, mult, out):
                         row[d] += _cost(run[d], inv, half, top, popcount)
 
 
+# The straight-through gradient of the signed wavelet neurons (neurons.signed._TableSpike), in
+# one pass: gout * dZ/dx where round(Z / gamma) stays inside the unclipped range, else 0.
+# ``coef`` (the input's dtype) is ``[x_lo, inv_h, x_cut, w0, c, delta, b0, relu, use_abs, gamma,
+# z_lo, z_hi, B, kappa_1..B, mu_1..B, kappa_1/sigma_1..B, 1/sigma_1..B]``. Where ``table`` is not
+# empty it holds, per interval [x_lo + k h, x_lo + (k + 1) h], dZ/dx at its two ends as one-sided
+# limits (``table[2k]``, ``table[2k + 1]``: so a kink on the grid, SiLU's at 0, stays sharp), and
+# inputs in [x_lo, x_cut] (the unclipped range, checked when the table is built) interpolate
+# linearly inside their interval: the exact slope needs B exponentials per element, ~6 ns each
+# as scalar code here, the table ~1 ns.
+# Finite inputs above x_cut are clipped (0). Everything else (|x| < 2**-10, below x_lo, +-inf,
+# NaN, or every input where the table is empty) takes the closed form, one form for both:
+# Z(x) = w0 x + c sqrt(x^2 + delta) + b0 + relu max(x, 0) + sum_j kappa_j H((u - mu_j) / sigma_j)
+# with u = |x| when use_abs (spiking SiLU, Eq. 10) else x (spiking GELU, Eq. 4), H the Mexican
+# hat, dZ/dx by the chain rule (d|x|/dx = sign(x)); outside the range the slope times 0 (NaN for
+# an inf or NaN slope, as in torch).
+@_jit
+def _wavelet_slope(v, coef):
+    w0, c, delta, b0, relu, use_abs = coef[3], coef[4], coef[5], coef[6], coef[7], coef[8]
+    gamma, z_lo, z_hi = coef[9], coef[10], coef[11]
+    bases = np.int64(coef[12])
+    f = coef.dtype.type
+    zero, one, half, three = f(0), f(1), f(0.5), f(3)
+    root = np.sqrt(v * v + delta)
+    z = w0 * v + c * root + b0
+    g = w0 + c * v / root
+    if v > zero:
+        z += relu * v
+        g += relu
+    u = v
+    sign = one
+    if use_abs != zero:
+        u = abs(v)
+        sign = one if v > zero else (-one if v < zero else zero)
+    for j in range(bases):
+        kappa, mu = coef[13 + j], coef[13 + bases + j]
+        k_over_s, inv_s = coef[13 + 2 * bases + j], coef[13 + 3 * bases + j]
+        t = (u - mu) * inv_s
+        t2 = t * t
+        e = np.exp(-half * t2)
+        z += kappa * (one - t2) * e
+        g += sign * k_over_s * t * (t2 - three) * e
+    q = z / gamma
+    inside = one if (q >= z_lo) & (q <= z_hi) else zero
+    return g * inside
+
+
+@_jit
+def wavelet_grad(x, gout, coef, table, out):
+    x_lo, inv_h, x_cut = coef[0], coef[1], coef[2]
+    zero, near_zero = x.dtype.type(0), x.dtype.type(2.0**-10)
+    top = table.shape[0] // 2 - 1
+    for i in range(x.shape[0]):
+        v = x[i]
+        # Near 0 (SiLU's kink) v - x_lo rounds onto the grid point: the closed form there.
+        if top >= 0 and v >= x_lo and v <= x_cut and abs(v) >= near_zero:
+            r = (v - x_lo) * inv_h
+            k = min(np.int64(r), top)
+            f = r - k
+            a, b = table[2 * k], table[2 * k + 1]
+            out[i] = gout[i] * (a + f * (b - a))
+        elif top >= 0 and v > x_cut and v < np.inf:
+            out[i] = gout[i] * zero
+        else:
+            out[i] = gout[i] * _wavelet_slope(v, coef)
+
+
 #: The kernels by name; a kernel's id in a parallel pass is its position here.
-KERNELS = ("lookup", "lookup_by_key", "msf", "counts", "histogram", "grid_histogram")
-_LOOKUP, _LOOKUP_BY_KEY, _MSF, _COUNTS, _HISTOGRAM, _GRID_HISTOGRAM = range(len(KERNELS))
+KERNELS = (
+    "lookup",
+    "lookup_by_key",
+    "msf",
+    "counts",
+    "histogram",
+    "grid_histogram",
+    "wavelet_grad",
+)
+_LOOKUP, _LOOKUP_BY_KEY, _MSF, _COUNTS, _HISTOGRAM, _GRID_HISTOGRAM, _WAVELET_GRAD = range(
+    len(KERNELS)
+)
 #: Words of the argument block before the kernel's arguments.
 HEADER = 6
 
@@ -287,6 +363,10 @@ def _run(a, f, w):
             _part(a, 0, f), _value(a, 1, f), _value(a, 2, np.float64(0)),
             rows[t * bins : (t + 1) * bins],
         )  # fmt: skip
+    elif kernel == _WAVELET_GRAD:
+        wavelet_grad(
+            _part(a, 0, f), _part(a, 1, f), _array(a, 2, f), _array(a, 3, f), _part(a, 4, f)
+        )
 
 
 def _body(data):

@@ -50,6 +50,9 @@ class SpikingGELU(SignedWaveletNode):
     z = staticmethod(z_wide)
     dz = staticmethod(z_wide_derivative)
     counts = staticmethod(spiking_gelu_counts)
+    kernel_form = staticmethod(
+        lambda p: ((p.w0, p.c, p.delta, p.b0, 0.0, 0.0), p.kappa, (0.0,) * len(p.kappa), p.sigma)
+    )
     ann = staticmethod(torch.nn.functional.gelu)
     positive_range_name = "M_g"
     repr_bases = True

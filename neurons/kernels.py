@@ -67,6 +67,7 @@ __all__ = [
     "count_histogram_fused",
     "grid_histogram_fused",
     "spike_cost_map",
+    "wavelet_grad_fused",
     "dense_views",
     "serves",
 ]
@@ -512,6 +513,30 @@ def _scalar_pass(name: str, x: torch.Tensor, *scalars: float) -> torch.Tensor:
         return out
     words = [w for v in scalars for w in (_float_word(v, x.dtype), 0)]
     _pass(name, x, *words, *_tensor_words(out))
+    return out
+
+
+def wavelet_grad_fused(
+    x: torch.Tensor, grad_output: torch.Tensor, coef: np.ndarray, table: np.ndarray
+) -> torch.Tensor:
+    """The signed wavelet neurons' straight-through gradient ``grad_output * dZ/dx * inside``
+    in one pass (the ``wavelet_grad`` kernel of :mod:`neurons._numba`, whose comment gives the
+    layout of ``coef`` and ``table``, both in ``x``'s dtype); ``[*] -> [*]`` in ``x``'s memory
+    format. Needs ``serves(x)``; ``grad_output`` is read in ``x``'s layout (copied there if it
+    differs)."""
+    x, out = _dense_pair(x)
+    if x.numel() == 0:
+        return out
+    if (
+        grad_output.dtype != x.dtype
+        or grad_output.stride() != x.stride()
+        or not serves(grad_output)
+    ):
+        grad_output = torch.empty_like(x).copy_(grad_output)
+    _pass(
+        "wavelet_grad", x, *_tensor_words(grad_output), coef.ctypes.data, coef.shape[0],
+        table.ctypes.data, table.shape[0], *_tensor_words(out),
+    )  # fmt: skip
     return out
 
 

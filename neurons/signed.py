@@ -46,6 +46,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
 import torch
 
 from ._grid import round_up_to
@@ -64,6 +65,7 @@ from .kernels import (
     kernel_lookup,
     kernels_enabled,
     serves,
+    wavelet_grad_fused,
 )
 from .ops import op_key
 
@@ -231,6 +233,9 @@ class _TableSpike(torch.autograd.Function):
     def backward(ctx, grad_output):  # noqa: D102
         (x,) = ctx.saved_tensors
         node = ctx.node
+        if serves(x) and grad_output.is_cpu:  # one fused pass instead of ~40 aten ops
+            coef, table = node._surrogate_coefficients(x.dtype)
+            return wavelet_grad_fused(x, grad_output, coef, table), None
         xc = x.float() if x.dtype in _LOW_PRECISION else x
         z = node.z_fn(xc) / node.gamma
         inside = (z >= node.count_min - 0.5) & (z <= node.count_max + 0.5)
@@ -256,6 +261,9 @@ class SignedWaveletNode(MultiLevelNode):
     load_params: ClassVar[Callable[[], object]]
     #: noise floor of the negative range (``EPS_GELU`` / ``EPS_SILU``).
     eps: ClassVar[float]
+    #: Z as the fused backward's one form: params -> ((w0, c, delta, b0, relu, use_abs),
+    #: kappa, mu, sigma), see the ``wavelet_grad`` kernel of :mod:`neurons._numba`.
+    kernel_form: ClassVar[Callable[[object], tuple]]
     #: Z(x, params), dZ/dx(x, params), counts(x, params, gamma, m, M) and the ANN activation.
     z: ClassVar[Callable[..., torch.Tensor]]
     dz: ClassVar[Callable[..., torch.Tensor]]
@@ -286,6 +294,7 @@ class SignedWaveletNode(MultiLevelNode):
         self._counts: torch.Tensor | None = None
         self._tables: dict[tuple[torch.device, torch.dtype], CellTable | torch.Tensor] = {}
         self._kernel_tables: dict[torch.dtype, KernelTable | None] = {}
+        self._grad_coefficients: dict[torch.dtype, tuple[np.ndarray, np.ndarray]] = {}
         op_key(self)  # names this neuron to neurons::table_spike under torch.compile
         if bound is not None:
             self._set_bound(bound)
@@ -321,6 +330,58 @@ class SignedWaveletNode(MultiLevelNode):
     def dz_fn(self, x: torch.Tensor) -> torch.Tensor:
         """dZ/dx, for the straight-through backward."""
         return type(self).dz(x, self.params)
+
+    def _surrogate_coefficients(self, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray]:
+        """``(coef, table)`` of the fused backward (:func:`neurons.kernels.wavelet_grad_fused`)
+        in ``dtype``, built on first use and cached until the bound changes: the subclass's Z
+        as the kernel's one form, the unclipped range and, for float32, dZ/dx tabulated on a
+        grid of step 2**-7 from ``scan_x_min`` to the clip (float64 keeps the closed form)."""
+        cached = self._grad_coefficients.get(dtype)
+        if cached is None:
+            np_dtype = torch.empty((), dtype=dtype).numpy().dtype
+            form, kappa, mu, sigma = type(self).kernel_form(self.params)
+            z_lo, z_hi = self.count_min - 0.5, self.count_max + 0.5
+            ratio = tuple(k / s for k, s in zip(kappa, sigma, strict=True))
+            inverse = tuple(1.0 / s for s in sigma)
+            grid = self._slope_table(z_lo, z_hi) if dtype == torch.float32 else None
+            x_lo, inv_h, x_cut, table = grid or (0.0, 0.0, 0.0, np.empty(0))
+            values = (x_lo, inv_h, x_cut, *form, self.gamma, z_lo, z_hi, len(kappa))
+            coef = np.asarray((*values, *kappa, *mu, *ratio, *inverse), dtype=np_dtype)
+            cached = (coef, np.ascontiguousarray(table, dtype=np_dtype))
+            self._grad_coefficients[dtype] = cached
+        return cached
+
+    def _slope_table(
+        self, z_lo: float, z_hi: float
+    ) -> tuple[float, float, float, np.ndarray] | None:
+        """``(x_lo, 1/h, x_cut, the one-sided dZ/dx at both ends of each grid interval)`` for
+        the float32 backward (layout: the ``wavelet_grad`` kernel of :mod:`neurons._numba`), or
+        None where the unclipped range is not one interval ``[x_lo, x_cut]`` of the grid or the
+        linear interpolation would be off by more than 1e-4 (then the closed form serves)."""
+        h = 2.0**-7
+        x_lo = self.scan_x_min
+        x_hi = (self.count_max + 1) * self.gamma + 8.0
+        xs = torch.arange(int((x_hi - x_lo) / h) + 2, dtype=torch.float64) * h + x_lo
+        q = self.z_fn(xs) / self.gamma
+        inside = (q >= z_lo) & (q <= z_hi)
+        out = int(torch.argmin(inside.to(torch.int8))) if not bool(inside.all()) else -1
+        if out < 1 or bool(inside[out:].any()) or not bool(inside[:out].all()):
+            return None
+        lo, hi = float(xs[out - 1]), float(xs[out])  # the clip lies between: bisect it
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            inside_mid = float(self.z_fn(torch.tensor(mid, dtype=torch.float64))) / self.gamma
+            lo, hi = (mid, hi) if inside_mid <= z_hi else (lo, mid)
+        ends = xs[: out + 1]
+        inner = 1e-9 * h  # one-sided limits at the ends of each interval
+        table = torch.stack([self.dz_fn(ends[:-1] + inner), self.dz_fn(ends[1:] - inner)], 1)
+        mids = xs[:out] + h / 2
+        error = (table.mean(1) - self.dz_fn(mids)).abs().max()
+        if not float(error) <= 1e-4:
+            return None
+        x_cut = float(np.float32(lo)) if np.float32(lo) <= lo else float(np.nextafter(
+            np.float32(lo), np.float32(-np.inf)))  # fmt: skip
+        return x_lo, 1.0 / h, x_cut, table.flatten().numpy()
 
     def count_fn(self, x: torch.Tensor) -> torch.Tensor:
         """Closed-form counts (Eq. 6 / Eq. 12) for the current bound."""
@@ -396,6 +457,7 @@ class SignedWaveletNode(MultiLevelNode):
     def _drop_tables(self) -> None:
         self._tables = {}
         self._kernel_tables = {}
+        self._grad_coefficients: dict[torch.dtype, tuple[np.ndarray, np.ndarray]] = {}
 
     def _check_table(self, table: CellTable | KernelTable | torch.Tensor, dtype, device) -> None:
         """Compare the lookup with the closed form at every breakpoint and its lower neighbour

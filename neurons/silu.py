@@ -51,6 +51,7 @@ class SpikingSiLU(SignedWaveletNode):
     eps = EPS_SILU
     z = staticmethod(z_tcw)
     dz = staticmethod(z_tcw_derivative)
+    kernel_form = staticmethod(lambda p: ((0.0, 0.0, 1.0, 0.0, 1.0, 1.0), p.kappa, p.mu, p.sigma))
     counts = staticmethod(spiking_silu_counts)
     ann = staticmethod(torch.nn.functional.silu)
     positive_range_name = "M_s"

@@ -385,3 +385,31 @@ def test_fused_counts_and_histogram_equal_the_torch_expressions(dtype, monkeypat
     assert torch.equal(hist, ref_hist)
     in_range = ((counts >= -3) & (counts <= 30)).sum()
     assert int(outside) == counts.numel() - int(in_range)  # NaN and inf are outside
+
+
+@pytest.mark.parametrize("dtype, atol", [(torch.float32, 1e-4), (torch.float64, 1e-12)])
+@pytest.mark.parametrize("name, bound", [("gelu", 3.0), ("silu", 5.0), ("silu", 0.3)])
+def test_fused_wavelet_backward_matches_the_torch_slope(name, bound, dtype, atol, monkeypatch):
+    """The signed neurons' fused backward (a slope table in float32, the closed form in
+    float64) gives the torch path's straight-through gradient: the same clipped inputs (0),
+    NaN where torch has NaN, and slopes within ``atol``, in the input's memory format."""
+    from neurons import SpikingGELU, SpikingSiLU
+
+    cls = SpikingGELU if name == "gelu" else SpikingSiLU
+    x = torch.randn(2, 8, 20, 30, dtype=dtype) * 4
+    special = [0.0, -0.0, 1e-30, -1e-30, float("inf"), float("-inf"), float("nan"), -100.0, bound]
+    x.view(-1)[: len(special)] = torch.tensor(special, dtype=dtype)
+    x = x.to(memory_format=torch.channels_last).requires_grad_(True)
+    g = torch.randn(2, 8, 20, 30, dtype=dtype)
+    grads = []
+    for backend in ("kernel", "torch"):
+        monkeypatch.setenv("NEUROFEAT_KERNELS", backend)
+        node = cls(**{cls.bound_name: bound})
+        (grad,) = torch.autograd.grad(node(x), x, g)
+        grads.append(grad)
+    fused, reference = grads
+    assert fused.stride() == x.stride()
+    assert torch.equal(fused.isnan(), reference.isnan())
+    assert torch.equal(fused == 0, reference == 0)
+    finite = torch.isfinite(reference)
+    assert float((fused - reference)[finite].abs().max()) <= atol
