@@ -31,6 +31,17 @@ class CalibrationRecord:
     percentile: float | None = None
     maxima: list[float] = field(default_factory=list)
     percentiles: list[float] = field(default_factory=list)
+    #: Inputs kept for ``method="mse"``: up to ``keep_inputs`` values per batch, drawn evenly
+    #: (a fixed stride, so calibration stays deterministic); 0 keeps none.
+    keep_inputs: int = 0
+    inputs: list[torch.Tensor] = field(default_factory=list)
+
+    def record_input(self, x: torch.Tensor) -> None:
+        if self.keep_inputs <= 0:
+            return
+        flat = x.detach().reshape(-1)
+        stride = max(1, flat.numel() // self.keep_inputs)
+        self.inputs.append(flat[::stride][: self.keep_inputs].clone())
 
     def record(self, y: torch.Tensor) -> None:
         y = y.detach()
@@ -75,6 +86,9 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
     """
 
     bound_name: str = "bound"
+    #: Whether the quantisation step follows the bound (MSF: ``x_max / D``); where it does
+    #: not, a bound below the data's max only clips (``neurons.calibrate``'s ``"mse"``).
+    bound_sets_step: bool = False
 
     def __init__(self, step_mode: str = "s", v_reset: float | None = 0.0) -> None:
         super().__init__(v_threshold=1.0, v_reset=v_reset, step_mode=step_mode)
@@ -222,6 +236,7 @@ class MultiLevelNode(neuron.BaseNode, metaclass=abc.ABCMeta):
             y = self.ann_activation(x)
             if self.calibration_record is not None:
                 self.calibration_record.record(self.calibration_values(y))
+                self.calibration_record.record_input(x)
             return y
         if self.bound is None:
             raise NotCalibratedError(

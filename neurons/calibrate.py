@@ -13,7 +13,10 @@ from .base import CalibrationRecord, MultiLevelNode
 
 __all__ = ["calibrate", "multilevel_nodes"]
 
-_METHODS = ("max", "percentile")
+_METHODS = ("max", "percentile", "mse")
+#: Inputs per site and batch that ``method="mse"`` keeps, and the fractions of the max it tries.
+_MSE_SAMPLES = 1 << 15
+_MSE_FRACTIONS = tuple(round(1.0 - 0.025 * k, 3) for k in range(29))  # 1.0 .. 0.3
 
 
 def multilevel_nodes(model: nn.Module) -> list[tuple[str, MultiLevelNode]]:
@@ -43,6 +46,12 @@ def calibrate(
         ``"percentile"``: the mean over batches of each batch's ``percentile``-th percentile of
         all output values (zeros included), the robust normalisation of Rueckauer et al. 2017;
         use it for heavy-tailed sites.
+        ``"mse"``: of the bounds ``f * max`` for ``f`` in 1.0, 0.975, ..., 0.3, the one whose
+        spiking output is closest to the ANN activation in mean squared error, over up to
+        32768 evenly strided inputs per batch. Where the step is tied to the bound (MSF:
+        ``step = x_max / D``) a lower bound trades clipping of rare outliers for a finer step
+        for all other values; where it is not (spiking GELU / SiLU: step ``gamma``), clipping
+        only adds error and the max wins. Ties go to the larger bound.
 
     Args:
         model: a converted model (see ``neurons.convert``).
@@ -71,7 +80,9 @@ def calibrate(
     records: dict[str, CalibrationRecord] = {}
     for name, node in nodes:
         records[name] = CalibrationRecord(
-            site=name or "<root>", percentile=percentile if method == "percentile" else None
+            site=name or "<root>",
+            percentile=percentile if method == "percentile" else None,
+            keep_inputs=_MSE_SAMPLES if method == "mse" and node.bound_sets_step else 0,
         )
         node.calibration_record = records[name]
         node.calibrating = True
@@ -99,7 +110,12 @@ def calibrate(
                 f"site {rec.site!r} ({node._get_name()}) was never run by the calibration "
                 "batches; check forward / the model's control flow"
             )
-        value = max(rec.maxima) if method == "max" else sum(rec.percentiles) / len(rec.percentiles)
+        if method == "percentile":
+            value = sum(rec.percentiles) / len(rec.percentiles)
+        else:
+            value = max(rec.maxima)
+        if method == "mse" and value > 0 and node.bound_sets_step:
+            value = _least_squares_bound(node, torch.cat(rec.inputs), value)
         if not value > 0:
             raise ValueError(
                 f"site {rec.site!r} ({node._get_name()}): calibration {method} of its outputs is "
@@ -109,3 +125,19 @@ def calibrate(
         node.set_bound(value)
         bounds[name] = value
     return bounds
+
+
+def _least_squares_bound(node: MultiLevelNode, x: torch.Tensor, largest: float) -> float:
+    """The bound ``f * largest`` (``f`` in ``_MSE_FRACTIONS``) whose single-step spiking output
+    on ``x`` is closest to the node's ANN activation in mean squared error."""
+    target = node.ann_activation(x).double()
+    best, best_error = largest, math.inf
+    with torch.no_grad():
+        for fraction in _MSE_FRACTIONS:
+            bound = largest * fraction
+            node.set_bound(bound)
+            error = float((node(x).double() - target).square().mean())
+            node.reset()
+            if error < best_error:
+                best, best_error = bound, error
+    return best

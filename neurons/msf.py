@@ -57,6 +57,7 @@ class MSFNode(MultiLevelNode):
     """
 
     bound_name = "x_max"
+    bound_sets_step = True
 
     def __init__(
         self,

@@ -161,7 +161,9 @@ def test_semantic_loss_matches_paper_bce():
 def test_total_loss_weights_descriptor_by_ten():
     parts = total_loss(torch.tensor(1.0), torch.tensor(0.25), torch.tensor(0.5))
     assert parts.total.item() == pytest.approx(1.0 + 10 * 0.25 + 0.5)
-    assert parts.as_floats() == {"total": 4.0, "det": 1.0, "desc": 0.25, "sem": 0.5, "spikes": 0.0}
+    assert parts.as_floats() == {
+        "total": 4.0, "det": 1.0, "desc": 0.25, "sem": 0.5, "spikes": 0.0, "distill": 0.0
+    }  # fmt: skip
     assert total_loss(torch.tensor(2.0)).total.item() == 2.0
 
 
@@ -288,6 +290,7 @@ def test_pair_loss_trains_the_real_es2feat_heads(one_thread):
     parts = pair_loss(model(x_a), targets, model(x_b))  # FeatureOutputs, semantic [B, H, W]
     terms = parts.as_floats()
     assert terms.pop("spikes") == 0.0  # an ANN fires no spikes
+    assert terms.pop("distill") == 0.0  # no teacher
     assert all(np.isfinite(v) and v > 0 for v in terms.values())
     parts.total.backward()
     grads = {n: p.grad for n, p in model.named_parameters() if p.requires_grad}

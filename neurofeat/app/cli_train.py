@@ -93,6 +93,26 @@ def register(subparsers: Any) -> None:
         "loss, so that fewer spikes fire (default 0: off; see the README)",
     )  # fmt: skip
     t.add_argument(
+        "--teacher", metavar="WEIGHTS", default=None,
+        help="SNN fine-tuning: distil from this frozen ANN, shipped or an ANN checkpoint of the "
+        "student's architecture (detector KL, descriptor cosine, semantic KL; default: none, "
+        "labels only)",
+    )  # fmt: skip
+    t.add_argument(
+        "--distill-weight", type=float, default=None, metavar="W",
+        help="with --teacher: weight of the distillation loss (default 1)",
+    )  # fmt: skip
+    t.add_argument(
+        "--label-weight", type=float, default=None, metavar="W",
+        help="with --teacher: weight of the label loss (default 1; 0 = distillation only)",
+    )  # fmt: skip
+    t.add_argument(
+        "--bound-method", choices=("max", "percentile", "mse"), default="max",
+        help="how the converted SNN's neuron bounds are set on the training views: max "
+        "(default), percentile (99.99th), mse (each MSF bound that brings its output closest "
+        "to the ANN's)",
+    )  # fmt: skip
+    t.add_argument(
         "--desc-similarity", choices=("cosine", "superevent"), default="cosine",
         help="descriptor hinge on cosines (SuperPoint, default) or on SuperEvent's: clamped at "
         "0, L2-normalised over rows, then columns",
@@ -249,6 +269,18 @@ def cmd_train(args: argparse.Namespace) -> None:
         load_checkpoint(args.init)  # a corrupt file is refused before labelling, not after
     if args.finetune and args.model not in ("ann", "snn"):
         raise ValueError(f"--finetune snn and --model {args.model} contradict each other")
+    snn = bool(args.finetune) or args.model == "snn"
+    if args.teacher is not None and not snn:
+        raise ValueError(
+            f"--teacher {args.teacher} distils an SNN; --model {args.model} is not one (add "
+            "--finetune snn)"
+        )
+    for flag, value in (("--distill-weight", args.distill_weight),
+                        ("--label-weight", args.label_weight)):  # fmt: skip
+        if value is not None and args.teacher is None:
+            raise ValueError(f"{flag} {value:g} weighs labels against a teacher: add --teacher")
+    if args.teacher not in (None, SHIPPED_WEIGHTS) and not Path(args.teacher).is_file():
+        raise FileNotFoundError(f"--teacher checkpoint not found: {args.teacher}")
     config = TrainConfig(
         out_dir=args.out,
         model="snn" if args.finetune else args.model,
@@ -268,6 +300,10 @@ def cmd_train(args: argparse.Namespace) -> None:
         spike_penalty=args.spike_penalty,
         desc_similarity=args.desc_similarity,
         overwrite=args.overwrite,
+        teacher=args.teacher,
+        label_weight=1.0 if args.label_weight is None else args.label_weight,
+        distill_weight=1.0 if args.distill_weight is None else args.distill_weight,
+        calibration_method=args.bound_method,
     )
     check_run_folder(config.checkpoint_path, resume=args.resume, overwrite=args.overwrite)
     with run_lock(args.out):  # labelling and training: one run per folder at a time

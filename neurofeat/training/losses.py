@@ -150,7 +150,8 @@ class LossComponents:
     loss, ``sem`` the semantic loss summed over the views (zero tensors where a term is absent), and
     ``total = det + lambda_desc * desc + semantic_weight * sem``. ``spikes`` is the mean absolute
     spike count per neuron of an SNN's forward (0 for an ANN), set by the trainer, which adds
-    ``spike_penalty * spikes`` to ``total`` when asked to.
+    ``spike_penalty * spikes`` to ``total`` when asked to; ``distill`` the distillation loss
+    from a teacher (0 without one, :mod:`neurofeat.training.distillation`).
     """
 
     total: Tensor
@@ -158,14 +159,17 @@ class LossComponents:
     desc: Tensor
     sem: Tensor
     spikes: Tensor | None = None
+    distill: Tensor | None = None
 
     def __post_init__(self) -> None:
-        if self.spikes is None:
-            self.spikes = torch.zeros((), dtype=self.total.dtype, device=self.total.device)
+        for name in ("spikes", "distill"):
+            if getattr(self, name) is None:
+                zero = torch.zeros((), dtype=self.total.dtype, device=self.total.device)
+                setattr(self, name, zero)
 
     def as_floats(self) -> dict[str, float]:
         """Detached Python floats, for logs (``{"total": ..., "det": ..., ...}``)."""
-        terms = ("total", "det", "desc", "sem", "spikes")
+        terms = ("total", "det", "desc", "sem", "spikes", "distill")
         return {k: float(getattr(self, k).detach()) for k in terms}
 
 

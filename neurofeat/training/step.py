@@ -11,6 +11,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from neurofeat.training.distillation import distillation_loss
 from neurofeat.training.distributed import unwrap_model
 from neurofeat.training.losses import LossComponents, LossConfig, PairTargets, pair_loss
 
@@ -78,6 +79,9 @@ def compute_loss(
     batch: dict[str, Any],
     config: LossConfig | None = None,
     spike_penalty: float = 0.0,
+    teacher: nn.Module | None = None,
+    label_weight: float = 1.0,
+    distill_weight: float = 1.0,
 ) -> LossComponents:
     """Forward both views of a :func:`neurofeat.training.dataset.collate_pairs` batch and return
     :func:`neurofeat.training.losses.pair_loss` of them: the loss the trainer minimises.
@@ -85,6 +89,11 @@ def compute_loss(
     ``det`` and ``sem`` are summed over the two views; ``desc`` uses the batch's
     ``correspondence`` / ``pair_valid``; the semantic term is skipped for models without a
     semantic head (SuperEvent) and masked by ``semantic_valid_*``.
+
+    With a ``teacher`` (the frozen ANN, in eval mode) the total is ``label_weight * labels +
+    distill_weight * L_KD`` (:func:`neurofeat.training.distillation.distillation_loss` of the
+    two forwards of the same views, with the label loss's ``lambda_desc``); ``distill`` holds
+    ``L_KD``.
     """
     device = next(unwrap_model(model).parameters()).device
     b = batch["mcts_a"].shape[0]
@@ -111,6 +120,12 @@ def compute_loss(
         semantic_valid_b=get("semantic_valid_b") if semantic else None,
     )
     losses = pair_loss(outputs_a, targets, outputs_b, config)
+    if teacher is not None:
+        with torch.no_grad():
+            taught = teacher(x)
+        kd = distillation_loss(out, taught, (config or LossConfig()).lambda_desc)
+        losses.distill = kd.total
+        losses.total = label_weight * losses.total + distill_weight * kd.total
     if counts.values:
         losses.spikes = counts.mean()
         if spike_penalty > 0:

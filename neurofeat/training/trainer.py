@@ -49,6 +49,7 @@ from neurofeat.atomic import atomic_save_figure, atomic_write_text
 from neurofeat.models import (
     MODEL_NAMES,
     RANDOM_WEIGHTS,
+    SHIPPED_WEIGHTS,
     LoadedModel,
     build_model,
     convert_to_snn,
@@ -80,8 +81,10 @@ __all__ = [
 ]
 
 CHECKPOINT_NAME = "last.pt"
-_LOG_FIELDS = ("epoch", "step", "total", "det", "desc", "sem", "spikes", "lr")
-_TERMS = ("total", "det", "desc", "sem", "spikes")
+#: What ``TrainConfig.calibration_method`` takes (``neurons.calibrate``'s methods).
+CALIBRATION_METHODS = ("max", "percentile", "mse")
+_LOG_FIELDS = ("epoch", "step", "total", "det", "desc", "sem", "spikes", "distill", "lr")
+_TERMS = ("total", "det", "desc", "sem", "spikes", "distill")
 # Config fields that must agree between a run and its resumption.
 _RESUME_FIELDS = (
     "model",
@@ -93,6 +96,10 @@ _RESUME_FIELDS = (
     "desc_similarity",
     "sites",
     "spike_penalty",
+    "teacher",
+    "label_weight",
+    "distill_weight",
+    "calibration_method",
 )
 
 
@@ -127,7 +134,13 @@ class TrainConfig:
             neuron the same whatever D and the number of sites. Its gradient flows through the
             neurons' surrogate gradients (``n_s = output_s / step_s``, straight-through).
         calibration_samples: views used to calibrate the SNN's bounds.
-        calibration_method: ``"max"`` or ``"percentile"`` (``neurons.calibrate``).
+        calibration_method: ``"max"``, ``"percentile"`` or ``"mse"`` (``neurons.calibrate``;
+            ``"mse"`` picks each MSF bound that brings its output closest to the ANN's).
+        teacher: ``"snn"`` only: the ANN to distil from (``"shipped"`` or an ANN checkpoint of
+            the student's architecture), frozen, or None (labels only); see
+            :mod:`neurofeat.training.distillation`.
+        label_weight, distill_weight: with a teacher, the loss is ``label_weight * labels +
+            distill_weight * L_KD`` (both >= 0, not both 0).
         lambda_desc: weight of the descriptor loss (paper: 10).
         desc_similarity: ``"cosine"`` (SuperPoint) or ``"superevent"`` (SuperEvent's code), see
             :class:`neurofeat.training.losses.LossConfig`.
@@ -154,6 +167,9 @@ class TrainConfig:
     spike_penalty: float = 0.0
     calibration_samples: int = 4
     calibration_method: str = "max"
+    teacher: str | None = None
+    label_weight: float = 1.0
+    distill_weight: float = 1.0
     lambda_desc: float = 10.0
     desc_similarity: str = "cosine"
     progress: bool = True
@@ -202,11 +218,30 @@ class TrainConfig:
             )
         if self.time_budget_s is not None and not self.time_budget_s > 0:
             raise ValueError(f"TrainConfig.time_budget_s must be > 0, got {self.time_budget_s!r}")
-        if self.calibration_method not in ("max", "percentile"):
+        if self.calibration_method not in CALIBRATION_METHODS:
             raise ValueError(
-                "TrainConfig.calibration_method must be 'max' or 'percentile', got "
-                f"{self.calibration_method!r}"
+                f"TrainConfig.calibration_method must be one of {', '.join(CALIBRATION_METHODS)},"
+                f" got {self.calibration_method!r}"
             )
+        if self.teacher is not None:
+            object.__setattr__(self, "teacher", str(self.teacher))
+            if self.model != "snn":
+                raise ValueError(
+                    f"TrainConfig.teacher distils an SNN from its ANN; model={self.model!r} "
+                    "is not an SNN (use model='snn')"
+                )
+        for name in ("label_weight", "distill_weight"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"TrainConfig.{name} must be a finite number >= 0, got {value!r}")
+        if self.teacher is None and (self.label_weight != 1.0 or self.distill_weight != 1.0):
+            raise ValueError(
+                "TrainConfig.label_weight / distill_weight weigh labels against a teacher; "
+                f"without a teacher they must stay 1 (got label_weight={self.label_weight!r}, "
+                f"distill_weight={self.distill_weight!r})"
+            )
+        if self.teacher is not None and self.label_weight == 0 and self.distill_weight == 0:
+            raise ValueError("TrainConfig.label_weight and distill_weight are both 0: no loss")
         if not (self.device in ("cpu", "cuda", "auto") or self.device.startswith("cuda:")):
             raise ValueError(
                 f"TrainConfig.device must be 'cpu', 'cuda', 'cuda:N' or 'auto', got {self.device!r}"
@@ -279,6 +314,46 @@ def build_training_model(
         ),
         sites=config.sites,
     )
+
+
+def load_teacher(config: TrainConfig, student: nn.Module) -> nn.Module | None:
+    """The frozen ANN teacher of ``config.teacher`` (eval mode, no gradients), checked to be
+    an E-S2Feat ANN of the student's architecture; None without a teacher.
+
+    Raises:
+        ValueError: the teacher is not an ANN, or its architecture differs from the student's
+            (both named).
+    """
+    if config.teacher is None:
+        return None
+    from neurofeat.models.checkpoint import CheckpointError
+
+    if config.teacher == RANDOM_WEIGHTS:
+        raise ValueError("teacher 'random': distil from trained weights (shipped or a checkpoint)")
+    if config.teacher != SHIPPED_WEIGHTS:
+        path = Path(config.teacher)
+        if not path.is_file():
+            raise FileNotFoundError(f"teacher checkpoint not found: {path}")
+        stored = load_checkpoint(path)
+        if stored.model_name != "ann":
+            raise ValueError(
+                f"teacher {path} holds a {stored.model_name!r} network; the teacher must be an "
+                "E-S2Feat ANN ('ann') of the student's architecture"
+            )
+    try:
+        teacher = load_model("ann", config.teacher, seed=config.seed).model
+    except CheckpointError as exc:
+        raise ValueError(f"teacher {config.teacher}: {exc}") from None
+    mine, theirs = getattr(student, "semantic", None), getattr(teacher, "semantic", None)
+    if mine != theirs:
+        raise ValueError(
+            f"teacher {config.teacher} has the {theirs!r} semantic head, the student the "
+            f"{mine!r} one; distil from an ANN of the student's architecture"
+        )
+    teacher.eval()
+    for p in teacher.parameters():
+        p.requires_grad_(False)
+    return teacher
 
 
 # --------------------------------------------------------------------------- files
@@ -484,6 +559,9 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         model.eval()
         return TrainResult(model, path, 0, history, init_weights=built.weights)
 
+    teacher = load_teacher(config, model)
+    if teacher is not None:
+        teacher.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     if extra is not None:
         if extra.get("optimizer") is None:
@@ -523,7 +601,10 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         for i, batch in enumerate(loader):
             if i >= steps:
                 break
-            losses = compute_loss(net, batch, loss_cfg, config.spike_penalty)
+            losses = compute_loss(
+                net, batch, loss_cfg, config.spike_penalty, teacher,
+                config.label_weight, config.distill_weight,
+            )  # fmt: skip
             if not torch.isfinite(losses.total):
                 raise FloatingPointError(
                     f"loss became {float(losses.total)} at epoch {epoch}, step {global_step}; "
