@@ -100,8 +100,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--desc-similarity", choices=("cosine", "superevent"), default="cosine",
-        help="descriptor hinge on cosines (SuperPoint) or on SuperEvent's renormalised ones",
+        "--desc-similarity", choices=("cosine", "superevent"), default=None,
+        help="descriptor hinge on cosines (SuperPoint) or on SuperEvent's renormalised ones "
+        "(default: the trainer's recipe rule, neurofeat.training.recipe: cosine from random "
+        "weights)",
     )  # fmt: skip
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
     parser.add_argument(
@@ -180,8 +182,13 @@ def main(argv: list[str] | None = None) -> int:
         )
     ann = result.model
     if args.export_weights:
+        from neurofeat.models.checkpoint import read_checkpoint_info
+
         extra = {"epochs": result.epochs_done, "command": " ".join(sys.argv)}
-        path = save_checkpoint(args.export_weights, ann, model_name="ann", extra=extra)
+        recipe = read_checkpoint_info(result.checkpoint)[1]  # what the trainer resolved
+        path = save_checkpoint(
+            args.export_weights, ann, model_name="ann", extra=extra, recipe=recipe
+        )
         stamp(f"wrote the trained ANN's weights to {path}")
     snn = convert_to_snn(ann, calib_set.calibration_batches(8, batch_size=2))
     save_checkpoint(work / "snn.pt", snn, model_name="snn")

@@ -149,11 +149,15 @@ def main(argv: list[str] | None = None) -> int:
             ).model
             ev = None if args.no_auc else convert_to_snn(ann, calib, D=D, sites=mode)
         else:
-            stored = load_model("snn", path, sites=_sites_of(path)).model
+            recipe = _recipe_of(path)
+            stored = load_model("snn", path, sites=recipe.sites).model
             prof = ev = stored
-            mode = stored.spiking_sites
-            D = next(m.D for m in stored.modules() if hasattr(m, "D"))
+            mode, D = recipe.sites, recipe.D
         row = {"label": label, "mode": mode, "D": D, **_energy(prof, x)}
+        if path is not None:
+            row["recipe"] = {k: getattr(recipe, k) for k in (
+                "desc_similarity", "teacher", "distill_weight", "spike_penalty",
+                "calibration_method")}  # fmt: skip
         row["ratio"] = row["mj"] / ann_mj
         if ev is not None:
             row.update(auc("snn", ev))
@@ -187,10 +191,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _sites_of(path: str) -> str:
-    from neurofeat.models.checkpoint import load_checkpoint
+def _recipe_of(path: str):
+    """The fine-tuned checkpoint's recipe by the trainer's one rule (neurofeat.training.recipe):
+    what it records, else the defaults (an old checkpoint without a recipe)."""
+    from neurofeat.training.recipe import Recipe, resolve_recipe, stored_recipe
 
-    return getattr(load_checkpoint(path).model, "spiking_sites", "paper")
+    stored, source = stored_recipe(path)
+    return resolve_recipe(Recipe(), stored, source=source, snn=True).recipe
+
+
+def _sites_of(path: str) -> str:
+    return _recipe_of(path).sites
 
 
 def _real(folder: Path, args: argparse.Namespace, variants) -> list[dict[str, object]]:

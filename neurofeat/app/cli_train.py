@@ -86,11 +86,11 @@ def register(subparsers: Any) -> None:
         "--finetune", choices=("snn",), metavar="snn",
         help="fine-tune the SNN through its surrogate gradients (the same as --model snn)",
     )  # fmt: skip
-    add_spiking_options(t)
+    add_spiking_options(t, inherit=True)
     t.add_argument(
-        "--spike-penalty", type=float, default=0.0, metavar="LAMBDA",
+        "--spike-penalty", type=float, default=None, metavar="LAMBDA",
         help="SNN fine-tuning: add LAMBDA x the mean absolute spike count per neuron to the "
-        "loss, so that fewer spikes fire (default 0: off; see the README)",
+        "loss, so that fewer spikes fire (default: the starting checkpoint's, else 0: off)",
     )  # fmt: skip
     t.add_argument(
         "--teacher", metavar="WEIGHTS", default=None,
@@ -100,22 +100,25 @@ def register(subparsers: Any) -> None:
     )  # fmt: skip
     t.add_argument(
         "--distill-weight", type=float, default=None, metavar="W",
-        help="with --teacher: weight of the distillation loss (default 1)",
+        help="with --teacher: weight of the distillation loss (default: the starting "
+        "checkpoint's, else 1)",
     )  # fmt: skip
     t.add_argument(
         "--label-weight", type=float, default=None, metavar="W",
-        help="with --teacher: weight of the label loss (default 1; 0 = distillation only)",
+        help="with --teacher: weight of the label loss, 0 = distillation only (default: the "
+        "starting checkpoint's, else 1)",
     )  # fmt: skip
     t.add_argument(
-        "--bound-method", choices=("max", "percentile", "mse"), default="max",
-        help="how the converted SNN's neuron bounds are set on the training views: max "
-        "(default), percentile (99.99th), mse (each MSF bound that brings its output closest "
-        "to the ANN's)",
+        "--bound-method", choices=("max", "percentile", "mse"), default=None,
+        help="how the converted SNN's neuron bounds are set on the training views: max, "
+        "percentile (99.99th), mse (each MSF bound that brings its output closest to the "
+        "ANN's); default: the starting checkpoint's, else max",
     )  # fmt: skip
     t.add_argument(
-        "--desc-similarity", choices=("cosine", "superevent"), default="cosine",
-        help="descriptor hinge on cosines (SuperPoint, default) or on SuperEvent's: clamped at "
-        "0, L2-normalised over rows, then columns",
+        "--desc-similarity", choices=("cosine", "superevent"), default=None,
+        help="descriptor hinge on cosines (SuperPoint) or on SuperEvent's: clamped at 0, "
+        "L2-normalised over rows, then columns (default: what the starting checkpoint was "
+        "trained with, else cosine; the shipped weights: superevent)",
     )  # fmt: skip
     t.add_argument(
         "--init", metavar="CKPT", default=DEFAULT_WEIGHTS,
@@ -136,9 +139,15 @@ def register(subparsers: Any) -> None:
         help="start afresh in an --out that already holds a run (refused otherwise)",
     )
     t.add_argument(
-        "--crop", type=network_size, metavar="HxW", help="training crop (multiples of 40)"
-    )
-    t.add_argument("--random-crop", action="store_true", help="random instead of centred crops")
+        "--crop", type=network_size, metavar="HxW",
+        help="training crop, multiples of 40 (default: the starting checkpoint's, else the "
+        "largest that fits; the shipped weights: 80x120)",
+    )  # fmt: skip
+    t.add_argument(
+        "--random-crop", action=argparse.BooleanOptionalAction, default=None,
+        help="random instead of centred crops (default: the starting checkpoint's, else "
+        "centred; the shipped weights: random)",
+    )  # fmt: skip
     t.add_argument("--no-augment", action="store_true", help="no homography, no event noise")
     t.add_argument("--max-steps-per-epoch", type=positive_int, metavar="N")
     t.add_argument("--time-budget", type=float, metavar="MIN", help="stop after MIN minutes")
@@ -281,6 +290,8 @@ def cmd_train(args: argparse.Namespace) -> None:
             raise ValueError(f"{flag} {value:g} weighs labels against a teacher: add --teacher")
     if args.teacher not in (None, SHIPPED_WEIGHTS) and not Path(args.teacher).is_file():
         raise FileNotFoundError(f"--teacher checkpoint not found: {args.teacher}")
+    from neurofeat.training.trainer import resolve_config
+
     config = TrainConfig(
         out_dir=args.out,
         model="snn" if args.finetune else args.model,
@@ -301,11 +312,15 @@ def cmd_train(args: argparse.Namespace) -> None:
         desc_similarity=args.desc_similarity,
         overwrite=args.overwrite,
         teacher=args.teacher,
-        label_weight=1.0 if args.label_weight is None else args.label_weight,
-        distill_weight=1.0 if args.distill_weight is None else args.distill_weight,
+        label_weight=args.label_weight,
+        distill_weight=args.distill_weight,
         calibration_method=args.bound_method,
     )
     check_run_folder(config.checkpoint_path, resume=args.resume, overwrite=args.overwrite)
+    # The crop is the dataset's: resolved here (from the checkpoint's recipe where not given),
+    # the rest again, with the notes said, when training starts.
+    recipe = resolve_config(config, args.crop, args.random_crop)[1].recipe
+    args.crop, args.random_crop = recipe.crop, bool(recipe.random_crop)
     with run_lock(args.out):  # labelling and training: one run per folder at a time
         _label_and_train(args, config, prepared, folders)
 

@@ -191,21 +191,25 @@ def add_memory_option(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_spiking_options(p: argparse.ArgumentParser) -> None:
-    """``--spiking {paper,all}`` and ``--levels D``: how an SNN is converted from its ANN."""
+def add_spiking_options(p: argparse.ArgumentParser, inherit: bool = False) -> None:
+    """``--spiking {paper,all}`` and ``--levels D``: how an SNN is converted from its ANN.
+    ``inherit``: unset by default (None), for ``train``, which takes them from the checkpoint's
+    recipe (:mod:`neurofeat.training.recipe`) before the library defaults."""
+    default = "the starting checkpoint's, else " if inherit else ""
     p.add_argument(
         "--spiking",
         choices=("paper", "all"),
-        default="paper",
-        help="SNN conversion: paper (the activations only, paper Sec. III-B; default) or all "
-        "(also a multi-level neuron in front of every linear operator that reads dense values "
-        "under paper: every operator then reads spikes)",
+        default=None if inherit else "paper",
+        help="SNN conversion: paper (the activations only, paper Sec. III-B) or all (also a "
+        "multi-level neuron in front of every linear operator that reads dense values under "
+        f"paper: every operator then reads spikes); default: {default}paper",
     )
     p.add_argument(
         "--levels",
         dest="levels",
         type=positive_int,
-        default=32,
+        default=None if inherit else 32,
         metavar="D",
-        help="levels D of every MSF and signed-MSF neuron of the SNN (default 32, the paper's)",
+        help="levels D of every MSF and signed-MSF neuron of the SNN (default: "
+        f"{default}32, the paper's)",
     )

@@ -11,6 +11,7 @@ A checkpoint is one ``torch.save`` file holding only plain containers and tensor
         "neuron_bounds": {qualified name: {"attr": "x_max" | "y_max", "value": float}},
         "conversion": {"D": int, "gamma": float, "sites": str} | None,  # how an SNN was converted
         "architecture": {"semantic": "paper" | "compact"} | None,  # E-S2Feat's variant
+        "recipe": {field: value} | None,   # what trained it (neurofeat.training.recipe)
         "extra": <user data: dict/list/str/int/float/bool/None/tensor, nested>,
     }
 
@@ -41,6 +42,7 @@ __all__ = [
     "LoadedCheckpoint",
     "save_checkpoint",
     "load_checkpoint",
+    "read_checkpoint_info",
 ]
 
 FORMAT = "neurofeat.checkpoint"
@@ -66,12 +68,15 @@ class LoadedCheckpoint:
         model_name: the architecture name stored in the file.
         extra: the user data stored with :func:`save_checkpoint` (None if none).
         neuron_bounds: ``{qualified neuron name: bound}`` restored onto the model.
+        recipe: the training recipe the file records
+            (:class:`neurofeat.training.recipe.Recipe` fields), None if it records none.
     """
 
     model: nn.Module
     model_name: str
     extra: Any = None
     neuron_bounds: dict[str, float] = field(default_factory=dict)
+    recipe: dict[str, Any] | None = None
 
 
 def _multi_level_nodes(model: nn.Module) -> list[tuple[str, nn.Module]]:
@@ -149,6 +154,7 @@ def save_checkpoint(
     *,
     model_name: str,
     extra: Mapping[str, Any] | None = None,
+    recipe: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write ``model``'s weights, architecture name and neuron bounds to ``path`` atomically.
 
@@ -161,6 +167,8 @@ def save_checkpoint(
         model_name: architecture name (``"superevent"``, ``"ann"``, ``"snn"`` for
             :func:`neurofeat.models.build_model` to rebuild it on load).
         extra: optional user data (e.g. epoch, metrics) of plain types and tensors.
+        recipe: the training recipe (``Recipe.to_dict()``), so that a run starting from this
+            file optimises the same objective unless told otherwise.
 
     Returns:
         The path written.
@@ -174,6 +182,7 @@ def save_checkpoint(
     if not isinstance(model_name, str) or not model_name:
         raise ValueError(f"model_name must be a non-empty str, got {model_name!r}")
     _check_plain(extra, "extra")
+    _check_plain(recipe, "recipe")
     path = Path(path)
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
@@ -186,6 +195,7 @@ def save_checkpoint(
         "neuron_bounds": _neuron_bounds(model),
         "conversion": _conversion(model),
         "architecture": _architecture(model),
+        "recipe": None if recipe is None else dict(recipe),
         "extra": extra,
     }
     try:
@@ -241,27 +251,8 @@ def _build(
         raise CheckpointError(f"checkpoint {path}: {exc}") from None
 
 
-def load_checkpoint(
-    path: str | os.PathLike[str], model: nn.Module | None = None
-) -> LoadedCheckpoint:
-    """Load a checkpoint written by :func:`save_checkpoint` (``torch.load(weights_only=True)``).
-
-    Args:
-        path: the checkpoint file.
-        model: the module to load into. ``None`` builds the stored architecture with
-            :func:`neurofeat.models.build_model` (an ``"snn"`` is rebuilt uncalibrated and gets
-            its bounds from the file).
-
-    Returns:
-        :class:`LoadedCheckpoint` with the model in eval mode.
-
-    Raises:
-        FileNotFoundError: no file at ``path``.
-        CheckpointError: unreadable, corrupt or truncated file, or not a neurofeat checkpoint.
-        CheckpointMismatchError: the architecture differs from ``model`` (the message names the
-            missing, unexpected and mis-shaped parameter keys).
-    """
-    path = Path(path)
+def _read_payload(path: Path) -> dict[str, Any]:
+    """The checkpoint's dict, read with ``weights_only=True`` and checked to be ours."""
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint file not found: {path}")
     try:
@@ -293,6 +284,45 @@ def load_checkpoint(
             f"checkpoint {path} has format_version {version!r}; this neurofeat reads "
             f"version {FORMAT_VERSION}"
         )
+    return payload
+
+
+def read_checkpoint_info(path: str | os.PathLike[str]) -> tuple[str, dict[str, Any] | None, Any]:
+    """``(model_name, recipe, extra)`` of a checkpoint, without building its network.
+
+    Raises:
+        FileNotFoundError, CheckpointError: as :func:`load_checkpoint`.
+    """
+    path = Path(path)
+    payload = _read_payload(path)
+    recipe = payload.get("recipe")
+    if recipe is not None and not isinstance(recipe, dict):
+        raise CheckpointError(f"checkpoint {path}: malformed field 'recipe': {recipe!r}")
+    return _require(payload, "model_name", str, path), recipe, payload.get("extra")
+
+
+def load_checkpoint(
+    path: str | os.PathLike[str], model: nn.Module | None = None
+) -> LoadedCheckpoint:
+    """Load a checkpoint written by :func:`save_checkpoint` (``torch.load(weights_only=True)``).
+
+    Args:
+        path: the checkpoint file.
+        model: the module to load into. ``None`` builds the stored architecture with
+            :func:`neurofeat.models.build_model` (an ``"snn"`` is rebuilt uncalibrated and gets
+            its bounds from the file).
+
+    Returns:
+        :class:`LoadedCheckpoint` with the model in eval mode.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        CheckpointError: unreadable, corrupt or truncated file, or not a neurofeat checkpoint.
+        CheckpointMismatchError: the architecture differs from ``model`` (the message names the
+            missing, unexpected and mis-shaped parameter keys).
+    """
+    path = Path(path)
+    payload = _read_payload(path)
     model_name = _require(payload, "model_name", str, path)
     state = _require(payload, "state_dict", dict, path)
     bounds = _require(payload, "neuron_bounds", dict, path)
@@ -352,4 +382,7 @@ def load_checkpoint(
         module.set_bound(entry["value"])
         restored[name] = entry["value"]
     model.eval()
-    return LoadedCheckpoint(model, model_name, payload.get("extra"), restored)
+    recipe = payload.get("recipe")
+    if recipe is not None and not isinstance(recipe, dict):
+        raise CheckpointError(f"checkpoint {path}: malformed field 'recipe': {recipe!r}")
+    return LoadedCheckpoint(model, model_name, payload.get("extra"), restored, recipe)

@@ -35,8 +35,9 @@ from __future__ import annotations
 import json
 import math
 import random
+import sys
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,13 @@ from neurofeat.training.distributed import (
 )
 from neurofeat.training.losses import LossConfig
 from neurofeat.training.prepared import PreparedPairDataset
+from neurofeat.training.recipe import (
+    SNN_FIELDS,
+    Recipe,
+    ResolvedRecipe,
+    resolve_recipe,
+    stored_recipe,
+)
 from neurofeat.training.runlock import check_run_folder, dataset_identity, run_lock
 from neurofeat.training.step import SpikeCounts, compute_loss, reset_states
 
@@ -75,6 +83,7 @@ __all__ = [
     "TrainConfig",
     "TrainResult",
     "build_training_model",
+    "resolve_config",
     "SpikeCounts",
     "compute_loss",
     "train",
@@ -85,22 +94,9 @@ CHECKPOINT_NAME = "last.pt"
 CALIBRATION_METHODS = ("max", "percentile", "mse")
 _LOG_FIELDS = ("epoch", "step", "total", "det", "desc", "sem", "spikes", "distill", "lr")
 _TERMS = ("total", "det", "desc", "sem", "spikes", "distill")
-# Config fields that must agree between a run and its resumption.
-_RESUME_FIELDS = (
-    "model",
-    "batch_size",
-    "lr",
-    "seed",
-    "max_steps_per_epoch",
-    "lambda_desc",
-    "desc_similarity",
-    "sites",
-    "spike_penalty",
-    "teacher",
-    "label_weight",
-    "distill_weight",
-    "calibration_method",
-)
+# Config fields that must agree between a run and its resumption (the recipe's fields are
+# checked by resolve_config, which refuses a resumption with another objective).
+_RESUME_FIELDS = ("model", "batch_size", "lr", "seed", "max_steps_per_epoch")
 
 
 @dataclass(frozen=True)
@@ -144,6 +140,16 @@ class TrainConfig:
         lambda_desc: weight of the descriptor loss (paper: 10).
         desc_similarity: ``"cosine"`` (SuperPoint) or ``"superevent"`` (SuperEvent's code), see
             :class:`neurofeat.training.losses.LossConfig`.
+        lambda_d, positive_margin, negative_margin, semantic_weight, desc_normalization: the
+            other settings of :class:`~neurofeat.training.losses.LossConfig`.
+
+    **The recipe.** The fields from ``D`` to ``desc_normalization`` (but ``calibration_samples``)
+    define the objective. Left None they are resolved by :func:`resolve_config` (which
+    :func:`train` calls): from what ``init_checkpoint`` (or, resuming, ``out_dir/last.pt``)
+    records, else from :data:`neurofeat.training.recipe.DEFAULTS` (D 32, gamma 0.1, sites
+    ``paper``, bounds ``max``, no spike penalty, no teacher, weights 1, lambda_desc 10,
+    ``cosine``, SuperEvent's margins). A value set here is honoured, and a note says where
+    it differs from the checkpoint's (resuming, it is refused).
         progress: show a tqdm progress bar (rank 0).
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (CUDA if available; with
             DDP each rank takes ``cuda:LOCAL_RANK``).
@@ -161,17 +167,22 @@ class TrainConfig:
     max_steps_per_epoch: int | None = None
     time_budget_s: float | None = None
     num_workers: int = 0
-    D: int = 32
-    gamma: float = 0.1
-    sites: str = "paper"
-    spike_penalty: float = 0.0
+    D: int | None = None
+    gamma: float | None = None
+    sites: str | None = None
+    spike_penalty: float | None = None
     calibration_samples: int = 4
-    calibration_method: str = "max"
+    calibration_method: str | None = None
     teacher: str | None = None
-    label_weight: float = 1.0
-    distill_weight: float = 1.0
-    lambda_desc: float = 10.0
-    desc_similarity: str = "cosine"
+    label_weight: float | None = None
+    distill_weight: float | None = None
+    lambda_desc: float | None = None
+    desc_similarity: str | None = None
+    lambda_d: float | None = None
+    positive_margin: float | None = None
+    negative_margin: float | None = None
+    semantic_weight: float | None = None
+    desc_normalization: str | None = None
     progress: bool = True
     device: str = "cpu"
 
@@ -185,6 +196,8 @@ class TrainConfig:
             )
         for name, low in (("epochs", 0), ("batch_size", 1), ("num_workers", 0), ("D", 1)):
             value = getattr(self, name)
+            if value is None and name == "D":
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"TrainConfig.{name} must be an int >= {low}, got {value!r}")
         if self.epochs == 0 and self.model != "snn":
@@ -199,26 +212,30 @@ class TrainConfig:
                 f"{self.max_steps_per_epoch!r}"
             )
         for name in ("lr", "gamma"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ValueError(f"TrainConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if not (math.isfinite(self.lambda_desc) and self.lambda_desc >= 0):
-            raise ValueError(f"TrainConfig.lambda_desc must be >= 0, got {self.lambda_desc!r}")
-        LossConfig(desc_similarity=self.desc_similarity)  # refuses an unknown one, by name
-        if self.sites not in ("paper", "all"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"TrainConfig.{name} must be > 0, got {value!r}")
+        try:  # refuses an unknown similarity, a bad weight or margins, by name
+            LossConfig(**{k: v for k, v in self.loss_settings().items() if v is not None})
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("LossConfig.", "TrainConfig.")) from None
+        if self.sites not in (None, "paper", "all"):
             raise ValueError(f"TrainConfig.sites must be 'paper' or 'all', got {self.sites!r}")
-        if not (math.isfinite(self.spike_penalty) and self.spike_penalty >= 0):
+        if self.spike_penalty is not None and not (
+            math.isfinite(self.spike_penalty) and self.spike_penalty >= 0
+        ):
             raise ValueError(
                 f"TrainConfig.spike_penalty must be a finite number >= 0, "
                 f"got {self.spike_penalty!r}"
             )
-        if self.spike_penalty > 0 and self.model != "snn":
+        if (self.spike_penalty or 0) > 0 and self.model != "snn":
             raise ValueError(
                 "TrainConfig.spike_penalty applies to SNN fine-tuning (model='snn'), not to "
                 f"{self.model!r}"
             )
         if self.time_budget_s is not None and not self.time_budget_s > 0:
             raise ValueError(f"TrainConfig.time_budget_s must be > 0, got {self.time_budget_s!r}")
-        if self.calibration_method not in CALIBRATION_METHODS:
+        if self.calibration_method not in (None, *CALIBRATION_METHODS):
             raise ValueError(
                 f"TrainConfig.calibration_method must be one of {', '.join(CALIBRATION_METHODS)},"
                 f" got {self.calibration_method!r}"
@@ -232,9 +249,11 @@ class TrainConfig:
                 )
         for name in ("label_weight", "distill_weight"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
+            if value is not None and not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"TrainConfig.{name} must be a finite number >= 0, got {value!r}")
-        if self.teacher is None and (self.label_weight != 1.0 or self.distill_weight != 1.0):
+        if self.teacher is None and (
+            self.label_weight not in (None, 1.0) or self.distill_weight not in (None, 1.0)
+        ):
             raise ValueError(
                 "TrainConfig.label_weight / distill_weight weigh labels against a teacher; "
                 f"without a teacher they must stay 1 (got label_weight={self.label_weight!r}, "
@@ -250,6 +269,61 @@ class TrainConfig:
     @property
     def checkpoint_path(self) -> Path:
         return Path(self.out_dir) / CHECKPOINT_NAME
+
+    def loss_settings(self) -> dict[str, Any]:
+        """The :class:`~neurofeat.training.losses.LossConfig` fields this config sets."""
+        return {name: getattr(self, name) for name in _LOSS_FIELDS}
+
+    def loss_config(self) -> LossConfig:
+        """The loss of a resolved config (every loss field set)."""
+        return LossConfig(**self.loss_settings())
+
+    def recipe(self, crop: tuple[int, int] | None = None, random_crop: bool | None = None):
+        """This config's recipe fields as a :class:`~neurofeat.training.recipe.Recipe` (None
+        where unset), with the dataset's ``crop`` / ``random_crop``."""
+        values = {name: getattr(self, name) for name in _RECIPE_CONFIG_FIELDS}
+        return Recipe(**values, crop=crop, random_crop=random_crop)
+
+    @property
+    def resolved(self) -> bool:
+        """Whether every recipe field this run uses is set (see :func:`resolve_config`)."""
+        needed = _RECIPE_CONFIG_FIELDS if self.model == "snn" else _LOSS_FIELDS
+        return all(getattr(self, n) is not None for n in needed if n != "teacher")
+
+
+_LOSS_FIELDS = (
+    "lambda_desc", "lambda_d", "positive_margin", "negative_margin", "semantic_weight",
+    "desc_normalization", "desc_similarity",
+)  # fmt: skip
+_RECIPE_CONFIG_FIELDS = (*_LOSS_FIELDS, *SNN_FIELDS)
+
+
+def resolve_config(
+    config: TrainConfig, crop: tuple[int, int] | None = None, random_crop: bool | None = None
+) -> tuple[TrainConfig, ResolvedRecipe]:
+    """Set every recipe field of ``config`` by :func:`neurofeat.training.recipe.resolve_recipe`
+    from the checkpoint it starts from (``init_checkpoint``; resuming, ``out_dir/last.pt``),
+    with ``crop`` / ``random_crop`` as the caller's explicit dataset settings (None = unset;
+    the resolved values are ``resolved.recipe.crop`` / ``.random_crop`` for building the
+    dataset). Returns the new config and the resolution, whose ``notes`` are the lines to say.
+
+    Raises:
+        ValueError: resuming with a different objective (both values named).
+        FileNotFoundError, CheckpointError: an unreadable starting checkpoint.
+    """
+    if config.resume:
+        path = config.checkpoint_path
+        if not path.is_file():
+            raise FileNotFoundError(f"cannot resume: no checkpoint at {path}")
+        stored, source = stored_recipe(str(path))
+    else:
+        stored, source = stored_recipe(config.init_checkpoint)
+    resolved = resolve_recipe(
+        config.recipe(crop, random_crop), stored, source=source, resume=config.resume,
+        snn=config.model == "snn",
+    )  # fmt: skip
+    values = {name: getattr(resolved.recipe, name) for name in _RECIPE_CONFIG_FIELDS}
+    return replace(config, **values), resolved
 
 
 @dataclass
@@ -417,7 +491,14 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 
 
 def _save(
-    model: nn.Module, cfg: TrainConfig, optimizer, epoch: int, step: int, history, identity
+    model: nn.Module,
+    cfg: TrainConfig,
+    optimizer,
+    epoch: int,
+    step: int,
+    history,
+    identity,
+    recipe: Recipe,
 ) -> Path:
     extra = {
         "dataset": identity,  # dataset_identity of the run's dataset
@@ -430,7 +511,9 @@ def _save(
         "history": history,
     }
     name = getattr(model, "model_name", cfg.model)
-    return save_checkpoint(cfg.checkpoint_path, model, model_name=name, extra=extra)
+    return save_checkpoint(
+        cfg.checkpoint_path, model, model_name=name, extra=extra, recipe=recipe.to_dict()
+    )
 
 
 def _check_same_dataset(extra: dict, now: dict | None, path: Path) -> None:
@@ -519,14 +602,21 @@ def train(
     if len(dataset) == 0:
         raise ValueError("dataset is empty: no labelled pairs to train on")
     ctx = init_distributed() if ctx is None else ctx
+    crop = getattr(dataset, "crop", None)
+    dataset_config = getattr(dataset, "config", None)
+    random_crop = getattr(dataset_config, "random_crop", None)
+    config, resolved = resolve_config(config, None if crop is None else tuple(crop), random_crop)
+    if ctx.is_main:
+        for note in resolved.notes:
+            print(note, file=sys.stderr)
     if not ctx.is_main:
-        return _train(config, dataset, ctx)
+        return _train(config, dataset, ctx, resolved.recipe)
     check_run_folder(config.checkpoint_path, resume=config.resume, overwrite=config.overwrite)
     with run_lock(config.out_dir):
-        return _train(config, dataset, ctx)
+        return _train(config, dataset, ctx, resolved.recipe)
 
 
-def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
+def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> TrainResult:
     out_dir = Path(config.out_dir)
     device = _device(config, ctx)
     torch.manual_seed(config.seed)
@@ -555,7 +645,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         extra = None
     model.to(device)
     if config.epochs == 0:
-        path = _save(model, config, None, -1, 0, history, identity) if ctx.is_main else None
+        path = _save(model, config, None, -1, 0, history, identity, recipe) if ctx.is_main else None
         model.eval()
         return TrainResult(model, path, 0, history, init_weights=built.weights)
 
@@ -579,7 +669,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         num_workers=config.num_workers,
         collate_fn=collate_pairs,
     )
-    loss_cfg = LossConfig(lambda_desc=config.lambda_desc, desc_similarity=config.desc_similarity)
+    loss_cfg = config.loss_config()
     from tqdm.auto import tqdm
 
     t_start = time.monotonic()
@@ -602,8 +692,9 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
             if i >= steps:
                 break
             losses = compute_loss(
-                net, batch, loss_cfg, config.spike_penalty, teacher,
-                config.label_weight, config.distill_weight,
+                net, batch, loss_cfg, config.spike_penalty or 0.0, teacher,
+                1.0 if teacher is None else config.label_weight,
+                1.0 if teacher is None else config.distill_weight,
             )  # fmt: skip
             if not torch.isfinite(losses.total):
                 raise FloatingPointError(
@@ -629,7 +720,10 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any) -> TrainResult:
         summary.update({k: float(np.mean([r[k] for r in rows])) for k in _TERMS})
         history["epochs"].append(summary)
         if ctx.is_main:
-            _save(unwrap_model(net), config, optimizer, epoch, global_step, history, identity)
+            _save(
+                unwrap_model(net), config, optimizer, epoch, global_step, history, identity,
+                recipe,
+            )  # fmt: skip
             _write_logs(out_dir, history, config)
         if config.time_budget_s is not None:
             elapsed = time.monotonic() - t_start
