@@ -290,7 +290,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             raise ValueError(f"{flag} {value:g} weighs labels against a teacher: add --teacher")
     if args.teacher not in (None, SHIPPED_WEIGHTS) and not Path(args.teacher).is_file():
         raise FileNotFoundError(f"--teacher checkpoint not found: {args.teacher}")
-    from neurofeat.training.trainer import resolve_config
+    from neurofeat.training.recipe import resolve_config
 
     config = TrainConfig(
         out_dir=args.out,

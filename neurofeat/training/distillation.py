@@ -29,13 +29,14 @@ each a mean over cells (pixels for the semantic term) and views. Why these:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
 import torch.nn.functional as F
-from torch import Tensor
+from torch import Tensor, nn
 
-__all__ = ["DistillationTerms", "distillation_loss"]
+__all__ = ["DistillationTerms", "distillation_loss", "load_teacher"]
 
 
 @dataclass
@@ -85,3 +86,44 @@ def distillation_loss(
 
 def _optional(outputs: Any, key: str) -> Tensor | None:
     return outputs[key] if key in outputs.keys() else None
+
+
+def load_teacher(teacher: str | None, student: nn.Module, seed: int = 0) -> nn.Module | None:
+    """The frozen ANN teacher (``shipped`` or a checkpoint path; eval mode, no gradients),
+    checked to be an E-S2Feat ANN of the student's architecture; None without a teacher.
+
+    Raises:
+        ValueError: the teacher is not an ANN, or its architecture differs from the student's
+            (both named).
+    """
+    if teacher is None:
+        return None
+    from neurofeat.models import RANDOM_WEIGHTS, SHIPPED_WEIGHTS, load_model
+    from neurofeat.models.checkpoint import CheckpointError, load_checkpoint
+
+    if teacher == RANDOM_WEIGHTS:
+        raise ValueError("teacher 'random': distil from trained weights (shipped or a checkpoint)")
+    if teacher != SHIPPED_WEIGHTS:
+        path = Path(teacher)
+        if not path.is_file():
+            raise FileNotFoundError(f"teacher checkpoint not found: {path}")
+        stored = load_checkpoint(path)
+        if stored.model_name != "ann":
+            raise ValueError(
+                f"teacher {path} holds a {stored.model_name!r} network; the teacher must be an "
+                "E-S2Feat ANN ('ann') of the student's architecture"
+            )
+    try:
+        net = load_model("ann", teacher, seed=seed).model
+    except CheckpointError as exc:
+        raise ValueError(f"teacher {teacher}: {exc}") from None
+    mine, theirs = getattr(student, "semantic", None), getattr(net, "semantic", None)
+    if mine != theirs:
+        raise ValueError(
+            f"teacher {teacher} has the {theirs!r} semantic head, the student the "
+            f"{mine!r} one; distil from an ANN of the student's architecture"
+        )
+    net.eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    return net

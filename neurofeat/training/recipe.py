@@ -6,7 +6,7 @@ the training crop and, for SNNs, the conversion (D, gamma, sites), the bound cal
 spike-count regulariser and the distillation settings. ``None`` in a field means "not set".
 
 :func:`resolve_recipe` is the one rule, used by ``neurofeat train``,
-:func:`neurofeat.training.train` (through :func:`neurofeat.training.trainer.resolve_config`),
+:func:`neurofeat.training.train` (through :func:`resolve_config`),
 ``benchmarks/pose.py`` and ``benchmarks/spiking.py``:
 
 1. a field set explicitly (a flag, a ``TrainConfig`` argument) is honoured; where it differs
@@ -32,6 +32,9 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 __all__ = [
+    "CONFIG_FIELDS",
+    "LOSS_FIELDS",
+    "resolve_config",
     "DEFAULTS",
     "FLAGS",
     "Recipe",
@@ -286,3 +289,40 @@ def stored_recipe(weights: str | None) -> tuple[Recipe | None, str | None]:
     name, recipe, extra = read_checkpoint_info(path)
     label = "the shipped weights" if weights == SHIPPED_WEIGHTS else str(weights)
     return recipe_from_checkpoint(recipe, extra, name), label
+
+
+#: The TrainConfig fields that define the objective (and, for an SNN, its neurons).
+LOSS_FIELDS = (
+    "lambda_desc", "lambda_d", "positive_margin", "negative_margin", "semantic_weight",
+    "desc_normalization", "desc_similarity",
+)  # fmt: skip
+CONFIG_FIELDS = (*LOSS_FIELDS, *SNN_FIELDS)
+
+
+def resolve_config(
+    config: Any, crop: tuple[int, int] | None = None, random_crop: bool | None = None
+) -> tuple[Any, ResolvedRecipe]:
+    """Set every recipe field of ``config`` (a :class:`~neurofeat.training.TrainConfig`) by
+    :func:`resolve_recipe` from the checkpoint it starts from (``init_checkpoint``; resuming,
+    ``out_dir/last.pt``), with ``crop`` / ``random_crop`` as the caller's explicit dataset
+    settings (None = unset; the resolved values are ``resolved.recipe.crop`` /
+    ``.random_crop`` for building the dataset). Returns the new config and the resolution,
+    whose ``notes`` are the lines to say.
+
+    Raises:
+        ValueError: resuming with a different objective (both values named).
+        FileNotFoundError, CheckpointError: an unreadable starting checkpoint.
+    """
+    if config.resume:
+        path = config.checkpoint_path
+        if not path.is_file():
+            raise FileNotFoundError(f"cannot resume: no checkpoint at {path}")
+        stored, source = stored_recipe(str(path))
+    else:
+        stored, source = stored_recipe(config.init_checkpoint)
+    resolved = resolve_recipe(
+        config.recipe(crop, random_crop), stored, source=source, resume=config.resume,
+        snn=config.model == "snn",
+    )  # fmt: skip
+    values = {name: getattr(resolved.recipe, name) for name in CONFIG_FIELDS}
+    return replace(config, **values), resolved

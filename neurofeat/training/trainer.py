@@ -32,12 +32,11 @@ weights (tested).
 
 from __future__ import annotations
 
-import json
 import math
 import random
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -46,11 +45,9 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
-from neurofeat.atomic import atomic_save_figure, atomic_write_text
 from neurofeat.models import (
     MODEL_NAMES,
     RANDOM_WEIGHTS,
-    SHIPPED_WEIGHTS,
     LoadedModel,
     build_model,
     convert_to_snn,
@@ -58,6 +55,7 @@ from neurofeat.models import (
 )
 from neurofeat.models.checkpoint import load_checkpoint, save_checkpoint
 from neurofeat.training.dataset import PairDataset, collate_pairs
+from neurofeat.training.distillation import load_teacher
 from neurofeat.training.distributed import (
     DistributedContext,
     all_reduce_mean,
@@ -68,12 +66,12 @@ from neurofeat.training.distributed import (
 )
 from neurofeat.training.losses import LossConfig
 from neurofeat.training.prepared import PreparedPairDataset
-from neurofeat.training.recipe import (
-    SNN_FIELDS,
-    Recipe,
-    ResolvedRecipe,
-    resolve_recipe,
-    stored_recipe,
+from neurofeat.training.recipe import CONFIG_FIELDS, LOSS_FIELDS, Recipe, resolve_config
+from neurofeat.training.run_files import (
+    check_same_dataset,
+    rng_state,
+    set_rng_state,
+    write_logs,
 )
 from neurofeat.training.runlock import check_run_folder, dataset_identity, run_lock
 from neurofeat.training.step import SpikeCounts, compute_loss, reset_states
@@ -83,7 +81,6 @@ __all__ = [
     "TrainConfig",
     "TrainResult",
     "build_training_model",
-    "resolve_config",
     "SpikeCounts",
     "compute_loss",
     "train",
@@ -92,7 +89,6 @@ __all__ = [
 CHECKPOINT_NAME = "last.pt"
 #: What ``TrainConfig.calibration_method`` takes (``neurons.calibrate``'s methods).
 CALIBRATION_METHODS = ("max", "percentile", "mse")
-_LOG_FIELDS = ("epoch", "step", "total", "det", "desc", "sem", "spikes", "distill", "lr")
 _TERMS = ("total", "det", "desc", "sem", "spikes", "distill")
 # Config fields that must agree between a run and its resumption (the recipe's fields are
 # checked by resolve_config, which refuses a resumption with another objective).
@@ -272,7 +268,7 @@ class TrainConfig:
 
     def loss_settings(self) -> dict[str, Any]:
         """The :class:`~neurofeat.training.losses.LossConfig` fields this config sets."""
-        return {name: getattr(self, name) for name in _LOSS_FIELDS}
+        return {name: getattr(self, name) for name in LOSS_FIELDS}
 
     def loss_config(self) -> LossConfig:
         """The loss of a resolved config (every loss field set)."""
@@ -281,49 +277,14 @@ class TrainConfig:
     def recipe(self, crop: tuple[int, int] | None = None, random_crop: bool | None = None):
         """This config's recipe fields as a :class:`~neurofeat.training.recipe.Recipe` (None
         where unset), with the dataset's ``crop`` / ``random_crop``."""
-        values = {name: getattr(self, name) for name in _RECIPE_CONFIG_FIELDS}
+        values = {name: getattr(self, name) for name in CONFIG_FIELDS}
         return Recipe(**values, crop=crop, random_crop=random_crop)
 
     @property
     def resolved(self) -> bool:
         """Whether every recipe field this run uses is set (see :func:`resolve_config`)."""
-        needed = _RECIPE_CONFIG_FIELDS if self.model == "snn" else _LOSS_FIELDS
+        needed = CONFIG_FIELDS if self.model == "snn" else LOSS_FIELDS
         return all(getattr(self, n) is not None for n in needed if n != "teacher")
-
-
-_LOSS_FIELDS = (
-    "lambda_desc", "lambda_d", "positive_margin", "negative_margin", "semantic_weight",
-    "desc_normalization", "desc_similarity",
-)  # fmt: skip
-_RECIPE_CONFIG_FIELDS = (*_LOSS_FIELDS, *SNN_FIELDS)
-
-
-def resolve_config(
-    config: TrainConfig, crop: tuple[int, int] | None = None, random_crop: bool | None = None
-) -> tuple[TrainConfig, ResolvedRecipe]:
-    """Set every recipe field of ``config`` by :func:`neurofeat.training.recipe.resolve_recipe`
-    from the checkpoint it starts from (``init_checkpoint``; resuming, ``out_dir/last.pt``),
-    with ``crop`` / ``random_crop`` as the caller's explicit dataset settings (None = unset;
-    the resolved values are ``resolved.recipe.crop`` / ``.random_crop`` for building the
-    dataset). Returns the new config and the resolution, whose ``notes`` are the lines to say.
-
-    Raises:
-        ValueError: resuming with a different objective (both values named).
-        FileNotFoundError, CheckpointError: an unreadable starting checkpoint.
-    """
-    if config.resume:
-        path = config.checkpoint_path
-        if not path.is_file():
-            raise FileNotFoundError(f"cannot resume: no checkpoint at {path}")
-        stored, source = stored_recipe(str(path))
-    else:
-        stored, source = stored_recipe(config.init_checkpoint)
-    resolved = resolve_recipe(
-        config.recipe(crop, random_crop), stored, source=source, resume=config.resume,
-        snn=config.model == "snn",
-    )  # fmt: skip
-    values = {name: getattr(resolved.recipe, name) for name in _RECIPE_CONFIG_FIELDS}
-    return replace(config, **values), resolved
 
 
 @dataclass
@@ -390,104 +351,7 @@ def build_training_model(
     )
 
 
-def load_teacher(config: TrainConfig, student: nn.Module) -> nn.Module | None:
-    """The frozen ANN teacher of ``config.teacher`` (eval mode, no gradients), checked to be
-    an E-S2Feat ANN of the student's architecture; None without a teacher.
-
-    Raises:
-        ValueError: the teacher is not an ANN, or its architecture differs from the student's
-            (both named).
-    """
-    if config.teacher is None:
-        return None
-    from neurofeat.models.checkpoint import CheckpointError
-
-    if config.teacher == RANDOM_WEIGHTS:
-        raise ValueError("teacher 'random': distil from trained weights (shipped or a checkpoint)")
-    if config.teacher != SHIPPED_WEIGHTS:
-        path = Path(config.teacher)
-        if not path.is_file():
-            raise FileNotFoundError(f"teacher checkpoint not found: {path}")
-        stored = load_checkpoint(path)
-        if stored.model_name != "ann":
-            raise ValueError(
-                f"teacher {path} holds a {stored.model_name!r} network; the teacher must be an "
-                "E-S2Feat ANN ('ann') of the student's architecture"
-            )
-    try:
-        teacher = load_model("ann", config.teacher, seed=config.seed).model
-    except CheckpointError as exc:
-        raise ValueError(f"teacher {config.teacher}: {exc}") from None
-    mine, theirs = getattr(student, "semantic", None), getattr(teacher, "semantic", None)
-    if mine != theirs:
-        raise ValueError(
-            f"teacher {config.teacher} has the {theirs!r} semantic head, the student the "
-            f"{mine!r} one; distil from an ANN of the student's architecture"
-        )
-    teacher.eval()
-    for p in teacher.parameters():
-        p.requires_grad_(False)
-    return teacher
-
-
 # --------------------------------------------------------------------------- files
-
-
-def _write_logs(
-    out_dir: Path, history: dict[str, list[dict[str, float]]], cfg: TrainConfig
-) -> None:
-    rows = history["steps"]
-    lines = [",".join(_LOG_FIELDS)]
-    # r.get: rows of runs begun before the spikes column existed lack it (resumed runs).
-    lines += [",".join(repr(float(r.get(k, 0.0))) if k not in ("epoch", "step")
-                       else str(int(r[k])) for k in _LOG_FIELDS) for r in rows]  # fmt: skip
-    atomic_write_text(out_dir / "log.csv", "\n".join(lines) + "\n")
-    doc = {"config": asdict(cfg), "steps": rows, "epochs": history["epochs"]}
-    atomic_write_text(out_dir / "log.json", json.dumps(doc, indent=1) + "\n")
-    if rows:
-        _plot_losses(out_dir / "loss.png", rows)
-
-
-def _plot_losses(path: Path, rows: list[dict[str, float]]) -> None:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6.0, 3.5), dpi=110)
-    ax = fig.add_subplot()
-    steps = [r["step"] for r in rows]
-    for key, label in (("total", "total"), ("det", "L_det"), ("desc", "L_desc"), ("sem", "L_sem")):
-        ax.plot(steps, [r[key] for r in rows], label=label, linewidth=1.0)
-    ax.set_xlabel("step")
-    ax.set_ylabel("loss")
-    ax.set_yscale("log")
-    ax.legend(fontsize="small")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    atomic_save_figure(fig, path)
-
-
-def _rng_state() -> dict[str, Any]:
-    np_state = np.random.get_state()  # noqa: NPY002 (user code may draw from it)
-    py_state = random.getstate()
-    return {
-        "torch": torch.get_rng_state(),
-        "numpy": {
-            "keys": torch.from_numpy(np.asarray(np_state[1], dtype=np.int64)),
-            "pos": int(np_state[2]),
-            "has_gauss": int(np_state[3]),
-            "cached_gaussian": float(np_state[4]),
-        },
-        "python": {"version": int(py_state[0]), "state": [int(v) for v in py_state[1]]},
-    }
-
-
-def _set_rng_state(state: dict[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
-    n = state["numpy"]
-    np.random.set_state(  # noqa: NPY002
-        ("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
-         n["cached_gaussian"])
-    )  # fmt: skip
-    random.setstate((state["python"]["version"], tuple(state["python"]["state"]), None))
 
 
 def _save(
@@ -506,7 +370,7 @@ def _save(
         "epoch": int(epoch),
         "global_step": int(step),
         "optimizer": optimizer.state_dict() if optimizer is not None else None,
-        "rng": _rng_state(),
+        "rng": rng_state(),
         "config": asdict(cfg),
         "history": history,
     }
@@ -514,25 +378,6 @@ def _save(
     return save_checkpoint(
         cfg.checkpoint_path, model, model_name=name, extra=extra, recipe=recipe.to_dict()
     )
-
-
-def _check_same_dataset(extra: dict, now: dict | None, path: Path) -> None:
-    """Refuse to resume on other data than the run began with (``now``: its
-    :func:`dataset_identity`; checkpoints written before the dataset was recorded carry none and
-    are not checked)."""
-    stored = extra.get("dataset")
-    if not isinstance(stored, dict) or now is None:
-        return
-    diff = [
-        f"{k}: checkpoint {stored.get(k)!r}, now {now.get(k)!r}"
-        for k in sorted(set(stored) | set(now))
-        if stored.get(k) != now.get(k)
-    ]
-    if diff:
-        raise ValueError(
-            f"cannot resume from {path}: the dataset differs ({'; '.join(diff)}); resume on the "
-            "same sequences and labels, or start a new run (--overwrite)"
-        )
 
 
 def _check_resumable(extra: Any, cfg: TrainConfig, path: Path) -> None:
@@ -634,7 +479,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
         model = built.model
         loaded = load_checkpoint(path, model)
         _check_resumable(loaded.extra, config, path)
-        _check_same_dataset(loaded.extra, identity, path)
+        check_same_dataset(loaded.extra, identity, path)
         extra = loaded.extra
         start_epoch, global_step = int(extra["epoch"]) + 1, int(extra["global_step"])
         history = {"steps": list(extra["history"]["steps"]),
@@ -649,7 +494,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
         model.eval()
         return TrainResult(model, path, 0, history, init_weights=built.weights)
 
-    teacher = load_teacher(config, model)
+    teacher = load_teacher(config.teacher, model, seed=config.seed)
     if teacher is not None:
         teacher.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
@@ -657,7 +502,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
         if extra.get("optimizer") is None:
             raise ValueError(f"{config.checkpoint_path} holds no optimizer state to resume from")
         optimizer.load_state_dict(extra["optimizer"])
-        _set_rng_state(extra["rng"])
+        set_rng_state(extra["rng"])
     net = wrap_model(model, ctx)
     sampler = DistributedSampler(
         dataset, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True, seed=config.seed
@@ -724,7 +569,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
                 unwrap_model(net), config, optimizer, epoch, global_step, history, identity,
                 recipe,
             )  # fmt: skip
-            _write_logs(out_dir, history, config)
+            write_logs(out_dir, history, asdict(config))
         if config.time_budget_s is not None:
             elapsed = time.monotonic() - t_start
             epoch_s = time.monotonic() - t_epoch

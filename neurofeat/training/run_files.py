@@ -1,0 +1,93 @@
+"""The files of a training run beside its checkpoint: the loss logs and plot, the random
+number generators' state, and the check that a resumed run reads the data it began with."""
+
+from __future__ import annotations
+
+import json
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from neurofeat.atomic import atomic_save_figure, atomic_write_text
+
+__all__ = ["LOG_FIELDS", "check_same_dataset", "rng_state", "set_rng_state", "write_logs"]
+
+LOG_FIELDS = ("epoch", "step", "total", "det", "desc", "sem", "spikes", "distill", "lr")
+
+
+def write_logs(out_dir: Path, history: dict[str, list[dict[str, float]]], config: dict) -> None:
+    """``log.csv``, ``log.json`` (with ``config``) and ``loss.png`` of a run, each atomically."""
+    rows = history["steps"]
+    lines = [",".join(LOG_FIELDS)]
+    # r.get: rows of runs begun before the spikes column existed lack it (resumed runs).
+    lines += [",".join(repr(float(r.get(k, 0.0))) if k not in ("epoch", "step")
+                       else str(int(r[k])) for k in LOG_FIELDS) for r in rows]  # fmt: skip
+    atomic_write_text(out_dir / "log.csv", "\n".join(lines) + "\n")
+    doc = {"config": config, "steps": rows, "epochs": history["epochs"]}
+    atomic_write_text(out_dir / "log.json", json.dumps(doc, indent=1) + "\n")
+    if rows:
+        plot_losses(out_dir / "loss.png", rows)
+
+
+def plot_losses(path: Path, rows: list[dict[str, float]]) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.0, 3.5), dpi=110)
+    ax = fig.add_subplot()
+    steps = [r["step"] for r in rows]
+    for key, label in (("total", "total"), ("det", "L_det"), ("desc", "L_desc"), ("sem", "L_sem")):
+        ax.plot(steps, [r[key] for r in rows], label=label, linewidth=1.0)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_yscale("log")
+    ax.legend(fontsize="small")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+
+
+def rng_state() -> dict[str, Any]:
+    np_state = np.random.get_state()  # noqa: NPY002 (user code may draw from it)
+    py_state = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "keys": torch.from_numpy(np.asarray(np_state[1], dtype=np.int64)),
+            "pos": int(np_state[2]),
+            "has_gauss": int(np_state[3]),
+            "cached_gaussian": float(np_state[4]),
+        },
+        "python": {"version": int(py_state[0]), "state": [int(v) for v in py_state[1]]},
+    }
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state(  # noqa: NPY002
+        ("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+         n["cached_gaussian"])
+    )  # fmt: skip
+    random.setstate((state["python"]["version"], tuple(state["python"]["state"]), None))
+
+
+def check_same_dataset(extra: dict, now: dict | None, path: Path) -> None:
+    """Refuse to resume on other data than the run began with (``now``: its
+    :func:`dataset_identity`; checkpoints written before the dataset was recorded carry none and
+    are not checked)."""
+    stored = extra.get("dataset")
+    if not isinstance(stored, dict) or now is None:
+        return
+    diff = [
+        f"{k}: checkpoint {stored.get(k)!r}, now {now.get(k)!r}"
+        for k in sorted(set(stored) | set(now))
+        if stored.get(k) != now.get(k)
+    ]
+    if diff:
+        raise ValueError(
+            f"cannot resume from {path}: the dataset differs ({'; '.join(diff)}); resume on the "
+            "same sequences and labels, or start a new run (--overwrite)"
+        )
