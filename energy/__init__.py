@@ -17,17 +17,21 @@ from .costs import (
     get_costs,
     with_sram,
 )
-from .counting import CATEGORIES, COMPUTE_CATEGORIES, CONVENTIONS, OpCounter
+from .counting import CONVENTIONS, SPIKE_DETECTION, OpCounter
 from .plots import plot_energy, plot_firing_rates, save_figure
 from .profiling import EnergyWarning, profile
-from .report import (
-    RECIPE_CITATIONS,
-    RECIPES,
-    Comparison,
-    EnergyReport,
-    compare,
-    markdown_table,
-    reconcile,
+from .readings import READINGS, RECIPE_CITATIONS, RECIPES
+from .reconcile import Comparison, compare, reconcile
+from .report import EnergyReport, markdown_table
+from .rules import (
+    CATEGORIES,
+    COMPUTE_CATEGORIES,
+    Counts,
+    LinearCall,
+    Operand,
+    declared_ops,
+    register_rule,
+    unregister_rule,
 )
 from .sources import (
     SpikeSource,
@@ -43,6 +47,9 @@ __all__ = [
     "CONVENTIONS",
     "Comparison",
     "Costs",
+    "Counts",
+    "LinearCall",
+    "Operand",
     "EnergyReport",
     "EnergyWarning",
     "FP16_45NM",
@@ -51,21 +58,26 @@ __all__ = [
     "INT8_45NM",
     "OpCounter",
     "PRESETS",
+    "READINGS",
     "RECIPES",
     "RECIPE_CITATIONS",
+    "SPIKE_DETECTION",
     "SRAM_64BIT_READ_PJ",
     "SpikeInfo",
     "SpikeSource",
     "compare",
+    "declared_ops",
     "get_costs",
     "plot_energy",
     "plot_firing_rates",
     "profile",
     "reconcile",
+    "register_rule",
     "register_spike_source",
     "registered_spike_sources",
     "markdown_table",
     "save_figure",
+    "unregister_rule",
     "unregister_spike_source",
     "with_sram",
 ]

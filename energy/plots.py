@@ -10,7 +10,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .report import Comparison, EnergyReport, write_atomic
+from .reconcile import Comparison
+from .report import EnergyReport, write_atomic
 
 __all__ = ["plot_energy", "plot_firing_rates", "save_figure"]
 
@@ -57,7 +58,7 @@ def plot_energy(
         if other is None:
             comp = None
         elif isinstance(other, EnergyReport):
-            from .report import compare
+            from .reconcile import compare
 
             comp = compare(report, other, labels)
         else:

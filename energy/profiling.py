@@ -12,8 +12,9 @@ from torch import nn
 from torch.utils._pytree import tree_flatten
 
 from .costs import FP32_45NM, Costs, get_costs
-from .counting import CONVENTIONS, SPIKE_INPUT_RULES, OpCounter
-from .report import EnergyReport, resolve_include, resolve_recipe
+from .counting import CONVENTIONS, SPIKE_DETECTION, SPIKE_INPUT_RULES, OpCounter
+from .readings import READINGS, resolve_recipe
+from .report import EnergyReport, resolve_include
 
 __all__ = ["EnergyWarning", "profile"]
 
@@ -35,6 +36,8 @@ def profile(
     reset: bool = True,
     recipe: str = "operator",
     spike_inputs: str | None = None,
+    spike_detection: str = "provenance",
+    readings: bool | None = None,
 ) -> EnergyReport:
     """Count every operation of one forward pass of ``model`` and bill its energy.
 
@@ -62,9 +65,18 @@ def profile(
         reset: reset every SpikingJelly memory module (neuron state) before the pass.
         recipe: how linear operators are billed: ``"operator"`` (default: this library's exact
             rules), ``"rate"`` (``E_MAC·FLOPs`` of dense operands + ``E_AC·fr·FLOPs`` of spike
-            operands, Kim et al. 2020 / Spikformer / SpikeYOLO) or ``"all-ac"`` (one AC per MAC
-            after the encoding layer). Every recipe's counts are in the report either way
-            (:func:`energy.reconcile`).
+            operands, Kim et al. 2020 / Spikformer / SpikeYOLO), ``"all-ac"`` (one AC per MAC
+            after the encoding layer), or a reading of another tool: ``"neurobench"``
+            (NeuroBench 2.3's effective MACs and ACs) or ``"spikingjelly"`` (SpikingJelly 2.0's
+            MAC and SynOp counters); see :mod:`energy.readings`. Every recipe's counts are in
+            the report either way (:func:`energy.reconcile`).
+        spike_detection: how a result that no spike rule kept a spike tensor, but whose inputs
+            were all spikes, is billed when a linear operator reads it and its values are on a
+            spike grid: ``"provenance"`` (default: dense, listed in ``value_spikes`` with a
+            warning; a spike is what a spike rule says) or ``"value"`` (as spikes: never
+            misses one, but may bill dense values that happen to be integers as spikes).
+        readings: collect the counts of the ``neurobench`` / ``spikingjelly`` readings (one
+            pass over each linear operand's values); default: when ``recipe`` is one.
         spike_inputs: ``None`` (default: the inputs are dense), ``"binary"`` (a floating or
             bool input whose values are all 0 or 1 is a spike tensor, e.g. an event frame) or
             ``"integer"`` (all integers: event counts). Inputs that do not qualify stay dense,
@@ -92,6 +104,13 @@ def profile(
             f"profile(spike_inputs={spike_inputs!r}): unknown spike rule; expected None or one "
             f"of {SPIKE_INPUT_RULES}"
         )
+    if spike_detection not in SPIKE_DETECTION:
+        raise ValueError(
+            f"profile(spike_detection={spike_detection!r}): expected one of {SPIKE_DETECTION}"
+        )
+    readings = recipe in READINGS if readings is None else bool(readings)
+    if recipe in READINGS and not readings:
+        raise ValueError(f"profile(recipe={recipe!r}, readings=False): the reading needs them")
     cost_table = get_costs(costs)
     chosen = resolve_include(include, memory, recipe)
 
@@ -103,7 +122,8 @@ def profile(
         for m in modules:
             if isinstance(m, MemoryModule):
                 m.reset()
-    counter = OpCounter(model, convention=convention, memory=memory, modules=modules)
+    counter = OpCounter(model, convention=convention, memory=memory, modules=modules,
+                        spike_detection=spike_detection, readings=readings)  # fmt: skip
     flat, _ = tree_flatten((inputs, kwargs or {}))
     refused: list[int] = []
     if spike_inputs is not None:
@@ -127,6 +147,9 @@ def profile(
         recipe=recipe,
         unknown_ops=counter.unknown_ops(),
         analog_sources=counter.analog_sources(),
+        value_spikes=counter.value_spikes(),
+        readings=readings,
+        activations=tuple(counter.activations),
     )
     _warn(report, refused, spike_inputs, counter.opaque_sources())
     return report
@@ -154,6 +177,22 @@ def _warn(report: EnergyReport, refused: list[int], rule: str | None, opaque: li
             EnergyWarning,
             stacklevel=3,
         )
+    if report.value_spikes:
+        found = ", ".join(
+            f"{v['op']} in {v['module']} (levels {v['levels']}, read by {v['reader']})"
+            for v in report.value_spikes
+        )
+        how = report.value_spikes[0]["billed"]
+        warnings.warn(
+            f"energy.profile({name}): result(s) of operator(s) without a spike rule held values "
+            f"on a spike grid when a linear operator read them, billed as {how}: {found}; "
+            "declare a rule (energy.register_rule) or profile with spike_detection='value'"
+            if how == "dense" else
+            f"energy.profile({name}): result(s) of operator(s) without a spike rule were "
+            f"detected as spikes by value (spike_detection='value'): {found}",
+            EnergyWarning,
+            stacklevel=3,
+        )  # fmt: skip
     if report.analog_sources:
         listed = ", ".join(
             f"{a['name']} ({a['module_type']}, {a['off_grid']} of {a['elements']} values)"

@@ -39,21 +39,17 @@ import pandas as pd
 
 from .atomic import atomic_write_bytes
 from .costs import Costs, get_costs
-from .counting import (
-    CATEGORIES,
-    COMPUTE_CATEGORIES,
-    CONVENTIONS,
-    COUNT_COLUMNS,
-    RECIPE_FLOAT_COLUMNS,
-)
+from .ledger import COUNT_COLUMNS, RECIPE_FLOAT_COLUMNS
+from .readings import READINGS, RECIPE_INCLUDE, RECIPE_TEXT, RECIPES, recipe_ops, resolve_recipe
+from .rules import CATEGORIES, COMPUTE_CATEGORIES
+
+CONVENTIONS = ("bitplane", "count")
 
 __all__ = [
-    "Comparison",
     "EnergyReport",
+    "READINGS",
     "RECIPES",
     "accumulations",
-    "compare",
-    "reconcile",
     "resolve_include",
     "resolve_recipe",
     "markdown_table",
@@ -70,34 +66,13 @@ def accumulations(counts: Any) -> Any:
 
 
 FIRING_COLUMNS = ("mean_count", "mean_abs_count", "mean_count_per_level", "fired_fraction")
-#: How linear operators are billed: this library's operator rules, or the literature's recipes.
-RECIPES = ("operator", "rate", "all-ac")
-#: Categories a recipe bills when ``include`` is not given (None: every counted category).
-RECIPE_INCLUDE: dict[str, tuple[str, ...] | None] = {
-    "operator": None,
-    "rate": ("linear",),
-    "all-ac": ("linear",),
-}
-#: Where each recipe comes from.
-RECIPE_CITATIONS: dict[str, str] = {
-    "operator": "this library's operator-level rules (energy.counting): MACs of dense operands, "
-    "exact synaptic operations of spike operands, and every other operator",
-    "rate": "S. Kim, S. Park, B. Na, S. Yoon, 'Spiking-YOLO: Spiking neural network for "
-    "energy-efficient object detection', AAAI 2020 (the E-S2Feat paper's reference); "
-    "Z. Zhou et al., 'Spikformer', ICLR 2023; X. Luo et al., 'Integer-valued training and "
-    "spike-driven inference spiking neural network (SpikeYOLO)', ECCV 2024",
-    "all-ac": "the reading of the operation-count method under which every operation after "
-    "the encoding layer is an accumulation (the E-S2Feat paper's 2.52 mJ)",
-}
 FORMAT_VERSION = 2
 _KEY_COLUMNS = ("name", "op", "category", "input_kind")
 
 
-def resolve_recipe(recipe: str) -> str:
-    """Validate a recipe name (ValueError naming the value and the choices)."""
-    if recipe not in RECIPES:
-        raise ValueError(f"recipe={recipe!r}: unknown recipe; expected one of {RECIPES}")
-    return recipe
+def count_columns() -> tuple[str, ...]:
+    """Every count column of a report's layers (integer ones, then ``rate_acs``)."""
+    return (*COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS)
 
 
 def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> Path:
@@ -134,21 +109,6 @@ def resolve_include(
     return tuple(c for c in CATEGORIES if c in chosen)
 
 
-def _recipe_ops(
-    col: dict[str, np.ndarray], recipe: str, spiking: bool
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Per row, the operations a literature recipe bills at E_MAC and at E_AC if the row is a
-    linear one (None for the ``operator`` recipe, whose rules bill every column)."""
-    if recipe == "rate":
-        return col["macs"], col["rate_acs"]
-    if recipe == "all-ac":
-        if not spiking:
-            return col["macs"], np.zeros_like(col["macs"])
-        after = col["macs"] + col["spike_macs"] - col["encoding_macs"]
-        return col["encoding_macs"], after
-    return None
-
-
 def _energy_columns(
     layers: pd.DataFrame,
     costs: Costs,
@@ -158,7 +118,7 @@ def _energy_columns(
 ) -> pd.DataFrame:
     # numpy on whole columns: pandas' per-column arithmetic costs ~ms per report on SNNs with
     # hundreds of rows, a visible share of a profile; same formulas, same operation order.
-    col = {c: layers[c].to_numpy() for c in (*AC_COLUMNS, *COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS)}
+    col = {c: layers[c].to_numpy() for c in count_columns()}
     acs = accumulations(col)
     compute = (
         costs.e_mac_pj * col["macs"]
@@ -168,7 +128,7 @@ def _energy_columns(
         + costs.e_neuron_pj * col["neuron_updates"]
     )
     category = layers["category"].to_numpy()
-    ops = _recipe_ops(col, recipe, spiking)
+    ops = recipe_ops(col, recipe, spiking)
     if ops is not None:
         linear = costs.e_mac_pj * ops[0] + costs.e_ac_pj * ops[1]
         compute = np.where(category == "linear", linear, compute)
@@ -209,6 +169,14 @@ class EnergyReport:
             ``calls``): they are in no count, and a warning named them.
         analog_sources: spike sources whose output was not on their grid (``name``,
             ``module_type``, ``off_grid``, ``elements``), billed as dense.
+        value_spikes: results of operators without a spike rule that held spike-grid values
+            when a linear operator read them (``op``, ``module``, ``reader``, ``levels``,
+            ``billed``: ``dense`` under ``spike_detection="provenance"``, ``spikes`` under
+            ``"value"``).
+        readings: whether the counts of the ``neurobench`` / ``spikingjelly`` readings were
+            collected (``profile(..., readings=True)``).
+        activations: ``(zeros, elements)`` of the ``nn.ReLU`` / ``nn.Sigmoid`` outputs, for
+            NeuroBench's activation sparsity (with ``readings``).
     """
 
     layers: pd.DataFrame
@@ -222,11 +190,19 @@ class EnergyReport:
     recipe: str = "operator"
     unknown_ops: list[dict[str, Any]] = field(default_factory=list)
     analog_sources: list[dict[str, Any]] = field(default_factory=list)
+    value_spikes: list[dict[str, Any]] = field(default_factory=list)
+    readings: bool = False
+    activations: tuple[int, int] = (0, 0)
 
     def __post_init__(self) -> None:
         if self.convention not in CONVENTIONS:
             raise ValueError(f"convention={self.convention!r}: expected one of {CONVENTIONS}")
         self.recipe = resolve_recipe(self.recipe)
+        if self.recipe in READINGS and not self.readings:
+            raise ValueError(
+                f"recipe={self.recipe!r} reads counts that this report did not collect; "
+                "profile with readings=True (or recipe=...)"
+            )
         self.include = resolve_include(self.include, self.memory, self.recipe)
         for c in (*COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS):  # reports written before a column
             if c not in self.layers.columns:
@@ -239,6 +215,24 @@ class EnergyReport:
     def spiking(self) -> bool:
         """Whether the pass had a spike source that emitted spikes (the model is an SNN)."""
         return len(self.firing) > 0
+
+    def neurobench(self) -> dict[str, float]:
+        """NeuroBench's metrics of this pass as its 2.3 release computes them (README,
+        "Readings"): ``Effective_MACs``, ``Effective_ACs`` and ``ActivationSparsity`` (zero
+        outputs / outputs of the spike sources, ReLUs and sigmoids); per pass, not per sample
+        (NeuroBench divides by the batch size)."""
+        if not self.readings:
+            raise ValueError("neurobench(): profile with readings=True to collect its counts")
+        zeros, elements = self.activations
+        for hist, lo in zip(self.firing["histogram"], self.firing["count_min"], strict=True):
+            elements += sum(hist)
+            zeros += hist[-lo] if lo <= 0 < lo + len(hist) else 0
+        lin = self.layers[self.layers["category"] == "linear"]
+        return {
+            "Effective_MACs": float(lin["nb_macs"].sum()),
+            "Effective_ACs": float(lin["nb_acs"].sum()),
+            "ActivationSparsity": zeros / elements if elements else 0.0,
+        }
 
     # ----------------------------------------------------------------- construction
     @classmethod
@@ -301,6 +295,9 @@ class EnergyReport:
             recipe=self.recipe if recipe is None else recipe,
             unknown_ops=list(self.unknown_ops),
             analog_sources=list(self.analog_sources),
+            value_spikes=list(self.value_spikes),
+            readings=self.readings,
+            activations=self.activations,
         )  # fmt: skip
 
     # ----------------------------------------------------------------- totals
@@ -359,7 +356,7 @@ class EnergyReport:
                 f"values x {c.bits} bit, spikes {t['spike_bits']:,} bit; {c.e_sram_pj} pJ / 64 bit"
             )
         if self.recipe != "operator":
-            text = _RECIPE_TEXT[self.recipe]
+            text = RECIPE_TEXT[self.recipe]
             lines.append(f"  linear operators billed by the {self.recipe!r} recipe: {text}")
         lines.append(
             "  by category (pJ): "
@@ -368,6 +365,9 @@ class EnergyReport:
         if self.unknown_ops:
             ops = sorted({u["op"] for u in self.unknown_ops})
             lines.append(f"  NOT COUNTED: {len(ops)} operator(s) without a rule: {', '.join(ops)}")
+        if self.value_spikes:
+            found = ", ".join(f"{v['op']} in {v['module']}" for v in self.value_spikes)
+            lines.append(f"  results without a spike rule that held spikes by value: {found}")
         if self.analog_sources:
             names = ", ".join(a["name"] for a in self.analog_sources)
             lines.append(f"  spike sources with analog (off-grid) output, billed as dense: {names}")
@@ -395,6 +395,9 @@ class EnergyReport:
             "firing": self.firing.to_dict(orient="records"),
             "unknown_ops": list(self.unknown_ops),
             "analog_sources": list(self.analog_sources),
+            "value_spikes": list(self.value_spikes),
+            "readings": self.readings,
+            "activations": list(self.activations),
         }
 
     def to_json(self, path: str | os.PathLike[str]) -> Path:
@@ -442,6 +445,9 @@ class EnergyReport:
             recipe=data.get("recipe", "operator"),
             unknown_ops=data.get("unknown_ops", []),
             analog_sources=data.get("analog_sources", []),
+            value_spikes=data.get("value_spikes", []),
+            readings=bool(data.get("readings", False)),
+            activations=tuple(data.get("activations", (0, 0))),
         )
 
     def to_csv(self, path: str | os.PathLike[str]) -> Path:
@@ -478,12 +484,6 @@ class EnergyReport:
         return text
 
 
-_RECIPE_TEXT = {
-    "rate": "E_MAC x MACs of dense operands + E_AC x sum_l fr_l x FLOPs_l of spike operands",
-    "all-ac": "E_MAC x MACs of the encoding (first) layer + E_AC x every later MAC",
-}
-
-
 def markdown_table(df: pd.DataFrame) -> str:
     """A GitHub Markdown table (pandas' own needs the optional ``tabulate`` package): the one
     Markdown table of the reports and the ``neurofeat`` command line. Whole numbers get thousands
@@ -500,152 +500,3 @@ def markdown_table(df: pd.DataFrame) -> str:
     rule = "|" + "|".join("---" for _ in df.columns) + "|"
     body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
     return "\n".join([header, rule, *body])
-
-
-@dataclass
-class Comparison:
-    """Layer-by-layer comparison of two reports of the same network (e.g. ANN vs SNN).
-
-    Attributes:
-        table: one row per module name: ``macs``, ``synops``, ``acs`` (all accumulations) and
-            ``energy_pj`` of each report (suffixes ``_<label>``), and ``energy_ratio`` =
-            energy of the second / energy of the first (NaN where the first is 0).
-        labels: the two labels.
-        totals: the same columns summed over the network.
-    """
-
-    table: pd.DataFrame
-    labels: tuple[str, str]
-    totals: dict[str, float]
-    a: EnergyReport
-    b: EnergyReport
-
-    @property
-    def energy_ratio(self) -> float:
-        """Total energy of the second report / the first."""
-        return self.totals["energy_ratio"]
-
-    def to_markdown(self, path: str | os.PathLike[str] | None = None) -> str:
-        """The comparison as Markdown (written atomically when ``path`` is given)."""
-        la, lb = self.labels
-        t = self.totals
-        head = (
-            f"# Energy comparison: {la} vs {lb}\n\n"
-            f"- {la}: {self.a.summary()}\n- {lb}: {self.b.summary()}\n\n"
-            f"Total energy {lb}/{la}: {t['energy_ratio']:.4f} "
-            f"({t[f'energy_pj_{lb}']:.6g} pJ / {t[f'energy_pj_{la}']:.6g} pJ)\n\n"
-        )
-        table = self.table.copy()
-        for c in table.columns:
-            if c.startswith("energy"):
-                table[c] = table[c].map(lambda e: f"{e:.6g}")
-        text = head + markdown_table(table) + "\n"
-        if path is not None:
-            write_atomic(path, text)
-        return text
-
-    def to_csv(self, path: str | os.PathLike[str]) -> Path:
-        """Write the per-layer comparison as CSV, atomically."""
-        return write_atomic(path, self.table.to_csv(index=False))
-
-    def to_json(self, path: str | os.PathLike[str]) -> Path:
-        """Write labels, totals, the table and both reports as JSON, atomically."""
-        data = {
-            "format": "neurofeat.energy.comparison",
-            "version": FORMAT_VERSION,
-            "labels": list(self.labels),
-            "totals": self.totals,
-            "table": self.table.astype(object).where(self.table.notna(), None).to_dict("records"),
-            "reports": [self.a.to_dict(), self.b.to_dict()],
-        }
-        return write_atomic(path, json.dumps(data, indent=2) + "\n")
-
-
-def compare(
-    report_a: EnergyReport, report_b: EnergyReport, labels: tuple[str, str] = ("ANN", "SNN")
-) -> Comparison:
-    """Compare two reports module by module (outer join on the qualified module name).
-
-    Args:
-        report_a: the reference (e.g. the ANN).
-        report_b: the other (e.g. its spiking conversion).
-        labels: column suffixes for the two.
-    """
-    for arg, r in (("report_a", report_a), ("report_b", report_b)):
-        if not isinstance(r, EnergyReport):
-            raise TypeError(f"compare({arg}=...) expects an EnergyReport, got {type(r).__name__}")
-    if len(labels) != 2 or labels[0] == labels[1]:
-        raise ValueError(f"compare(labels={labels!r}): expected two different labels")
-    la, lb = labels
-    cols = ["macs", "synops", "acs", "energy_pj"]
-
-    def per_layer(r: EnergyReport) -> pd.DataFrame:
-        df = r.layers.copy()
-        df["acs"] = accumulations(df)
-        return df.groupby("name", sort=False)[cols].sum()
-
-    pa, pb = per_layer(report_a), per_layer(report_b)
-    order = list(pa.index) + [n for n in pb.index if n not in pa.index]
-    table = pa.add_suffix(f"_{la}").join(pb.add_suffix(f"_{lb}"), how="outer").reindex(order)
-    for c in cols:
-        table[f"{c}_{la}"] = table[f"{c}_{la}"].fillna(0)
-        table[f"{c}_{lb}"] = table[f"{c}_{lb}"].fillna(0)
-    for c in ("macs", "synops", "acs"):
-        for lab in labels:
-            table[f"{c}_{lab}"] = table[f"{c}_{lab}"].astype("int64")
-    ea, eb = table[f"energy_pj_{la}"], table[f"energy_pj_{lb}"]
-    table["energy_ratio"] = (eb / ea).where(ea > 0)
-    table = table.reset_index().rename(columns={"index": "name"})
-    totals: dict[str, float] = {}
-    for c in cols:
-        for lab in labels:
-            totals[f"{c}_{lab}"] = float(table[f"{c}_{lab}"].sum())
-    ta, tb = totals[f"energy_pj_{la}"], totals[f"energy_pj_{lb}"]
-    totals["energy_ratio"] = tb / ta if ta > 0 else float("nan")
-    return Comparison(table=table, labels=(la, lb), totals=totals, a=report_a, b=report_b)
-
-
-def _linear_ops(report: EnergyReport) -> tuple[float, float]:
-    """(operations billed at E_MAC, operations billed at E_AC) of the linear rows."""
-    lin = report.layers[report.layers["category"] == "linear"]
-    col = {c: lin[c].to_numpy() for c in (*COUNT_COLUMNS, *RECIPE_FLOAT_COLUMNS)}
-    ops = _recipe_ops(col, report.recipe, report.spiking)
-    if ops is None:  # operator: MACs, and the accumulations of synapses and biases
-        return float(col["macs"].sum()), float(
-            sum(col[c].sum() for c in ("synops", "shift_adds", "bias_adds"))
-        )
-    return float(ops[0].sum()), float(ops[1].sum())
-
-
-def reconcile(
-    report: EnergyReport,
-    other: EnergyReport | None = None,
-    labels: tuple[str, str] = ("model", "compare"),
-    include: str | Iterable[str] | None = None,
-) -> pd.DataFrame:
-    """The same pass billed by every recipe, one row each (and ``other`` beside it).
-
-    Columns: ``recipe``, ``include``, ``linear_mac_ops`` and ``linear_ac_ops`` (the linear
-    operations billed at E_MAC and at E_AC), ``energy_mj``; with ``other``, its
-    ``energy_mj_<label>`` and ``ratio`` = report / other (e.g. SNN / ANN) and ``saving`` =
-    other / report. ``include`` applies to every recipe; ``None`` gives each its default.
-    """
-    la, lb = labels
-    rows = []
-    for recipe in RECIPES:
-        r = report.recost(recipe=recipe, include=include)
-        mac_ops, ac_ops = _linear_ops(r)
-        row: dict[str, Any] = {
-            "recipe": recipe,
-            "include": ",".join(r.include),
-            "linear_mac_ops": mac_ops,
-            "linear_ac_ops": ac_ops,
-            f"energy_mj_{la}": r.energy_mj,
-        }
-        if other is not None:
-            o = other.recost(recipe=recipe, include=include)
-            row[f"energy_mj_{lb}"] = o.energy_mj
-            row["ratio"] = r.energy_pj / o.energy_pj if o.energy_pj else float("nan")
-            row["saving"] = o.energy_pj / r.energy_pj if r.energy_pj else float("nan")
-        rows.append(row)
-    return pd.DataFrame(rows)

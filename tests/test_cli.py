@@ -295,16 +295,20 @@ def test_energy_recipe_all_reconciles_every_recipe_with_the_compared_model(recor
     doc = json.loads(out)
     assert doc["recipe"] == "all"
     rows = {r["recipe"]: r for r in doc["reconciliation"]}
-    assert list(rows) == ["operator", "rate", "all-ac"]
+    assert list(rows) == ["operator", "rate", "all-ac", "neurobench", "spikingjelly"]
     for r in rows.values():
         assert r["ratio"] == pytest.approx(r["energy_mj_snn"] / r["energy_mj_ann"])
     assert rows["operator"]["energy_mj_snn"] == pytest.approx(doc["totals"]["energy_mj"])
     assert rows["rate"]["include"] == rows["all-ac"]["include"] == "linear"
+    # SpikingJelly bills the SNN's multi-level counts as dense MACs, as for the ANN
+    assert rows["spikingjelly"]["ratio"] == pytest.approx(1.0)
     code, out, err = run(capsys, *argv)
     assert code == 0, err
     lines = out.splitlines()
     assert "billed by each recipe" in lines[3]
-    assert [line.split()[0] for line in lines[5:8]] == ["operator", "rate", "all-ac"]
+    assert [line.split()[0] for line in lines[5:10]] == [
+        "operator", "rate", "all-ac", "neurobench", "spikingjelly",
+    ]  # fmt: skip
 
 
 def test_energy_recipe_and_include_reach_the_json(recording, capsys):
@@ -348,11 +352,12 @@ def test_energy_bad_recipe_include_or_spike_rule_is_one_line_exit_2(
     assert out == ""
 
 
-def test_cli_recipe_choices_are_the_library_recipes_and_all():
+def test_cli_recipe_choices_are_the_library_recipes_readings_and_all():
     import energy
-    from neurofeat.app.cli import RECIPE_CHOICES
+    from neurofeat.app.cli import RECIPE_CHOICES, SPIKE_DETECTION_CHOICES
 
-    assert RECIPE_CHOICES == (*energy.RECIPES, "all")
+    assert RECIPE_CHOICES == (*energy.RECIPES, *energy.READINGS, "all")
+    assert SPIKE_DETECTION_CHOICES == energy.SPIKE_DETECTION
 
 
 @pytest.mark.parametrize(

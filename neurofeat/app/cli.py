@@ -47,7 +47,9 @@ FORMATS = ("table", "json", "csv", "markdown")
 
 
 #: ``energy.RECIPES`` and ``all`` (spelled out: importing energy here would load torch for --help).
-RECIPE_CHOICES = ("operator", "rate", "all-ac", "all")
+RECIPE_CHOICES = ("operator", "rate", "all-ac", "neurobench", "spikingjelly", "all")
+#: ``energy.SPIKE_DETECTION``.
+SPIKE_DETECTION_CHOICES = ("provenance", "value")
 
 
 def _add_model_options(
@@ -132,7 +134,16 @@ def _parser() -> argparse.ArgumentParser:
         default="operator",
         help="how linear operators are billed: operator (exact rules, default), rate "
         "(E_MAC x dense MACs + E_AC x firing rate x FLOPs), all-ac (one AC per MAC after the "
-        "encoding layer); all: one reconciliation row per recipe (see the README)",
+        "encoding layer); neurobench, spikingjelly: what those tools would report for the "
+        "same pass; all: one reconciliation row per recipe and reading (see the README)",
+    )
+    e.add_argument(
+        "--spike-detection",
+        choices=SPIKE_DETECTION_CHOICES,
+        default="provenance",
+        help="a result no operator rule kept as spikes, but whose values are spike-like, read "
+        "by a linear operator: provenance warns and bills it dense (default); value bills it "
+        "as spikes (see the README)",
     )
     e.add_argument(
         "--include",
@@ -262,6 +273,8 @@ def _profile(args: argparse.Namespace, prepared: Any, x: Any, preset: str) -> An
             costs=costs,
             memory=args.memory or bool(args.sram),
             recipe="operator" if recipe == "all" else recipe,
+            readings=True if recipe == "all" else None,
+            spike_detection=getattr(args, "spike_detection", "provenance"),
             include=_include(args),
             spike_inputs=getattr(args, "spike_inputs", None),
         )

@@ -219,8 +219,9 @@ def test_spikingjelly_zoo_dense_equivalent_macs_equal_flop_counter_mode(zoo, nam
     # every linear op either read dense values (MACs) or spikes (synops, and their dense
     # equivalent in spike_macs): together exactly FlopCounterMode's count
     assert lin["macs"].sum() + lin["spike_macs"].sum() == flop_counter_macs(model, x)
-    if name != "sew_resnet18_ADD" and name != "spiking_vgg11_bn":
-        # only the stem (on the image) and the classifier (on pooled spike means) are dense:
+    if name != "spiking_vgg11_bn":
+        # only the stem (on the image) and the classifier (on pooled spike means) are dense
+        # (SEW's ADD connection sums spikes into 0..2 spikes, issue 23):
         # 7x7/2 conv 3->64 at 16x16 outputs, and 512 -> 1000
         assert lin["macs"].sum() == 64 * 16 * 16 * 3 * 49 + 512 * 1000
     assert lin["synops"].sum() > 0

@@ -162,7 +162,8 @@ def test_fused_neurons_keep_a_dense_input_memory_format(make, monkeypatch):
 
 def _every_kernel(x: torch.Tensor) -> list[torch.Tensor]:
     """The outputs of every kernel on ``x``: both lookups, MSF, counts and the histogram."""
-    from neurons.kernels import count_histogram_fused, counts_from_output, msf_reconstruct_fused
+    from neurons.energy_kernels import count_histogram_fused
+    from neurons.kernels import counts_from_output, msf_reconstruct_fused
 
     by_key, two_level = SpikingSiLU(x_max=3.0), SpikingGELU(y_max=300.0)
     tables = [node._kernel_table(x.dtype) for node in (by_key, two_level)]
@@ -369,7 +370,8 @@ def test_environment_values_that_switch_the_kernels_off(value, monkeypatch):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_fused_counts_and_histogram_equal_the_torch_expressions(dtype, monkeypatch):
     from energy.spikes import count_histogram
-    from neurons.kernels import count_histogram_fused, counts_from_output
+    from neurons.energy_kernels import count_histogram_fused
+    from neurons.kernels import counts_from_output
 
     step = 0.1
     k = torch.randint(-5, 40, (50_000,)).to(dtype)
