@@ -54,7 +54,16 @@ from .coster import SpikeCoster, fanout_map, mixed_conv_macs
 from .ledger import COUNT_COLUMNS, RECIPE_FLOAT_COLUMNS, ROOT, Ledger, Row
 from .marks import Marks, observed_range
 from .movement import concatenated
-from .rules import BUFFERS, CATEGORIES, COMPUTE_CATEGORIES, Counts, LinearCall, Operand, rule_for
+from .rules import (
+    BUFFERS,
+    CATEGORIES,
+    COMPUTE_CATEGORIES,
+    SPIKINGJELLY_COUNTED,
+    Counts,
+    LinearCall,
+    Operand,
+    rule_for,
+)
 from .semantics import MAX_LEVELS
 from .sources import SpikeSource, _register_foreign
 from .spikes import SpikeInfo, grid_histogram
@@ -79,9 +88,6 @@ SPIKE_INPUT_RULES = ("binary", "integer")
 SPIKE_DETECTION = ("provenance", "value")
 #: Module types whose inputs NeuroBench's ``SynapticOperations`` counts (its connection layers).
 _NEUROBENCH_LAYERS = (nn.Linear, nn.Conv1d, nn.Conv2d, nn.Conv3d)
-#: Operators SpikingJelly 2.0's ``MACCounter`` / ``SynOpCounter`` count.
-_SPIKINGJELLY_OPS = ("mm", "addmm", "bmm", "baddbmm", "conv1d", "conv2d", "conv3d",
-                     "conv_transpose1d", "conv_transpose2d", "conv_transpose3d")  # fmt: skip
 
 
 class OpCounter(TorchDispatchMode):
@@ -542,7 +548,7 @@ class OpCounter(TorchDispatchMode):
                 t = x.tensor
                 ternary = bool(((t == 0) | (t == 1) | (t == -1)).all())  # type: ignore[operator]
                 row.add("nb_acs" if ternary else "nb_macs", ops)
-            if call.op in _SPIKINGJELLY_OPS:
+            if call.op in SPIKINGJELLY_COUNTED:
                 binary = [o for o in call.operands if o.tensor is not None and _binary(o.tensor)]
                 weight_binary = any(_binary(w) for w in call.weights)
                 if binary and not weight_binary:

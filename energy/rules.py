@@ -584,6 +584,12 @@ _declare(
     "record_stream _has_compatible_shallow_copy_type",
     None,
 )
+#: The linear calls (``LinearCall.op``) that SpikingJelly 2.0's ``MACCounter`` /
+#: ``SynOpCounter`` have rules for (the ``spikingjelly`` reading, :mod:`energy.readings`).
+SPIKINGJELLY_COUNTED = frozenset(
+    "mm addmm bmm baddbmm conv1d conv2d conv3d conv_transpose1d conv_transpose2d "
+    "conv_transpose3d".split()
+)
 #: Factories of uninitialised buffers: spike tensors copied into one make it a spike tensor.
 BUFFERS = frozenset(
     getattr(aten, n) for n in "empty empty_like empty_strided new_empty new_empty_strided".split()
