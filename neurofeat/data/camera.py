@@ -50,9 +50,11 @@ import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from ._bodies import check_body
 from .events import DatasetFormatError, EventChunk, concatenate_events
 
 __all__ = ["CAMERA_FORMATS", "CameraFile", "CameraScan", "camera_format"]
@@ -217,6 +219,7 @@ class CameraFile:
         self._faery = None if kind == "csv" else _faery()  # CSV is read by pandas
         self._evt_version: str | None = None  # the RAW header's encoding, read once
         stored, source = self._stored_size()
+        check_body(self.path, kind, self._evt_version)  # a cut file is not a shorter recording
         if stored is not None and sensor_hw is not None and tuple(sensor_hw) != stored:
             raise DatasetFormatError(
                 f"{self.path}: the file's sensor is {stored[0]}x{stored[1]} (HxW, {source}); "
@@ -339,12 +342,17 @@ class CameraFile:
                 f"{self.path}: line 1 ({header.strip()!r}) must name the columns t, x, y and on "
                 f"(or p); missing {missing}"
             )
+        extra = [c for c in names if c not in ("t", "x", "y", polarity)]
+        if extra:  # one rule for every text format: a column we do not read is an error
+            raise DatasetFormatError(
+                f"{self.path}: line 1 names the column(s) {extra} besides t, x, y and "
+                f"{polarity}; an event CSV has exactly those four"
+            )
         line = 2
         reader = pd.read_csv(
-            self.path, usecols=["t", "x", "y", polarity], chunksize=1 << 20, dtype=str,
-            skipinitialspace=True,
+            self.path, chunksize=1 << 20, dtype=str, skipinitialspace=True, index_col=False,
         )  # fmt: skip
-        for frame in reader:
+        for frame in _strict_frames(reader, self.path, names):
             frame.columns = [c.strip().lower() for c in frame.columns]
             out: dict[str, np.ndarray] = {}
             for name in ("t", "x", "y", polarity):
@@ -400,3 +408,29 @@ def _evt_version(fields: dict[str, str]) -> str | None:
     """faery's EVT version name from a RAW header (``evt2``, ``evt2.1``, ``evt3``), or None."""
     text = fields.get("evt") or fields.get("format", "").split(";")[0].upper().replace("EVT", "")
     return _EVT_VERSIONS.get(text.strip().lower())
+
+
+def _strict_frames(reader: Any, path: Path, names: list[str]) -> Iterator[Any]:
+    """pandas' chunks, where a row with more fields than the header is an error (pandas drops
+    the extra fields with a warning, or reads a first one as an index)."""
+    import warnings
+
+    import pandas as pd
+
+    it = iter(reader)
+    while True:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", pd.errors.ParserWarning)
+                frame = next(it)
+        except StopIteration:
+            return
+        except (pd.errors.ParserError, pd.errors.ParserWarning) as err:
+            detail = (
+                str(err).strip().splitlines()[0].replace("Error tokenizing data. C error: ", "")
+            )
+            raise DatasetFormatError(
+                f"{path}: every row must hold the header's {len(names)} fields "
+                f"({', '.join(names)}): {detail}"
+            ) from None
+        yield frame

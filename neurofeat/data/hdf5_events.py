@@ -28,6 +28,9 @@ import numpy as np
 
 from .events import DatasetFormatError, EventChunk
 
+#: Most a real event file's datasets expand on reading (compressed DSEC files: about 3x).
+_MAX_EXPANSION = 64
+
 __all__ = [
     "DSEC_LAYOUT",
     "DSECEvents",
@@ -146,6 +149,7 @@ class H5EventFile:
                     f"'{layout.t}' has {n}; all event fields must have equal length"
                 )
         self.num_events = int(n)
+        self._check_declared_size()
         self.t_offset_us = 0
         if layout.t_offset is not None:
             ds = self._dataset(layout.t_offset)
@@ -160,6 +164,23 @@ class H5EventFile:
         if layout.ms_to_idx is not None and layout.ms_to_idx in self._file:
             self._ms_to_idx = self._load_ms_to_idx(layout.ms_to_idx)
         self._order_checked = False
+
+    def _check_declared_size(self) -> None:
+        """Refuse, before reading, datasets that declare far more events than the file holds
+        (HDF5 datasets may be declared at any length and stay unallocated): the order check
+        alone would read 10^12 timestamps of fill values."""
+        from neurofeat.input.memory import format_bytes
+
+        per_event = sum(ds.dtype.itemsize for ds in (self._t, self._x, self._y, self._p))
+        declared = self.num_events * per_event
+        stored = self.path.stat().st_size
+        if declared > _MAX_EXPANSION * stored + (1 << 20):
+            raise DatasetFormatError(
+                f"{self.path}: its datasets declare {self.num_events:,} events "
+                f"({format_bytes(declared)} uncompressed) in a file of {format_bytes(stored)}; "
+                f"no recording compresses {declared / stored:,.0f}x, so they are mostly "
+                "unallocated (refused before reading)"
+            )
 
     def _check_order(self) -> None:
         """One chunked pass over the timestamps, once per opened file, before the first time
@@ -247,6 +268,10 @@ class H5EventFile:
         stop = min(self.num_events, int(stop))
         if stop <= start:
             return EventChunk.empty()
+        from neurofeat.input.memory import check_memory
+
+        # t as int64 and the fields, held about three times over by validation and the caller
+        check_memory(3 * 17 * (stop - start), f"{self.path}: reading its events {start}..{stop}")
         sel = slice(start, stop)
         layout = self.layout
         t = self._read(self._t, layout.t, sel).astype(np.int64)
@@ -273,7 +298,13 @@ class H5EventFile:
                 f"{self.path}: dataset '{layout.t}' decreases at index {start + i} "
                 f"({t[i - 1]} -> {t[i]}); events must be time-sorted"
             )
-        return EventChunk.from_arrays(t + self.t_offset_us, x, y, p)
+        t = t + self.t_offset_us
+        if len(t) and int(t[0]) < 0:  # one rule for every format (README, "Event files")
+            raise DatasetFormatError(
+                f"{self.path}: dataset '{layout.t}'[{start}] gives t = {int(t[0])} us, negative; "
+                "timestamps are microseconds >= 0"
+            )
+        return EventChunk.from_arrays(t, x, y, p)
 
     def iter_events(self, chunk_events: int | None = None) -> Iterator[EventChunk]:
         """Stream all events in chunks of at most ``chunk_events``."""

@@ -238,6 +238,11 @@ def _read_npz(path: Path) -> Recording:
     if events.polarity_convention == "pm1":
         raise DatasetFormatError(f"{path}: field 'p' must hold only 0 and 1")
     t = events.t
+    if len(t) and int(t[0]) < 0:  # one rule for every format (README, "Event files")
+        raise DatasetFormatError(
+            f"{path}: field 't'[0] = {int(t[0])} us is negative; timestamps are microseconds "
+            ">= 0"
+        )
     chunk = EventChunk.from_arrays(t, arrays["x"], arrays["y"], arrays["p"])
     return Recording(chunk, height, width, str(path))
 
@@ -353,6 +358,12 @@ def load_recording(
     suffix = path.suffix.lower()
     if suffix == ".npz":
         rec = _read_npz(path)
+        if sensor_hw is not None and tuple(sensor_hw) != (rec.height, rec.width):
+            raise DatasetFormatError(
+                f"{path}: the file's sensor is {rec.height}x{rec.width} (HxW, its height and "
+                f"width fields); the given sensor size {sensor_hw[0]}x{sensor_hw[1]} "
+                "contradicts it"
+            )
         if t_start_us is None and t_end_us is None:
             return rec
         lo = np.iinfo(np.int64).min if t_start_us is None else t_start_us

@@ -166,6 +166,36 @@ def test_broken_files_end_in_one_line_naming_file_and_problem(tmp_path):
         CameraFile(tmp_path / "nope.raw")
 
 
+@pytest.mark.parametrize(
+    ("suffix", "version", "unit"),
+    [(".raw", "evt2", "4-byte EVT2 word"), (".raw", "evt3", "2-byte EVT3 word"),
+     (".es", None, "5-byte DVS event"), (".dat", "dat2", "8-byte DAT record")],
+)  # fmt: skip
+def test_a_file_cut_inside_a_word_or_event_names_the_file_and_the_offset(
+    tmp_path, suffix, version, unit
+):
+    # issue 26, item 1: faery dropped the partial word or event, so a cut file read as a
+    # shorter recording and the command ended with exit 0
+    width, height = 64, 48
+    full = tmp_path / f"full{suffix}"
+    faery.events_stream_from_array(_events(3_000, width, height), (width, height)).to_file(
+        full, version=version, zero_t0=False
+    )
+    data = full.read_bytes()
+    CameraFile(full).scan()  # the whole file is fine
+    refused = 0
+    for cut in (len(data) // 3, len(data) // 3 + 1):  # one of them ends inside a word / event
+        path = tmp_path / f"cut{suffix}"
+        path.write_bytes(data[:cut])
+        try:
+            CameraFile(path)
+        except DatasetFormatError as err:
+            refused += 1
+            assert str(err).startswith(f"{path}: the file ends inside a")
+            assert unit in str(err) and f"(of {cut} bytes): truncated" in str(err)
+    assert refused >= 1
+
+
 def test_camera_format_by_suffix():
     assert camera_format("a.RAW") == "evt"
     assert camera_format("a.aedat4") == "aedat"
