@@ -411,3 +411,21 @@ def test_energy_on_an_ecd_events_txt_reads_only_the_windows_the_surfaces_need(tm
         assert code == 0, err
     a, b = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("events.txt", "ecd"))
     assert a["totals"] == b["totals"] and a["totals"]["synops"] > 0
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["detect", "EVENTS", "--out", "x.png", "--top-k", "0"],
+         "argument --top-k: expected a positive integer, got 0"),
+        (["energy", "--preset", "bogus"],
+         "--preset bogus: not a cost preset; expected one of fp16, fp16-45nm"),
+        (["energy", "--resolution", "-40x80"], "argument --resolution: resolution '-40x80'"),
+    ],
+)  # fmt: skip
+def test_messages_name_the_option_as_typed_with_its_value(argv, message, recording, capsys):
+    # issue 26, item 9: these said top_k, costs='bogus' and "expected one argument"
+    argv = [str(recording) if a == "EVENTS" else a for a in argv]
+    assert exit_code(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err

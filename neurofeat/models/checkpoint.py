@@ -204,14 +204,29 @@ def save_checkpoint(
         folder = Path(path).resolve().parent
         st = os.statvfs(folder)
         full = st.f_bavail * st.f_frsize < 64 * 2**20
-        raise OSError(
-            errno.ENOSPC if full else errno.EIO,
-            "No space left on device (the checkpoint was not written; the previous one, if any, "
-            "is intact)"
-            if full
-            else f"the checkpoint could not be written ({str(err).splitlines()[0][:100]})",
-            str(path),
-        ) from None
+        limit = _file_size_limit()
+        kept = "the checkpoint was not written; the previous one, if any, is intact"
+        if full:
+            code, message = errno.ENOSPC, f"No space left on device ({kept})"
+        elif limit is not None:
+            code = errno.EFBIG
+            message = (
+                f"File too large: files are limited to {limit:,} bytes here, ulimit -f ({kept})"
+            )
+        else:
+            code = errno.EIO
+            message = f"the checkpoint could not be written ({str(err).splitlines()[0][:100]})"
+        raise OSError(code, message, str(path)) from None
+
+
+def _file_size_limit() -> int | None:
+    """The process's file size limit in bytes (``ulimit -f``), None if unlimited."""
+    try:
+        import resource
+    except ImportError:  # not on this platform
+        return None
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    return None if soft == resource.RLIM_INFINITY else int(soft)
 
 
 def _listed(keys: list[str]) -> str:

@@ -25,6 +25,7 @@ import contextlib
 import errno
 import hashlib
 import os
+import shutil
 import socket
 import time
 from collections.abc import Iterator
@@ -33,6 +34,9 @@ from pathlib import Path
 import numpy as np
 
 from energy.atomic import process_alive
+
+#: errno values of a write that found no room (full disk, quota, file size limit).
+_DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
 
 __all__ = ["RUN_LOCK", "RunLockedError", "check_run_folder", "run_lock", "dataset_identity"]
 
@@ -80,6 +84,7 @@ def run_lock(
         RunLockedError: a live process (or one on another host) holds the lock.
     """
     out_dir = Path(out_dir)
+    made = not out_dir.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / RUN_LOCK
     me, host = os.getpid(), socket.gethostname()
@@ -116,6 +121,11 @@ def run_lock(
             break
     try:
         yield path
+    except OSError as exc:
+        if made and exc.errno in _DISK_FULL and not any(out_dir.glob("*.pt")):
+            # the disk filled before a checkpoint: nothing here --resume could use
+            shutil.rmtree(out_dir, ignore_errors=True)
+        raise
     finally:
         if created and _holder(path) == (me, host):
             with contextlib.suppress(FileNotFoundError):

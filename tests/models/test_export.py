@@ -108,3 +108,33 @@ def test_export_command_refuses_an_unwritable_target(tmp_path, capsys) -> None:
         == 2
     )
     assert "missing" in capsys.readouterr().err
+
+
+def _file_size_limited(limit_bytes: int):
+    """A child whose writes past ``limit_bytes`` fail with EFBIG, as on a full disk (the
+    signal that would kill it is ignored, so the write itself reports the error)."""
+    import resource
+    import signal
+
+    def apply() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+    return apply
+
+
+def test_export_onto_a_full_disk_ends_in_one_line_and_leaves_no_file(tmp_path) -> None:
+    # issue 26, item 5: a torch FutureWarning reached stderr before our one line
+    import subprocess
+    import sys
+
+    out = tmp_path / "superevent.onnx"
+    proc = subprocess.run(
+        [sys.executable, "-m", "neurofeat", "export", "--model", "superevent", "--resolution",
+         "40x80", "--out", str(out)],
+        capture_output=True, text=True, preexec_fn=_file_size_limited(1 << 20), timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1, proc.stderr
+    assert proc.stderr.startswith("neurofeat export: error:") and "Warning" not in proc.stderr
+    assert list(tmp_path.iterdir()) == []  # no partial file, no temporary

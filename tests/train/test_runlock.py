@@ -123,3 +123,50 @@ def test_a_truncated_init_checkpoint_is_refused_before_labelling(tmp_path, capsy
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "truncated" in err
     assert not out.exists()  # nothing simulated or labelled first
+
+
+@pytest.mark.parametrize("gap_s", [0.0, 0.3])
+def test_a_second_ctrl_c_still_ends_with_one_line_and_exit_130(tmp_path, gap_s):
+    # issue 26, item 6: the second one interrupted torch's atexit callback, a 14-line traceback
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    argv = ["train", "--out", str(out), "--simulate", "1", "--sim-duration", "0.3", "--epochs",
+            "1000", "--batch-size", "1", "--crop", "80x120", "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from neurofeat.app.cli import main; "
+         "sys.exit(main(sys.argv[1:]))", *argv],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert proc.stderr.readline().startswith("labelled sim_100")
+    proc.send_signal(signal.SIGINT)
+    time.sleep(gap_s)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    rest = proc.stderr.read()
+    proc.wait(timeout=120)
+    assert proc.returncode == 130 and rest.strip().splitlines() == ["neurofeat train: interrupted"]
+
+
+def test_a_disk_that_fills_before_the_first_checkpoint_leaves_no_run_folder(tmp_path):
+    # issue 26, item 8: it left an empty run folder (a later run then needed --overwrite)
+    import resource
+    import signal
+
+    def full_disk() -> None:  # writes past 1 MB fail with EFBIG, as on a full disk
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
+
+    out = tmp_path / "run"
+    argv = ["train", "--out", str(out), "--simulate", "1", "--sim-duration", "0.3", "--epochs",
+            "1", "--max-steps-per-epoch", "1", "--batch-size", "1", "--crop", "80x120",
+            "--no-progress"]  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "neurofeat", *argv], capture_output=True, text=True,
+        preexec_fn=full_disk, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("neurofeat train: error:") and "File too large" in last, proc.stderr
+    assert not out.exists()
