@@ -136,8 +136,9 @@ def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> I
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: events file not found")
+    handle = _LineGuard(path)
     reader = pd.read_csv(
-        path,
+        handle,
         sep=r"\s+",
         header=None,
         names=list(EVENT_COLUMNS),
@@ -149,12 +150,14 @@ def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> I
     seen = 0
     t_prev = None
     encoding: str | None = None
-    with reader:
+    with handle, reader:
         while True:
             try:
                 frame = next(reader)
             except StopIteration:
                 return
+            except DatasetFormatError:
+                raise
             except (ValueError, pd.errors.ParserError):
                 raise DatasetFormatError(_first_malformed_line(path, EVENT_COLUMNS)) from None
             if not isinstance(frame.index, pd.RangeIndex):  # extra columns became the index
@@ -215,3 +218,56 @@ def iter_events_txt(path: Path, chunk_events: int, width: int, height: int) -> I
             t_prev = int(t[-1])
             seen += len(t)
             yield EventChunk.from_arrays(t, x, y, p)
+
+
+#: Longest line an ``events.txt`` may hold: four numbers take well under 100 characters.
+MAX_LINE_BYTES = 1 << 12
+
+
+class _LineGuard:
+    """The file as pandas reads it, refusing a NUL byte or a line longer than
+    :data:`MAX_LINE_BYTES` as soon as it is read: pandas' tokenizer holds a whole line, so a
+    1 GB file without a newline (a sparse or binary file) took 10 GB before its error."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._f = path.open("rb")
+        self._offset = 0  # bytes read so far
+        self._run = 0  # bytes since the last newline
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._f.read(size if size is not None and size > 0 else 1 << 20)
+        nul = data.find(b"\0")
+        if nul >= 0:
+            raise DatasetFormatError(
+                f"{self.path}: byte offset {self._offset + nul} holds a NUL byte; events.txt is "
+                "text (a sparse, binary or partly written file?)"
+            )
+        ends = np.flatnonzero(np.frombuffer(data, dtype=np.uint8) == 10)
+        if len(ends):
+            longest = max(self._run + int(ends[0]), int(np.diff(ends).max(initial=1)) - 1)
+            self._run = len(data) - int(ends[-1]) - 1
+        else:
+            longest = self._run = self._run + len(data)
+        if longest > MAX_LINE_BYTES:
+            raise DatasetFormatError(
+                f"{self.path}: a line near byte offset {self._offset} is longer than "
+                f"{MAX_LINE_BYTES} bytes; events.txt holds one event (t x y p) per line"
+            )
+        self._offset += len(data)
+        return data
+
+    def __iter__(self) -> _LineGuard:  # pandas takes an object with read() and __iter__
+        return self
+
+    def __next__(self) -> bytes:
+        line = self._f.readline()
+        if not line:
+            raise StopIteration
+        return line
+
+    def __enter__(self) -> _LineGuard:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._f.close()

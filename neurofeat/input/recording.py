@@ -38,7 +38,7 @@ from neurofeat.data.camera import CAMERA_FORMATS, CameraFile, camera_format
 from neurofeat.data.detect import detect_layout
 from neurofeat.data.eds import detect_eds_layout
 from neurofeat.input.crop import center_crop, check_size
-from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, window_surface
+from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, MCTSAccumulator, window_surface
 from neurofeat.input.memory import MemoryLimitError, check_memory
 from neurofeat.input.validation import validate_events
 
@@ -67,9 +67,10 @@ class Recording:
     source: str
     spans_us: tuple[tuple[int, int], ...] | None = None
     time_range_us: tuple[int, int] | None = None
+    surfaces_by_time: Any = None  # {t_us: MCTSAccumulator} of load_windows (events not kept)
 
     def __post_init__(self) -> None:
-        if len(self.events) == 0:
+        if len(self.events) == 0 and self.surfaces_by_time is None:
             raise ValueError(f"{self.source}: the recording holds no events")
 
     @property
@@ -102,13 +103,24 @@ class Recording:
                     f"{self.source}: only the windows before {self._span_text()} were read, "
                     f"not the {max(windows_ms):g} ms before t_ref={t_ref_us} us"
                 )
-        surf = window_surface(self.events, t_ref_us, self.height, self.width, windows_ms)
+        if self.surfaces_by_time is not None:
+            acc = self.surfaces_by_time.get(int(t_ref_us))
+            if acc is None or tuple(acc.windows_ms) != tuple(windows_ms):
+                raise ValueError(
+                    f"{self.source}: only the surfaces at {self._span_text()} were made while "
+                    f"the file was read, not one at t_ref={t_ref_us} us"
+                )
+            surf = acc.surface(int(t_ref_us))
+        else:
+            surf = window_surface(self.events, t_ref_us, self.height, self.width, windows_ms)
         if resolution is None or tuple(resolution) == (self.height, self.width):
             return surf
         self._check_fits(resolution)
         return center_crop(surf, tuple(resolution))
 
     def _span_text(self) -> str:
+        if self.surfaces_by_time is not None:
+            return ", ".join(f"t={t}" for t in sorted(self.surfaces_by_time))
         return ", ".join(f"t={b}" for _, b in self.spans_us or ())
 
     def _check_fits(self, resolution: tuple[int, int]) -> None:
@@ -166,27 +178,50 @@ def reference_times(t_first_us: int, t_last_us: int, count: int) -> list[int]:
 
 
 def load_windows(
-    camera: CameraFile, times_us: list[int], windows_ms: tuple[float, ...] = DEFAULT_WINDOWS_MS
+    camera: Any, times_us: list[int], windows_ms: tuple[float, ...] = DEFAULT_WINDOWS_MS
 ) -> Recording:
-    """The events of a camera file that the MCTS surfaces at ``times_us`` need (the longest
-    window before each), in one streaming pass after :meth:`CameraFile.scan`: memory holds
-    those windows only, whatever the file's length. Surfaces at other times are refused."""
+    """The MCTS surfaces at ``times_us`` of a camera file or an ECD sequence, made while the
+    file streams past once after its ``scan()``: each time's accumulator takes the events of
+    the longest window before it, and no event is kept, so memory holds one chunk and one
+    ``[2, H, W]`` timestamp store per time, whatever the file's length or density (a 1 GB file
+    of events at one timestamp took 9 GB when the windows' events were held). Surfaces at
+    other times are refused; each equals ``mcts`` of the whole stream at its time."""
     scan = camera.scan()
+    h, w = camera.sensor_hw
     reach = int(max(windows_ms) * 1000)
+    times = sorted({int(t) for t in times_us})
+    accs = {t: MCTSAccumulator(height=h, width=w, time_unit="us", windows_ms=windows_ms)
+            for t in times}  # fmt: skip
+    start = max(times[0] - reach, scan.t_first_us)
     spans: list[list[int]] = []
-    for t in sorted(set(times_us)):
+    for t in times:
         lo = max(t - reach, scan.t_first_us)
         if spans and lo <= spans[-1][1] + 1:
             spans[-1][1] = max(spans[-1][1], t)
         else:
             spans.append([lo, t])
-    events = camera.read_spans([(a, b) for a, b in spans])
+    chunks = (
+        camera.iter_events(start, times[-1] + 1)
+        if isinstance(camera, CameraFile)
+        else camera.iter_events()
+    )
+    for chunk in chunks:
+        if not len(chunk):
+            continue
+        for t in times:
+            lo, hi = np.searchsorted(chunk.t, [t - reach, t + 1], side="left")
+            if hi > lo:
+                accs[t].update_events(chunk.slice(int(lo), int(hi)))
+        if chunk.t[-1] > times[-1]:
+            break
     return Recording(
-        events,
-        *camera.sensor_hw,
+        EventChunk.empty(),
+        h,
+        w,
         str(camera.path),
         spans_us=tuple((a, b) for a, b in spans),
         time_range_us=(scan.t_first_us, scan.t_last_us),
+        surfaces_by_time=accs,
     )
 
 
@@ -240,8 +275,7 @@ def _read_npz(path: Path) -> Recording:
     t = events.t
     if len(t) and int(t[0]) < 0:  # one rule for every format (README, "Event files")
         raise DatasetFormatError(
-            f"{path}: field 't'[0] = {int(t[0])} us is negative; timestamps are microseconds "
-            ">= 0"
+            f"{path}: field 't'[0] = {int(t[0])} us is negative; timestamps are microseconds >= 0"
         )
     chunk = EventChunk.from_arrays(t, arrays["x"], arrays["y"], arrays["p"])
     return Recording(chunk, height, width, str(path))

@@ -220,7 +220,7 @@ def test_windows_hold_only_the_events_the_surfaces_need_and_give_the_same_surfac
     times = whole.reference_times(5)
     windowed = load_windows(camera, times)
     assert windowed.t_range_us == whole.t_range_us
-    assert len(windowed.events) < n // 30
+    assert len(windowed.events) == 0  # issue 26, item 4: surfaces made while streaming
     for t in times:
         np.testing.assert_array_equal(windowed.surface(t), whole.surface(t))
     with pytest.raises(ValueError, match="only the windows before"):

@@ -183,3 +183,17 @@ def test_extra_columns_negative_times_and_mixed_polarities_are_refused(
     seq = ECDSequence(_write_sequence(tmp_path / "bad", lines), chunk_events=chunk_events)
     with pytest.raises(DatasetFormatError, match=message):
         list(seq.iter_events())
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [(b"\0" * (1 << 22), r"byte offset 0 holds a NUL byte; events.txt is text"),
+     (b"0.1 1 2 1\n" + b"9" * 20_000 + b"\n", r"a line near byte offset 0 is longer than 4096")],
+)  # fmt: skip
+def test_a_sparse_or_binary_events_txt_is_refused_at_its_first_block(tmp_path, content, message):
+    # issue 26, item 4: a 1 GB file without a newline reached pandas whole (10.6 GB, 128 s)
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    (folder / "events.txt").write_bytes(content)
+    with pytest.raises(DatasetFormatError, match=message):
+        ECDSequence(folder, height=180, width=240).scan()
