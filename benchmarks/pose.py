@@ -20,7 +20,9 @@ which would fail every method on those pairs alike).
 The SNN's AUC on a few dozen pairs is chaotic: weights scaled by ``1 + 1e-6 N(0, 1)`` (ulp-level
 noise) flip spike counts at rounding boundaries, and the change cascades through 45 spiking
 layers. ``--perturbations`` re-evaluates both networks under such draws and prints the min / max,
-so an ANN-SNN gap can be told apart from floating-point chance.
+so an ANN-SNN gap can be told apart from floating-point chance; ``--bootstrap`` (2000 draws by
+default) gives the 95 % interval of every AUC and of the paired SNN - ANN difference. Use
+``--test 12 --max-pairs 20`` for a held-out set of 200+ pairs (seeds 900..911).
 
 Usage::
 
@@ -115,6 +117,11 @@ def main(argv: list[str] | None = None) -> int:
         help="re-evaluate ANN and SNN with weights scaled by 1 + 1e-6 * N(0, 1), this many "
         "draws, to show how much of a gap is floating-point chance (default 3)",
     )  # fmt: skip
+    parser.add_argument(
+        "--bootstrap", type=int, default=2000, metavar="N",
+        help="95 %% intervals of every AUC and of the paired SNN - ANN difference from N "
+        "bootstrap draws over pairs (default 2000; 0: none)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -205,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     loaded = load_eval_models(("ann",), {"ann": str(result.checkpoint)})
     models = {"ann": loaded["ann"].model, "snn": snn}
     res = evaluate_sequences(test_dirs, cfg, models)
+    if args.bootstrap:
+        res.with_bootstrap(args.bootstrap, seed=args.seed, reference="ann")
     stamp("evaluated held-out sequences")
     print()
     print(res.format_table())
@@ -213,9 +222,15 @@ def main(argv: list[str] | None = None) -> int:
     for tau in ("auc@5", "auc@10", "auc@20"):
         gap = 100 * (s.loc["ann", tau] - s.loc["snn", tau])
         above = all(s.loc[m, tau] > s.loc["orb", tau] for m in ("ann", "snn"))
+        ci = ""
+        if res.bootstrap is not None:  # the paired interval of SNN - ANN
+            b = res.bootstrap.set_index("method").loc["snn"]
+            t = tau[4:]
+            lo, hi = 100 * b[f"diff@{t}_lo"], 100 * b[f"diff@{t}_hi"]
+            ci = f", SNN - ANN 95 % interval [{lo:+.2f}, {hi:+.2f}]"
         print(
-            f"{tau}: ANN-SNN gap {gap:+.2f} points ({'within' if abs(gap) <= 1 else 'NOT within'}"
-            f" 1 point); ANN and SNN above ORB: {'yes' if above else 'no'}"
+            f"{tau}: ANN-SNN gap {gap:+.2f} points{ci}; ANN and SNN above ORB: "
+            f"{'yes' if above else 'no'}"
         )
     if args.perturbations:
         pcfg = EvalConfig(**{**cfg.__dict__, "methods": ("ann", "snn")})

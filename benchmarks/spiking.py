@@ -11,6 +11,9 @@ checkpoints (``--snn LABEL=CKPT``, e.g. from ``neurofeat train --finetune snn --
    900.., 160x240, rotation thresholds 1..8 deg with partial references, RANSAC 1.0 px,
    ``max_depth_ratio`` 1e4), each SNN converted here calibrated on 8 training views (seeds
    100..105), as pose.py does.
+   With ``--bootstrap N``: 95 % intervals of every AUC and of its paired difference to the
+   ANN (``neurofeat.evaluation.bootstrap``); ``--perturb LABEL ...``: those variants again under
+   3 draws of weights x (1 + 1e-6 N(0, 1)), with the share of spike counts that flip.
 3. With ``--realdata DIR``: synaptic operations per pixel of ``--real-variants`` and of every
    ``--snn`` checkpoint on every camera file there (240x320 centre crop, the MCTS at the last
    event; conversions calibrated on the file, checkpoints with their own bounds), beside the
@@ -72,13 +75,27 @@ def _data(work: Path, n_train: int, n_test: int):
         label_source(src, store)
         sources.append(src)
         stores.append(store)
-    for k in range(n_test):
-        root = work / "test" / f"test_{900 + k}"
+    seed = 900
+    while len(tests) < n_test:  # seeds 900.. whose motion gives pose pairs (some stay too still)
+        root = work / "test" / f"test_{seed}"
         if not (root / "events.txt").is_file():
-            write_ecd_sequence(simulate(SimulatorConfig(duration_s=1.0, seed=900 + k)), root)
-        tests.append(root)
+            write_ecd_sequence(simulate(SimulatorConfig(duration_s=1.0, seed=seed)), root)
+        if _has_pairs(root):
+            tests.append(root)
+        seed += 1
     calib = PairDataset(sources, stores, DatasetConfig.no_augmentation(crop=RES))
     return calib.calibration_batches(8, batch_size=2), tests
+
+
+def _has_pairs(root: Path) -> bool:
+    """Whether a held-out sequence gives pairs under the protocol below (1..8 deg, partial)."""
+    import numpy as np
+
+    from neurofeat.evaluation import select_pairs
+
+    poses = np.loadtxt(root / "groundtruth.txt", ndmin=2)
+    pairs = select_pairs(poses, [float(t) for t in range(1, 9)], require_all_thresholds=False)
+    return not pairs.empty and bool((poses[pairs["ref"].to_numpy(), 0] >= poses[0, 0] + 0.1).any())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,6 +118,15 @@ def main(argv: list[str] | None = None) -> int:
         "checkpoint is measured too)",
     )
     parser.add_argument("--no-auc", action="store_true", help="energy (and real data) only")
+    parser.add_argument(
+        "--bootstrap", type=int, default=0, metavar="N",
+        help="95 %% intervals of every AUC and of its paired difference to the ANN, N draws",
+    )  # fmt: skip
+    parser.add_argument(
+        "--perturb", nargs="+", default=[], metavar="LABEL",
+        help="variants re-evaluated under 3 draws of weights x (1 + 1e-6 N(0, 1)): AUC spread "
+        "and the share of spike counts that flip on the sample",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
@@ -125,14 +151,19 @@ def main(argv: list[str] | None = None) -> int:
         max_depth_ratio=1e4,
     )
 
-    def auc(name: str, model: torch.nn.Module) -> dict[str, float]:
+    pair_tables = []
+
+    def auc(name: str, model: torch.nn.Module, label: str | None = None) -> dict[str, float]:
         if args.no_auc:
             return {}
         c = EvalConfig(**{**cfg.__dict__, "methods": (name,)})
-        row = evaluate_sequences(tests, c, {name: model}).summary.set_index("method").loc[name]
+        res = evaluate_sequences(tests, c, {name: model})
+        if label is not None:
+            pair_tables.append(res.pairs.assign(method=label))
+        row = res.summary.set_index("method").loc[name]
         return {k: 100 * float(row[k]) for k in ("auc@5", "auc@10", "auc@20")}
 
-    rows = [{"label": "ann", "mode": "-", "D": None, **_energy(ann, x), **auc("ann", ann)}]
+    rows = [{"label": "ann", "mode": "-", "D": None, **_energy(ann, x), **auc("ann", ann, "ann")}]
     ann_mj = rows[0]["mj"]
     print(f"[{time.monotonic() - t0:6.0f} s] ann: {rows[0]}", flush=True)
     variants: list[tuple[str, str, int | None, object]] = []
@@ -160,10 +191,25 @@ def main(argv: list[str] | None = None) -> int:
                 "calibration_method")}  # fmt: skip
         row["ratio"] = row["mj"] / ann_mj
         if ev is not None:
-            row.update(auc("snn", ev))
+            row.update(auc("snn", ev, label))
+            if label in args.perturb:
+                row.update(_robustness(ev, x, lambda m: auc("snn", m)))
         rows.append(row)
         print(f"[{time.monotonic() - t0:6.0f} s] {label}: {row}", flush=True)
 
+    if args.bootstrap and pair_tables:
+        import pandas as pd
+
+        from neurofeat.evaluation.bootstrap import bootstrap_auc, format_bootstrap
+
+        boot = bootstrap_auc(pd.concat(pair_tables), args.bootstrap, reference="ann")
+        print(format_bootstrap(boot))
+        by_label = boot.set_index("method")
+        for r in rows:
+            for k, v in by_label.loc[r["label"]].items():
+                if str(k).endswith(("_lo", "_hi")) or str(k).startswith("diff@"):
+                    r[k] = 100 * float(v)
+            r["pairs"] = int(by_label.loc[r["label"], "pairs"])
     real = []
     if args.realdata:
         real = _real(args.realdata, args, variants)
@@ -189,6 +235,49 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps({"rows": rows, "real": real}, indent=1) + "\n")
     return 0
+
+
+def _perturbed(model: torch.nn.Module, draw: int, rel: float = 1e-6) -> torch.nn.Module:
+    """A copy with every weight scaled by ``1 + rel * N(0, 1)`` (about 10 float32 ulps)."""
+    import copy
+
+    out = copy.deepcopy(model)
+    gen = torch.Generator().manual_seed(draw)
+    with torch.no_grad():
+        for p in out.parameters():
+            p.mul_(1 + rel * torch.randn(p.shape, generator=gen))
+    return out
+
+
+def _spike_outputs(model: torch.nn.Module, x: torch.Tensor) -> list[torch.Tensor]:
+    """Every spiking neuron's output on ``x`` (SpikingJelly memory modules)."""
+    from spikingjelly.activation_based import base, functional
+
+    outs: list[torch.Tensor] = []
+    hooks = [m.register_forward_hook(lambda _m, _i, o: outs.append(o.detach().clone()))
+             for m in model.modules() if isinstance(m, base.MemoryModule)]  # fmt: skip
+    try:
+        functional.reset_net(model)
+        with torch.no_grad():
+            model.eval()(x)
+    finally:
+        for h in hooks:
+            h.remove()
+    return outs
+
+
+def _robustness(model: torch.nn.Module, x: torch.Tensor, auc, draws: int = 3) -> dict:
+    """AUC under ``draws`` weight perturbations of 1e-6, and the share of neuron outputs (on the
+    sample) whose spike count differs from the unperturbed model's."""
+    base = _spike_outputs(model, x)
+    total = sum(o.numel() for o in base)
+    out: dict = {"perturbed": []}
+    for d in range(draws):
+        pert = _perturbed(model, d)
+        flips = sum(int((a != b).sum()) for a, b in zip(base, _spike_outputs(pert, x),
+                                                          strict=True))  # fmt: skip
+        out["perturbed"].append({"draw": d, **auc(pert), "flipped": flips / total})
+    return out
 
 
 def _recipe_of(path: str):

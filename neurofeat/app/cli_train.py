@@ -223,6 +223,15 @@ def register(subparsers: Any) -> None:
         "--agreement-threshold", type=float, default=3.0, metavar="PX",
         help="matches: distance of both ends to a SuperGlue match's (3.0)",
     )  # fmt: skip
+    e.add_argument(
+        "--bootstrap", type=positive_int, metavar="N",
+        help="pose: 95 %% intervals of every AUC and of each method's paired difference to "
+        "--reference, from N bootstrap draws over pairs (e.g. 2000)",
+    )  # fmt: skip
+    e.add_argument(
+        "--reference", metavar="METHOD",
+        help="with --bootstrap: the method differences are taken to (default: ann if scored)",
+    )  # fmt: skip
     e.add_argument("--format", choices=("table", "json"), default="table")
     e.add_argument("--json", metavar="FILE", help="write the full results here")
     e.add_argument("--plot", metavar="FILE.png", help="write the recall curves here")
@@ -402,6 +411,10 @@ def cmd_eval(args: argparse.Namespace) -> None:
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise ValueError(f"--methods: unknown {bad}; choose from {', '.join(METHODS)}")
+    if args.reference is not None and args.reference not in methods:
+        raise ValueError(f"--reference {args.reference}: not one of the methods {methods}")
+    if args.protocol == "matches" and (args.bootstrap or args.reference):
+        raise ValueError("--bootstrap and --reference are for --protocol pose")
     if args.protocol == "matches":
         _eval_matches(args, methods)
         return
@@ -452,12 +465,17 @@ def cmd_eval(args: argparse.Namespace) -> None:
         sites=args.spiking,
     )
     result = evaluate_sequences(sequences, config, _models(loaded, args.compile))
+    if args.bootstrap:
+        result.with_bootstrap(args.bootstrap, seed=args.seed, reference=args.reference)
     if args.json:
         result.write_json(args.json)
     if args.plot:
         result.plot(args.plot)
     if args.format == "json":
-        print(json.dumps(result.to_dict()["summary"], indent=1))
+        doc = result.to_dict()  # the summary rows; with --bootstrap, beside the intervals
+        shown = {"summary": doc["summary"], "bootstrap": doc["bootstrap"]} if args.bootstrap else (
+            doc["summary"])  # fmt: skip
+        print(json.dumps(shown, indent=1, default=float))
     else:
         print(result.format_table())
     for name, m in loaded.items():  # which weights each network scored with

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from neurofeat.atomic import atomic_write_text
+from neurofeat.evaluation.bootstrap import bootstrap_auc, format_bootstrap
 from neurofeat.evaluation.config import EvalConfig
 from neurofeat.evaluation.pose import (
     plot_recall_curves,
@@ -34,12 +35,24 @@ class EvalResult:
             ``mean_inlier_ratio``, ``failure_ratio``, ``num_pairs``.
         summary: one row per method, pooled over all pairs of all sequences.
         config: the settings used.
+        bootstrap: paired-bootstrap intervals (:meth:`with_bootstrap`), or None.
     """
 
     pairs: pd.DataFrame
     per_sequence: pd.DataFrame
     summary: pd.DataFrame
     config: EvalConfig
+    bootstrap: pd.DataFrame | None = None
+
+    def with_bootstrap(self, n: int, seed: int = 0, reference: str | None = None) -> EvalResult:
+        """Add 95 % intervals of every AUC and of its paired difference to ``reference``
+        (default: ``ann`` when it was scored) by a bootstrap over pairs
+        (:func:`neurofeat.evaluation.bootstrap.bootstrap_auc`)."""
+        methods = list(self.summary["method"])
+        if reference is None and "ann" in methods:
+            reference = "ann"
+        self.bootstrap = bootstrap_auc(self.pairs, n, seed=seed, reference=reference)
+        return self
 
     def errors(self) -> dict[str, np.ndarray]:
         """Rotation errors (degrees) of every pair, per method."""
@@ -59,6 +72,8 @@ class EvalResult:
                 f"{100 * r['auc@20']:>8.2f}{r['mean_inlier_ratio']:>9.3f}"
                 f"{r['failure_ratio']:>7.2f}{int(r['num_pairs']):>7d}"
             )
+        if self.bootstrap is not None:
+            lines += ["", format_bootstrap(self.bootstrap)]
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -70,7 +85,9 @@ class EvalResult:
             "summary": self.summary.to_dict(orient="records"),
             "per_sequence": self.per_sequence.to_dict(orient="records"),
             "pairs": self.pairs.to_dict(orient="records"),
-        }
+            **({} if self.bootstrap is None else {"bootstrap": {
+                **self.bootstrap.attrs, "rows": self.bootstrap.to_dict(orient="records")}}),
+        }  # fmt: skip
 
     def write_json(self, path: str | os.PathLike[str]) -> Path:
         """Write :meth:`to_dict` atomically."""
