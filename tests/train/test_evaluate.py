@@ -142,3 +142,21 @@ def test_eval_command_scores_the_shipped_weights_by_default(ecd_sequence_dir, ca
     assert by_default == json.loads(json.dumps(expected))
     random = {"ann": build_model("ann", seed=0)}  # what `neurofeat eval` used to score
     assert evaluate_sequences([ecd_sequence_dir], cfg, random).to_dict()["summary"] != expected
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [(["--model", "ann", "--teacher", "shipped"], "--teacher shipped distils an SNN; --model ann"),
+     (["--distill-weight", "5"], "--distill-weight 5 weighs labels against a teacher"),
+     (["--finetune", "snn", "--spike-penalty", "-1"], "--spike-penalty must be a finite number"),
+     (["--finetune", "snn", "--model", "superevent"], "--finetune snn and --model superevent")],
+)  # fmt: skip
+def test_contradicting_fine_tune_options_end_in_one_line_naming_both(tmp_path, capsys, extra,
+                                                                     message):  # fmt: skip
+    from neurofeat.app.cli import main
+
+    out = tmp_path / "run"
+    assert main(["train", "--out", str(out), "--simulate", "1", *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+    assert not out.exists()  # refused before any simulation or labelling
