@@ -54,7 +54,8 @@ from typing import Any
 
 import numpy as np
 
-from ._bodies import check_body
+from ._bodies import check_body, prophesee_header_length
+from ._raw_stream import iter_dat, iter_evt2
 from .events import DatasetFormatError, EventChunk, concatenate_events
 
 __all__ = ["CAMERA_FORMATS", "CameraFile", "CameraScan", "camera_format"]
@@ -286,7 +287,14 @@ class CameraFile:
         a time (memory: one chunk); stops reading at the first event at or after
         ``t_end_us``."""
         h, w = self.sensor_hw
-        stream = self._csv_chunks() if self.kind == "csv" else self._open(self.sensor_hw)
+        if self.kind == "csv":
+            stream = self._csv_chunks()
+        elif self.kind == "dat" or (self.kind == "evt" and self._evt_version == "evt2"):
+            # decoded here in pieces: faery holds the whole file while it decodes these
+            decode = iter_dat if self.kind == "dat" else iter_evt2
+            stream = decode(self.path, prophesee_header_length(self.path))
+        else:
+            stream = self._open(self.sensor_hw)
         seen = 0
         last = None
         try:

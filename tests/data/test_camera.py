@@ -124,8 +124,9 @@ def test_raw_without_geometry_of_an_unknown_sensor_needs_the_size(tmp_path):
     with pytest.raises(DatasetFormatError, match="does not store its sensor size"):
         CameraFile(path)
     assert CameraFile(path, sensor_hw=(480, 640)).scan().events == 539_481
-    # faery checks the fallback size while decoding: its message names the row and the height
-    with pytest.raises(DatasetFormatError, match="unknown.raw: .*y=438 .*height=400"):
+    # the decoder's events are checked against the given size: the event, its row, the sensor
+    with pytest.raises(DatasetFormatError, match=r"unknown.raw: event \d+ at \(x=\d+, y=438\) "
+                       r"lies outside the 400x640"):  # fmt: skip
         CameraFile(path, sensor_hw=(400, 640)).scan()
 
 
@@ -194,6 +195,34 @@ def test_a_file_cut_inside_a_word_or_event_names_the_file_and_the_offset(
             assert str(err).startswith(f"{path}: the file ends inside a")
             assert unit in str(err) and f"(of {cut} bytes): truncated" in str(err)
     assert refused >= 1
+
+
+@pytest.mark.parametrize(("suffix", "version"), [(".raw", "evt2"), (".dat", "dat2")])
+def test_raw_and_dat_are_decoded_here_in_pieces_exactly_as_faery_decodes_them(
+    tmp_path, suffix, version
+):
+    # issue 26, item 4: faery holds a whole RAW / DAT file in memory while it decodes it
+    from neurofeat.data import _raw_stream
+
+    width, height = 640, 480
+    events = _events(50_000, width, height, seed=5)
+    path = tmp_path / f"e{suffix}"
+    faery.events_stream_from_array(events, (width, height)).to_file(
+        path, version=version, zero_t0=False
+    )
+    kwargs = {"file_type": "dat"} if suffix == ".dat" else {"file_type": "evt",
+                                                            "version_fallback": "evt2"}  # fmt: skip
+    theirs = np.concatenate(list(faery.events_stream_from_file(path, **kwargs)))
+    old = _raw_stream.PIECE_WORDS
+    _raw_stream.PIECE_WORDS = 1000  # many pieces, each boundary carrying the time-high word
+    try:
+        chunk = CameraFile(path).read_events()
+    finally:
+        _raw_stream.PIECE_WORDS = old
+    assert np.array_equal(chunk.t, theirs["t"].astype(np.int64))
+    assert np.array_equal(chunk.x, theirs["x"].astype(np.int32))
+    assert np.array_equal(chunk.y, theirs["y"].astype(np.int32))
+    assert np.array_equal(chunk.p, theirs["on"].astype(np.int8))
 
 
 def test_camera_format_by_suffix():

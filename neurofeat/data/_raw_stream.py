@@ -1,0 +1,80 @@
+"""Chunked decoders of Prophesee EVT 2.0 RAW and DAT files, in bounded memory.
+
+faery's decoders hold a whole RAW or DAT file in memory while they decode it (measured: peak
+RSS grows by the file's size), so a 4 GB recording needs 4 GB before the first event. These
+two formats are simple enough to decode here, one piece of the file at a time, as numpy
+vector operations (memory: one piece and its decoded events, about 60 bytes per word of
+:data:`PIECE_WORDS`). Both yield structured arrays of faery's ``EVENTS_DTYPE`` layout
+(``t`` u8, ``x`` u2, ``y`` u2, ``on`` bool), equal to faery's own decode (tested on files faery
+writes and on the shared real recordings).
+
+- **EVT 2.0**: little-endian 32-bit words, the type in bits 31..28. ``CD_OFF`` (0x0) and
+  ``CD_ON`` (0x1): timestamp LSBs in bits 27..22, x in 21..11, y in 10..0; ``EVT_TIME_HIGH``
+  (0x8): timestamp bits 33..6 in bits 27..0; ``EXT_TRIGGER`` (0xA), ``OTHERS`` (0xE) and
+  ``CONTINUED`` (0xF) carry no CD event. ``t = time_high << 6 | lsb``, ``time_high`` 0 before
+  the first ``EVT_TIME_HIGH``.
+- **DAT** (CD, event type 0x0C): after the header, one byte of event type and one of event
+  size (8), then records of a 32-bit timestamp and a 32-bit word: x in bits 13..0, y in
+  27..14, polarity in 31..28.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["EVENTS_DTYPE", "PIECE_WORDS", "iter_dat", "iter_evt2"]
+
+EVENTS_DTYPE = np.dtype([("t", "<u8"), ("x", "<u2"), ("y", "<u2"), ("on", "?")])
+#: 32-bit words decoded at a time (4 MiB of file).
+PIECE_WORDS = 1 << 20
+
+
+def _pieces(path: Path, offset: int, itemsize: int, words: int) -> Iterator[np.ndarray]:
+    with path.open("rb") as f:
+        f.seek(offset)
+        while piece := f.read(words * itemsize):
+            whole = len(piece) - len(piece) % itemsize  # a cut tail is refused on open
+            yield np.frombuffer(piece[:whole], dtype=f"<u{itemsize}")
+
+
+def iter_evt2(path: Path, header_bytes: int) -> Iterator[np.ndarray]:
+    """The CD events of an EVT 2.0 RAW file, a piece at a time (module docstring)."""
+    high = np.uint64(0)
+    for w in _pieces(path, header_bytes, 4, PIECE_WORDS):
+        kind = w >> 28
+        is_high = kind == 8
+        if is_high.any():
+            # the time-high word in force at each word: the last one at or before it
+            last = np.where(is_high, np.arange(len(w)), -1)
+            np.maximum.accumulate(last, out=last)
+            values = (w & 0x0FFFFFFF).astype(np.uint64)
+            highs = np.where(last >= 0, values[np.maximum(last, 0)], high)
+            high = highs[-1]
+        else:
+            highs = np.full(len(w), high, dtype=np.uint64)
+        cd = kind <= 1
+        if not cd.any():
+            continue
+        words = w[cd]
+        out = np.empty(len(words), dtype=EVENTS_DTYPE)
+        out["t"] = (highs[cd] << np.uint64(6)) | ((words >> 22) & 0x3F).astype(np.uint64)
+        out["x"] = (words >> 11) & 0x7FF
+        out["y"] = words & 0x7FF
+        out["on"] = kind[cd] == 1
+        yield out
+
+
+def iter_dat(path: Path, header_bytes: int) -> Iterator[np.ndarray]:
+    """The CD events of a DAT file, a piece at a time (module docstring)."""
+    for pairs in _pieces(path, header_bytes + 2, 8, PIECE_WORDS // 2):
+        t = (pairs & 0xFFFFFFFF).astype(np.uint64)
+        data = (pairs >> 32).astype(np.uint32)
+        out = np.empty(len(pairs), dtype=EVENTS_DTYPE)
+        out["t"] = t
+        out["x"] = data & 0x3FFF
+        out["y"] = (data >> 14) & 0x3FFF
+        out["on"] = (data >> 28) & 0xF != 0
+        yield out
