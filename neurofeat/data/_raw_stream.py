@@ -16,6 +16,12 @@ writes and on the shared real recordings).
 - **DAT** (CD, event type 0x0C): after the header, one byte of event type and one of event
   size (8), then records of a 32-bit timestamp and a 32-bit word: x in bits 13..0, y in
   27..14, polarity in 31..28.
+- **Event Stream 2.x DVS** (type byte 1): after the 20-byte header, *overflow* bytes (0xFF: the
+  time advances by 127 us), *reset* bytes (0xFE, ignored while idle) and 5-byte events: time
+  delta (7 bits) and polarity, x (16 bits), y (16 bits, counted from the bottom row: faery,
+  and so this reader, turn it into ``height - 1 - y``); the time starts at 0. Decoded by a
+  numba loop over each piece (a pure-Python loop where numba is missing), the bytes of an
+  event cut by a piece boundary carried to the next piece.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EVENTS_DTYPE", "PIECE_WORDS", "iter_dat", "iter_evt2"]
+__all__ = ["EVENTS_DTYPE", "PIECE_WORDS", "iter_dat", "iter_es_dvs", "iter_evt2"]
 
 EVENTS_DTYPE = np.dtype([("t", "<u8"), ("x", "<u2"), ("y", "<u2"), ("on", "?")])
 #: 32-bit words decoded at a time (4 MiB of file).
@@ -78,3 +84,64 @@ def iter_dat(path: Path, header_bytes: int) -> Iterator[np.ndarray]:
         out["y"] = (data >> 14) & 0x3FFF
         out["on"] = (data >> 28) & 0xF != 0
         yield out
+
+
+def _es_dvs_py(buf, t, out_t, out_x, out_y, out_on):  # pragma: no cover - compiled by numba
+    """Decode whole DVS events of ``buf`` from time ``t``: ``(events, bytes used, t)``."""
+    n = 0
+    i = 0
+    size = buf.shape[0]
+    while i < size:
+        b = buf[i]
+        if b == 0xFF:
+            t += 127
+            i += 1
+        elif b == 0xFE:
+            i += 1
+        elif i + 5 <= size:
+            t += b >> 1
+            out_t[n] = t
+            out_on[n] = (b & 1) == 1
+            out_x[n] = buf[i + 1] | (np.uint16(buf[i + 2]) << 8)
+            out_y[n] = buf[i + 3] | (np.uint16(buf[i + 4]) << 8)
+            n += 1
+            i += 5
+        else:
+            break  # an event cut by the piece: its bytes start the next piece
+    return n, i, t
+
+
+_ES_DVS = None
+
+
+def _es_decoder():
+    global _ES_DVS
+    if _ES_DVS is None:
+        try:
+            import numba
+
+            _ES_DVS = numba.njit(cache=True, nogil=True)(_es_dvs_py)
+        except Exception:  # numba missing or cannot compile here
+            _ES_DVS = _es_dvs_py
+    return _ES_DVS
+
+
+def iter_es_dvs(path: Path) -> Iterator[np.ndarray]:
+    """The events of an Event Stream DVS file, a piece at a time (module docstring)."""
+    decode = _es_decoder()
+    t = np.uint64(0)
+    carry = b""
+    with path.open("rb") as f:
+        header = f.read(20)
+        top = np.uint16(int.from_bytes(header[18:20], "little") - 1)
+        while piece := f.read(PIECE_WORDS * 4):
+            buf = np.frombuffer(carry + piece, dtype=np.uint8)
+            cap = len(buf) // 5 + 1
+            ts = np.empty(cap, np.uint64)
+            xs, ys = np.empty(cap, np.uint16), np.empty(cap, np.uint16)
+            ons = np.empty(cap, np.bool_)
+            n, used, t = decode(buf, t, ts, xs, ys, ons)
+            carry = bytes(buf[used:])
+            out = np.empty(n, dtype=EVENTS_DTYPE)
+            out["t"], out["x"], out["y"], out["on"] = ts[:n], xs[:n], top - ys[:n], ons[:n]
+            yield out

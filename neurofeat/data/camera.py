@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 from ._bodies import check_body, prophesee_header_length
-from ._raw_stream import iter_dat, iter_evt2
+from ._raw_stream import iter_dat, iter_es_dvs, iter_evt2
 from .events import DatasetFormatError, EventChunk, concatenate_events
 
 __all__ = ["CAMERA_FORMATS", "CameraFile", "CameraScan", "camera_format"]
@@ -293,6 +293,8 @@ class CameraFile:
             # decoded here in pieces: faery holds the whole file while it decodes these
             decode = iter_dat if self.kind == "dat" else iter_evt2
             stream = decode(self.path, prophesee_header_length(self.path))
+        elif self.kind == "es" and _is_event_stream_dvs(self.path):
+            stream = iter_es_dvs(self.path)
         else:
             stream = self._open(self.sensor_hw)
         seen = 0
@@ -442,3 +444,10 @@ def _strict_frames(reader: Any, path: Path, names: list[str]) -> Iterator[Any]:
                 f"({', '.join(names)}): {detail}"
             ) from None
         yield frame
+
+
+def _is_event_stream_dvs(path: Path) -> bool:
+    """Whether ``path`` is an Event Stream 2.x file of DVS events (decoded here in pieces)."""
+    with path.open("rb") as f:
+        head = f.read(16)
+    return len(head) == 16 and head[:12] == b"Event Stream" and head[12] == 2 and head[15] == 1

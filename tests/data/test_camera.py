@@ -197,8 +197,8 @@ def test_a_file_cut_inside_a_word_or_event_names_the_file_and_the_offset(
     assert refused >= 1
 
 
-@pytest.mark.parametrize(("suffix", "version"), [(".raw", "evt2"), (".dat", "dat2")])
-def test_raw_and_dat_are_decoded_here_in_pieces_exactly_as_faery_decodes_them(
+@pytest.mark.parametrize(("suffix", "version"), [(".raw", "evt2"), (".dat", "dat2"), (".es", None)])
+def test_raw_dat_and_es_are_decoded_here_in_pieces_exactly_as_faery_decodes_them(
     tmp_path, suffix, version
 ):
     # issue 26, item 4: faery holds a whole RAW / DAT file in memory while it decodes it
@@ -210,8 +210,8 @@ def test_raw_and_dat_are_decoded_here_in_pieces_exactly_as_faery_decodes_them(
     faery.events_stream_from_array(events, (width, height)).to_file(
         path, version=version, zero_t0=False
     )
-    kwargs = {"file_type": "dat"} if suffix == ".dat" else {"file_type": "evt",
-                                                            "version_fallback": "evt2"}  # fmt: skip
+    kwargs = {".dat": {"file_type": "dat"}, ".es": {"file_type": "es"},
+              ".raw": {"file_type": "evt", "version_fallback": "evt2"}}[suffix]  # fmt: skip
     theirs = np.concatenate(list(faery.events_stream_from_file(path, **kwargs)))
     old = _raw_stream.PIECE_WORDS
     _raw_stream.PIECE_WORDS = 1000  # many pieces, each boundary carrying the time-high word
