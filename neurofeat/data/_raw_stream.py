@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EVENTS_DTYPE", "PIECE_WORDS", "iter_dat", "iter_es_dvs", "iter_evt2"]
+__all__ = ["EVENTS_DTYPE", "PIECE_WORDS", "iter_dat", "iter_es_dvs", "iter_evt2", "iter_evt3"]
 
 EVENTS_DTYPE = np.dtype([("t", "<u8"), ("x", "<u2"), ("y", "<u2"), ("on", "?")])
 #: 32-bit words decoded at a time (4 MiB of file).
@@ -145,3 +145,74 @@ def iter_es_dvs(path: Path) -> Iterator[np.ndarray]:
             out = np.empty(n, dtype=EVENTS_DTYPE)
             out["t"], out["x"], out["y"], out["on"] = ts[:n], xs[:n], top - ys[:n], ons[:n]
             yield out
+
+
+def _evt3_py(w, state, out_t, out_x, out_y, out_on):  # pragma: no cover - compiled by numba
+    """Decode the 16-bit words ``w`` with ``state`` = [y, base_x, polarity, time_high,
+    time_low, wraps, latest t]: the number of events, ``state`` updated in place. The time is
+    that of the time words so far, held at its latest where one goes back (a ``TIME_LOW`` below
+    the previous one, seen in real files), as faery does."""
+    y, base, pol = state[0], state[1], state[2]
+    high, low, wraps, latest = state[3], state[4], state[5], state[6]
+    n = 0
+    for i in range(w.shape[0]):
+        word = w[i]
+        kind = word >> 12
+        if kind == 0x0:  # EVT_ADDR_Y
+            y = word & 0x7FF
+        elif kind == 0x2:  # EVT_ADDR_X: one event
+            out_t[n] = latest
+            out_x[n] = word & 0x7FF
+            out_y[n] = y
+            out_on[n] = (word >> 11) & 1
+            n += 1
+        elif kind == 0x3:  # VECT_BASE_X
+            base = word & 0x7FF
+            pol = (word >> 11) & 1
+        elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8: events where the mask is set
+            bits = 12 if kind == 0x4 else 8
+            t = latest
+            for b in range(bits):
+                if (word >> b) & 1:
+                    out_t[n] = t
+                    out_x[n] = base + b
+                    out_y[n] = y
+                    out_on[n] = pol
+                    n += 1
+            base += bits
+        elif kind == 0x6:  # EVT_TIME_LOW
+            low = word & 0xFFF
+            latest = max(latest, (wraps << 24) | (high << 12) | low)
+        elif kind == 0x8:  # EVT_TIME_HIGH
+            value = word & 0xFFF
+            if value < high and high - value > 0x800:  # the 24-bit time wrapped
+                wraps += 1
+            high = value  # the time moves on at the next TIME_LOW
+    state[0], state[1], state[2] = y, base, pol
+    state[3], state[4], state[5], state[6] = high, low, wraps, latest
+    return n
+
+
+_EVT3 = None
+
+
+def iter_evt3(path: Path, header_bytes: int) -> Iterator[np.ndarray]:
+    """The CD events of an EVT 3.0 RAW file, a piece at a time."""
+    global _EVT3
+    if _EVT3 is None:
+        try:
+            import numba
+
+            _EVT3 = numba.njit(cache=True, nogil=True)(_evt3_py)
+        except Exception:  # numba missing or cannot compile here
+            _EVT3 = _evt3_py
+    state = np.zeros(7, dtype=np.int64)
+    for w in _pieces(path, header_bytes, 2, PIECE_WORDS * 2):
+        cap = 12 * len(w)
+        ts = np.empty(cap, np.int64)
+        xs, ys = np.empty(cap, np.int64), np.empty(cap, np.int64)
+        ons = np.empty(cap, np.int64)
+        n = _EVT3(w.astype(np.int64), state, ts, xs, ys, ons)
+        out = np.empty(n, dtype=EVENTS_DTYPE)
+        out["t"], out["x"], out["y"], out["on"] = ts[:n], xs[:n], ys[:n], ons[:n] == 1
+        yield out

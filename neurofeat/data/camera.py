@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 from ._bodies import check_body, prophesee_header_length
-from ._raw_stream import iter_dat, iter_es_dvs, iter_evt2
+from ._raw_stream import iter_dat, iter_es_dvs, iter_evt2, iter_evt3
 from .events import DatasetFormatError, EventChunk, concatenate_events
 
 __all__ = ["CAMERA_FORMATS", "CameraFile", "CameraScan", "camera_format"]
@@ -289,9 +289,9 @@ class CameraFile:
         h, w = self.sensor_hw
         if self.kind == "csv":
             stream = self._csv_chunks()
-        elif self.kind == "dat" or (self.kind == "evt" and self._evt_version == "evt2"):
+        elif self.kind == "dat" or (self.kind == "evt" and self._evt_version in ("evt2", "evt3")):
             # decoded here in pieces: faery holds the whole file while it decodes these
-            decode = iter_dat if self.kind == "dat" else iter_evt2
+            decode = {"evt2": iter_evt2, "evt3": iter_evt3}.get(self._evt_version, iter_dat)
             stream = decode(self.path, prophesee_header_length(self.path))
         elif self.kind == "es" and _is_event_stream_dvs(self.path):
             stream = iter_es_dvs(self.path)

@@ -197,30 +197,45 @@ def test_a_file_cut_inside_a_word_or_event_names_the_file_and_the_offset(
     assert refused >= 1
 
 
-@pytest.mark.parametrize(("suffix", "version"), [(".raw", "evt2"), (".dat", "dat2"), (".es", None)])
-def test_raw_dat_and_es_are_decoded_here_in_pieces_exactly_as_faery_decodes_them(
-    tmp_path, suffix, version
-):
+@pytest.mark.parametrize(
+    ("suffix", "version"), [(".raw", "evt2"), (".raw", "evt3"), (".dat", "dat2"), (".es", None)]
+)
+def test_raw_dat_and_es_are_decoded_here_in_pieces_to_the_events_written(tmp_path, suffix, version):
     # issue 26, item 4: faery holds a whole RAW / DAT file in memory while it decodes it
     from neurofeat.data import _raw_stream
 
     width, height = 640, 480
     events = _events(50_000, width, height, seed=5)
+    events["t"] *= 30  # 60 s: EVT 3.0's 24-bit time wraps three times
     path = tmp_path / f"e{suffix}"
     faery.events_stream_from_array(events, (width, height)).to_file(
         path, version=version, zero_t0=False
     )
-    kwargs = {".dat": {"file_type": "dat"}, ".es": {"file_type": "es"},
-              ".raw": {"file_type": "evt", "version_fallback": "evt2"}}[suffix]  # fmt: skip
-    theirs = np.concatenate(list(faery.events_stream_from_file(path, **kwargs)))
     old = _raw_stream.PIECE_WORDS
-    _raw_stream.PIECE_WORDS = 1000  # many pieces, each boundary carrying the time-high word
+    _raw_stream.PIECE_WORDS = 1000  # many pieces, each boundary carrying the decoder's state
     try:
         chunk = CameraFile(path).read_events()
     finally:
         _raw_stream.PIECE_WORDS = old
-    assert np.array_equal(chunk.t, theirs["t"].astype(np.int64))
-    assert np.array_equal(chunk.x, theirs["x"].astype(np.int32))
+    assert np.array_equal(chunk.t, events["t"].astype(np.int64))
+    assert np.array_equal(chunk.x, events["x"].astype(np.int32))
+    assert np.array_equal(chunk.y, events["y"].astype(np.int32))
+    assert np.array_equal(chunk.p, events["on"].astype(np.int8))
+
+
+@pytest.mark.parametrize("name", ["prophesee_gen3_evt2_b.raw", "prophesee_gen41_evt3_street.raw",
+                                  "dvs320x240.es"])  # fmt: skip
+def test_real_files_decode_here_as_faery_decodes_them(name):
+    path = _real(name)
+    kind = "es" if name.endswith(".es") else "evt"
+    kwargs = {"file_type": kind}
+    if kind == "evt":
+        kwargs.update(version_fallback="evt3" if "evt3" in name else "evt2",
+                      dimensions_fallback=(1280, 720))  # fmt: skip
+    theirs = np.concatenate(list(faery.events_stream_from_file(path, **kwargs)))
+    chunk = CameraFile(path).read_events()
+    assert np.array_equal(chunk.t, theirs["t"].astype(np.int64))  # a TIME_LOW that goes back
+    assert np.array_equal(chunk.x, theirs["x"].astype(np.int32))  # is held, as faery holds it
     assert np.array_equal(chunk.y, theirs["y"].astype(np.int32))
     assert np.array_equal(chunk.p, theirs["on"].astype(np.int8))
 
