@@ -11,7 +11,6 @@ code 2 and a one-line message on stderr; ``--help`` works everywhere.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import sys
 from collections.abc import Sequence
@@ -41,6 +40,7 @@ from neurofeat.app.options import (
     positive_int,
     seed,
 )
+from neurofeat.app.process import join_negative_values, once_on_ctrl_c, own_warnings_only
 
 __all__ = ["main"]
 
@@ -555,75 +555,9 @@ COMMANDS = {
 }
 
 
-def _once_on_ctrl_c() -> Any:
-    """The first Ctrl-C raises KeyboardInterrupt (one line, exit 130, atomic writes undone);
-    later ones are ignored, so that cleanup and the interpreter's exit (torch's atexit
-    callbacks) are not interrupted into a traceback."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-
-    def interrupt(signum: int, frame: Any) -> None:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGINT, interrupt)
-
-    def restore() -> None:  # unless it fired: then the process is on its way out
-        if signal.getsignal(signal.SIGINT) is interrupt:
-            signal.signal(signal.SIGINT, previous)
-
-    return restore
-
-
-@contextlib.contextmanager
-def _own_warnings_only(command: str):
-    """Show this project's warnings as one line each and drop other libraries' (a torch
-    ``FutureWarning`` is not the user's business and broke the one-line rule)."""
-    import os
-    import warnings
-
-    # neurofeat, energy and neurons are sibling packages of one distribution
-    base = Path(sys.modules["neurofeat"].__file__).resolve().parent.parent  # type: ignore[arg-type]
-    roots = tuple(str(base / name) + os.sep for name in ("neurofeat", "energy", "neurons"))
-    shown = warnings.showwarning
-
-    def show(message, category, filename, lineno, file=None, line=None):  # noqa: ARG001
-        if os.path.abspath(str(filename)).startswith(roots):
-            print(f"neurofeat {command}: warning: {message}", file=sys.stderr)
-
-    warnings.showwarning = show
-    try:
-        yield
-    finally:
-        warnings.showwarning = shown
-
-
-def _join_negative_values(argv: Sequence[str]) -> list[str]:
-    """``--opt -40x80`` as ``--opt=-40x80``: argparse takes a value that starts with ``-`` and
-    is not a plain number for an option, and says only "expected one argument"; joined, the
-    option's own check names the value and what is allowed."""
-    import re
-
-    out: list[str] = []
-    it = iter(range(len(argv)))
-    for i in it:
-        token = argv[i]
-        nxt = argv[i + 1] if i + 1 < len(argv) else None
-        if (token.startswith("--") and "=" not in token and nxt is not None
-                and re.match(r"-[\d.]", nxt)):  # fmt: skip
-            out.append(f"{token}={nxt}")
-            next(it, None)
-        else:
-            out.append(token)
-    return out
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (0, or 2 on bad arguments or files)."""
-    restore = _once_on_ctrl_c()
+    restore = once_on_ctrl_c()
     try:
         return _main(argv)
     finally:
@@ -632,7 +566,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: Sequence[str] | None) -> int:
     parser = _parser()
-    args = parser.parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     from neurofeat.data import DatasetFormatError
 
     handler = COMMANDS.get(args.command) or args.func
@@ -641,7 +575,7 @@ def _main(argv: Sequence[str] | None) -> int:
 
         set_memory_limit(args.memory_limit)
     try:
-        with _own_warnings_only(args.command):
+        with own_warnings_only(args.command):
             handler(args)
     except UsageError as err:
         print(f"neurofeat {args.command}: error: {err}", file=sys.stderr)

@@ -37,6 +37,7 @@ from neurofeat.app.options import (
     seed,
     size_hw,
     thresholds,
+    train_config,
 )
 from neurofeat.models.loading import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
 
@@ -301,7 +302,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         raise FileNotFoundError(f"--teacher checkpoint not found: {args.teacher}")
     from neurofeat.training.recipe import resolve_config
 
-    config = _train_config(
+    config = train_config(
         TrainConfig,
         out_dir=args.out,
         model="snn" if args.finetune else args.model,
@@ -333,26 +334,6 @@ def cmd_train(args: argparse.Namespace) -> None:
     args.crop, args.random_crop = recipe.crop, bool(recipe.random_crop)
     with run_lock(args.out):  # labelling and training: one run per folder at a time
         _label_and_train(args, config, prepared, folders)
-
-
-#: TrainConfig fields whose command-line option is not the field's name in dashes.
-_OPTION_OF = {"D": "--levels", "sites": "--spiking", "calibration_method": "--bound-method",
-              "init_checkpoint": "--init", "out_dir": "--out"}  # fmt: skip
-
-
-def _train_config(cls: Any, **fields: Any) -> Any:
-    """``TrainConfig(**fields)``, its refusals naming the option the user typed
-    (``--spike-penalty -1``, not ``TrainConfig.spike_penalty``)."""
-    import re
-
-    try:
-        return cls(**fields)
-    except ValueError as err:
-
-        def option(m: re.Match) -> str:
-            return _OPTION_OF.get(m.group(1), "--" + m.group(1).replace("_", "-"))
-
-        raise ValueError(re.sub(r"TrainConfig\.(\w+)", option, str(err))) from None
 
 
 def _label_and_train(args: argparse.Namespace, config: Any, prepared: list, folders: list) -> None:

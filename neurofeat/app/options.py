@@ -14,8 +14,10 @@ import argparse
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 __all__ = [
+    "train_config",
     "PLOT_SUFFIXES",
     "Parser",
     "add_memory_option",
@@ -213,3 +215,23 @@ def add_spiking_options(p: argparse.ArgumentParser, inherit: bool = False) -> No
         help="levels D of every MSF and signed-MSF neuron of the SNN (default: "
         f"{default}32, the paper's)",
     )
+
+
+#: TrainConfig fields whose command-line option is not the field's name in dashes.
+_OPTION_OF = {"D": "--levels", "sites": "--spiking", "calibration_method": "--bound-method",
+              "init_checkpoint": "--init", "out_dir": "--out"}  # fmt: skip
+
+
+def train_config(cls: Any, **fields: Any) -> Any:
+    """``TrainConfig(**fields)``, its refusals naming the option the user typed
+    (``--spike-penalty -1``, not ``TrainConfig.spike_penalty``)."""
+    import re
+
+    try:
+        return cls(**fields)
+    except ValueError as err:
+
+        def option(m: re.Match) -> str:
+            return _OPTION_OF.get(m.group(1), "--" + m.group(1).replace("_", "-"))
+
+        raise ValueError(re.sub(r"TrainConfig\.(\w+)", option, str(err))) from None
