@@ -51,9 +51,10 @@ def test_a_tiny_npz_claiming_billions_of_events_is_refused_before_reading(tmp_pa
     path = tmp_path / "claims.npz"
     _npz_claiming(path, 4_000_000_000)
     assert path.stat().st_size < 2000
+    # streamed now (issue 26): the forged claim is refused against the member's stored size
     _one_line_exit_2(
         capsys, ["energy", "--events", str(path), "--memory-limit", "16G"],
-        "claims 4,000,000,000 events", "needs about", "16.0 GB", "--memory-limit",
+        "claims 4,000,000,000 events in 't'", "the member holds", "bytes",
     )  # fmt: skip
 
 
@@ -68,7 +69,7 @@ def test_a_huge_sensor_at_its_full_resolution_is_refused_before_any_surface(tmp_
         _one_line_exit_2(
             capsys, ["energy", "--model", model, "--weights", "random", "--events", str(path),
                      "--resolution", "48000x64000", "--memory-limit", "16G"],
-            f"{model} at 48000x64000", "needs about", "TB",
+            "surfaces of a 48000x64000 sensor", "needs about", "GB of memory",
         )  # fmt: skip
 
 

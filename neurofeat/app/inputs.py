@@ -76,6 +76,11 @@ def recording(args: argparse.Namespace, path: str | None = None) -> Any:
     ecd = _ecd_events(path, args.sensor_size)
     if ecd is not None:
         return _windows(args, ecd)
+    from neurofeat.input.recording import open_windows
+
+    h5 = open_windows(path, args.sensor_size) if Path(path).exists() else None
+    if h5 is not None:  # HDF5 (EDS, DSEC, TUM-VIE): the windows, not the whole file
+        return _windows(args, h5)
     return load_recording(path, sensor_hw=args.sensor_size)
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import zipfile
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,13 @@ from neurofeat.data import (
     EventChunk,
     H5EventFile,
 )
-from neurofeat.data.camera import CAMERA_FORMATS, CameraFile, camera_format
+from neurofeat.data.camera import (
+    CAMERA_FORMATS,
+    CameraFile,
+    CameraScan,
+    camera_format,
+    scan_chunks,
+)
 from neurofeat.data.detect import detect_layout
 from neurofeat.data.eds import detect_eds_layout
 from neurofeat.input.crop import center_crop, check_size
@@ -42,7 +49,16 @@ from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, MCTSAccumulator, window_sur
 from neurofeat.input.memory import MemoryLimitError, check_memory
 from neurofeat.input.validation import validate_events
 
-__all__ = ["Recording", "load_recording", "load_windows", "parse_resolution", "reference_times"]
+__all__ = [
+    "H5Windows",
+    "NpzWindows",
+    "Recording",
+    "load_recording",
+    "load_windows",
+    "open_windows",
+    "parse_resolution",
+    "reference_times",
+]
 
 NPZ_FIELDS = ("t", "x", "y", "p", "height", "width")
 
@@ -190,6 +206,8 @@ def load_windows(
     h, w = camera.sensor_hw
     reach = int(max(windows_ms) * 1000)
     times = sorted({int(t) for t in times_us})
+    check_memory(16 * h * w * len(times) + 40 * h * w,  # timestamp stores, then one surface
+                 f"{len(times)} surfaces of a {h}x{w} sensor")  # fmt: skip
     accs = {t: MCTSAccumulator(height=h, width=w, time_unit="us", windows_ms=windows_ms)
             for t in times}  # fmt: skip
     start = max(times[0] - reach, scan.t_first_us)
@@ -202,8 +220,8 @@ def load_windows(
             spans.append([lo, t])
     chunks = (
         camera.iter_events(start, times[-1] + 1)
-        if isinstance(camera, CameraFile)
-        else camera.iter_events()
+        if isinstance(camera, (CameraFile, H5Windows, NpzWindows))
+        else camera.iter_events()  # an ECD events.txt: from its start
     )
     for chunk in chunks:
         if not len(chunk):
@@ -327,9 +345,11 @@ def _read_h5(
     t_end_us: int | None,
     sensor_hw: tuple[int, int] | None,
     eds: bool = False,
+    windows: bool = False,
 ) -> Recording:
     """An HDF5 event file: DSEC (has ``t_offset``), EDS (``t x y p`` at the root, or any layout
-    inside an EDS folder) or TUM-VIE (``events/...`` without ``t_offset``)."""
+    inside an EDS folder) or TUM-VIE (``events/...`` without ``t_offset``); with ``windows``,
+    the file opened for :func:`load_windows` (:class:`H5Windows`) instead of read whole."""
     import h5py
 
     try:
@@ -345,12 +365,158 @@ def _read_h5(
     else:
         layout, default_size = TUMVIE_LAYOUT, (720, 1280)
     height, width = default_size if sensor_hw is None else sensor_hw
+    if windows:
+        return H5Windows(H5EventFile(path, layout, width=width, height=height))  # type: ignore[return-value]
     with H5EventFile(path, layout, width=width, height=height) as f:
         lo, hi = f.t_range_us
         start = lo if t_start_us is None else t_start_us
         end = hi + 1 if t_end_us is None else t_end_us
         chunk = f.read_events(start, end)
     return Recording(chunk, height, width, str(path))
+
+
+class H5Windows:
+    """An HDF5 event file as :func:`load_windows` reads it: its time range from the first and
+    last timestamp (after the one chunked order check), and the events of a time span in
+    chunks of ``chunk_events`` by index, so memory holds one chunk whatever the file's size."""
+
+    def __init__(self, events: H5EventFile) -> None:
+        self.events = events
+        self.path = events.path
+        self.sensor_hw = (events.height, events.width)
+        self._scan: CameraScan | None = None
+
+    def scan(self) -> CameraScan:
+        if self._scan is None:
+            first, last = self.events.t_range_us
+            self._scan = CameraScan(len(self.events), first, last)
+        return self._scan
+
+    def iter_events(self, t_start_us: int, t_end_us: int) -> Iterator[EventChunk]:
+        lo, hi = self.events.index_at(t_start_us), self.events.index_at(t_end_us)
+        step = self.events.chunk_events
+        for start in range(lo, hi, step):
+            yield self.events.read_slice(start, min(start + step, hi))
+
+
+class NpzWindows:
+    """A neurofeat ``.npz`` recording as :func:`load_windows` reads it: the four arrays are
+    streamed from their zip members in lockstep, ``chunk_events`` at a time (each member is
+    decompressed as it is read), so memory holds one chunk whatever the file's size."""
+
+    chunk_events = 1 << 20
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        rec_size = _read_npz_size(path)
+        self.sensor_hw = rec_size
+        self._scan: CameraScan | None = None
+
+    def _members(self) -> Iterator[tuple[np.ndarray, ...]]:
+        with zipfile.ZipFile(self.path) as z:
+            streams, dtypes = [], []
+            try:
+                for name in ("t", "x", "y", "p"):
+                    f = z.open(f"{name}.npy")
+                    version = np.lib.format.read_magic(f)
+                    read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                            else np.lib.format.read_array_header_2_0)  # fmt: skip
+                    shape, _, dtype = read(f)
+                    claimed = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+                    if claimed > z.getinfo(f"{name}.npy").file_size:  # the data is not there
+                        raise DatasetFormatError(
+                            f"{self.path}: its header claims {int(np.prod(shape)):,} events in "
+                            f"'{name}', but the member holds {z.getinfo(f'{name}.npy').file_size:,}"
+                            " bytes (truncated or not written by a recorder)"
+                        )
+                    streams.append(f)
+                    dtypes.append(dtype)
+                while True:
+                    parts = []
+                    for f, dtype in zip(streams, dtypes, strict=True):
+                        raw = f.read(self.chunk_events * dtype.itemsize)
+                        parts.append(np.frombuffer(raw, dtype=dtype))
+                    if not len(parts[0]):
+                        return
+                    if len({len(a) for a in parts}) != 1:
+                        raise DatasetFormatError(f"{self.path}: fields t, x, y, p differ in length")
+                    yield tuple(parts)
+            finally:
+                for f in streams:
+                    f.close()
+
+    def _chunks(self) -> Iterator[EventChunk]:
+        h, w = self.sensor_hw
+        last = None
+        for t, x, y, p in self._members():
+            try:
+                events = validate_events(t, x, y, p, height=h, width=w, time_unit="us")
+            except (TypeError, ValueError) as err:
+                raise DatasetFormatError(f"{self.path}: {err}") from None
+            if events.polarity_convention == "pm1":
+                raise DatasetFormatError(f"{self.path}: field 'p' must hold only 0 and 1")
+            t64 = events.t
+            if last is None and len(t64) and int(t64[0]) < 0:
+                raise DatasetFormatError(
+                    f"{self.path}: field 't'[0] = {int(t64[0])} us is negative; timestamps are "
+                    "microseconds >= 0"
+                )
+            if last is not None and len(t64) and int(t64[0]) < last:
+                raise DatasetFormatError(f"{self.path}: field 't' decreases; events must be "
+                                         "time-sorted")  # fmt: skip
+            last = int(t64[-1]) if len(t64) else last
+            yield EventChunk.from_arrays(t64, x, y, p)
+
+    def scan(self) -> CameraScan:
+        if self._scan is None:
+            self._scan = scan_chunks(self._chunks(), self.path)
+        return self._scan
+
+    def iter_events(self, t_start_us: int, t_end_us: int) -> Iterator[EventChunk]:
+        for chunk in self._chunks():
+            yield chunk.between(t_start_us, t_end_us)
+            if len(chunk) and chunk.t[-1] >= t_end_us:
+                return
+
+
+def _read_npz_size(path: Path) -> tuple[int, int]:
+    """(height, width) of a ``.npz`` recording, reading only those two fields."""
+    if not zipfile.is_zipfile(path):
+        raise DatasetFormatError(
+            f"{path}: not a .npz recording (not a zip archive: truncated, or another format)"
+        )
+    with np.load(path, allow_pickle=False) as data:
+        missing = [k for k in NPZ_FIELDS if k not in data.files]
+        if missing:
+            raise DatasetFormatError(
+                f"{path}: missing field(s) {', '.join(missing)}; a neurofeat recording holds "
+                f"{', '.join(NPZ_FIELDS)}"
+            )
+        return tuple(_positive_scalar(path, data[k], k) for k in ("height", "width"))  # type: ignore[return-value]
+
+
+def open_windows(
+    path: str | Path, sensor_hw: tuple[int, int] | None = None
+) -> H5Windows | NpzWindows | None:
+    """The recording of ``path`` opened for :func:`load_windows` (an HDF5 ``.h5`` / ``.hdf5``
+    file or EDS folder, a ``.npz`` recording), or None for another kind of recording."""
+    path = Path(path)
+    if path.suffix.lower() == ".npz" and path.is_file():
+        source = NpzWindows(path)
+        if sensor_hw is not None and tuple(sensor_hw) != source.sensor_hw:
+            h, w = source.sensor_hw
+            raise DatasetFormatError(
+                f"{path}: the file's sensor is {h}x{w} (HxW, its height and width fields); "
+                f"the given sensor size {sensor_hw[0]}x{sensor_hw[1]} contradicts it"
+            )
+        return source
+    if path.is_dir():
+        if detect_layout(path, events_only=True) != "eds":
+            return None
+        return _read_h5(path / "events.h5", None, None, sensor_hw, eds=True, windows=True)  # type: ignore[return-value]
+    if path.suffix.lower() in (".h5", ".hdf5") and path.is_file():
+        return _read_h5(path, None, None, sensor_hw, windows=True)  # type: ignore[return-value]
+    return None
 
 
 def _size_kwargs(sensor_hw: tuple[int, int] | None) -> dict[str, int]:

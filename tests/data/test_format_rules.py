@@ -68,3 +68,53 @@ def test_an_hdf5_file_declaring_a_trillion_events_is_refused_before_reading(tmp_
     declared = r"huge.h5: its datasets declare 1,000,000,000,000 events \(11.8 TB uncompressed\)"
     with pytest.raises(DatasetFormatError, match=declared + " in a file of"):
         load_recording(path)
+
+
+def test_hdf5_windows_give_the_whole_files_surfaces_without_holding_events(tmp_path):
+    # issue 26, item 4: HDF5 recordings were read whole by the commands
+    from neurofeat.input.recording import load_windows, open_windows
+
+    rng = np.random.default_rng(4)
+    n = 200_000
+    path = tmp_path / "events.h5"
+    with h5py.File(path, "w") as f:
+        f["t"] = np.sort(rng.integers(0, 5_000_000, n)).astype(np.int64)
+        f["x"] = rng.integers(0, 640, n).astype(np.uint16)
+        f["y"] = rng.integers(0, 480, n).astype(np.uint16)
+        f["p"] = rng.integers(0, 2, n).astype(np.uint8)
+    whole = load_recording(path)
+    source = open_windows(path)
+    source.events.chunk_events = 10_000  # many chunks across each window
+    times = whole.reference_times(4)
+    windowed = load_windows(source, times)
+    assert len(windowed.events) == 0 and windowed.t_range_us == whole.t_range_us
+    for t in times:
+        np.testing.assert_array_equal(windowed.surface(t), whole.surface(t))
+
+
+def test_npz_windows_stream_the_arrays_and_give_the_whole_files_surfaces(tmp_path):
+    from neurofeat.data.events import EventChunk
+    from neurofeat.input.recording import (
+        NpzWindows,
+        load_windows,
+        open_windows,
+        write_npz_recording,
+    )
+
+    rng = np.random.default_rng(5)
+    n = 200_000
+    t = np.sort(rng.integers(0, 5_000_000, n)).astype(np.int64)
+    chunk = EventChunk.from_arrays(t, rng.integers(0, 64, n), rng.integers(0, 48, n),
+                                   rng.integers(0, 2, n))  # fmt: skip
+    path = write_npz_recording(tmp_path / "rec.npz", chunk, 48, 64)  # compressed, as we write
+    whole = load_recording(path)
+    source = open_windows(path)
+    assert isinstance(source, NpzWindows) and source.sensor_hw == (48, 64)
+    source.chunk_events = 7_000
+    times = whole.reference_times(4)
+    windowed = load_windows(source, times)
+    assert windowed.t_range_us == whole.t_range_us and len(windowed.events) == 0
+    for tr in times:
+        np.testing.assert_array_equal(windowed.surface(tr), whole.surface(tr))
+    with pytest.raises(DatasetFormatError, match="the given sensor size 180x240 contradicts it"):
+        open_windows(path, (180, 240))
