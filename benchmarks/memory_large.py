@@ -1,9 +1,10 @@
 """Peak memory of the commands on event files of 1 GB and more, per format and command.
 
 Writes one valid file per format and size into ``--workdir`` (reused when present), built so
-that every event lies in the one window the surfaces read (all at one timestamp: the worst
-case for anything that holds a window's events), then runs each command on it in a fresh
-process and reads the child's peak RSS (``ru_maxrss``) and wall time:
+that nearly every event lies in the one window the first surface reads (all at t=0: the worst
+case for anything that holds a window's events), plus one event at t=1 s (``detect`` needs two
+times), then runs each command on it in a fresh process and reads the child's peak RSS
+(``ru_maxrss``) and wall time:
 
 - ``txt``: an ECD ``events.txt`` of ``0 0 0 1`` lines; ``evt2``: a Prophesee header and zero
   words (CD_OFF at x=0, y=0, t=0); ``evt3``: ``TIME_HIGH``, ``TIME_LOW``, ``ADDR_Y`` then
@@ -48,14 +49,26 @@ COMMANDS = {
 _BLOCK = 1 << 26
 
 
-def _fill(path: Path, head: bytes, unit: bytes, size: int) -> None:
+def _fill(path: Path, head: bytes, unit: bytes, size: int, tail: bytes = b"") -> None:
     block = unit * (_BLOCK // len(unit))
     with path.open("wb") as f:
         f.write(head)
-        left = size - len(head)
+        left = size - len(head) - len(tail)
         while left > 0:
             f.write(block[: left - left % len(unit)] if left < len(block) else block)
             left -= len(block)
+        f.write(tail)
+
+
+def _u32(*words: int) -> bytes:
+    return np.array(words, dtype="<u4").tobytes()
+
+
+def _u16(*words: int) -> bytes:
+    return np.array(words, dtype="<u2").tobytes()
+
+
+T1 = 1_000_000  # the last event, 1 s after the others
 
 
 def write_input(fmt: str, size: int, folder: Path) -> Path:
@@ -67,32 +80,39 @@ def write_input(fmt: str, size: int, folder: Path) -> Path:
     if path.exists():
         return path
     if fmt == "txt":
-        _fill(path, b"", b"0 0 0 1\n", size)
+        _fill(path, b"", b"0 0 0 1\n", size, b"1.0 1 1 1\n")
     elif fmt == "evt2":
-        _fill(path, HEADER, b"\0\0\0\0", size)
+        tail = _u32(0x8 << 28 | T1 >> 6, 0x1 << 28 | (T1 & 63) << 22 | 1 << 11 | 1)
+        _fill(path, HEADER, b"\0\0\0\0", size, tail)
     elif fmt == "evt3":
-        head = HEADER.replace(b"evt 2.0", b"evt 3.0")
-        words = np.array([0x8000, 0x6000, 0x0000, 0x2000], dtype="<u2").tobytes()
-        _fill(path, head + words[:6], words[6:], size)  # ADDR_Y 0, then ADDR_X 0 events
+        head = HEADER.replace(b"evt 2.0", b"evt 3.0") + _u16(0x8000, 0x6000, 0x0000)
+        tail = _u16(0x8000 | T1 >> 12, 0x6000 | (T1 & 4095), 0x0001, 0x2000 | 1 << 11 | 1)
+        _fill(path, head, _u16(0x2000), size, tail)  # ADDR_X events at x=0, y=0, t=0
     elif fmt == "dat":
-        _fill(path, b"% Data file\n% Width 640\n% Height 480\n\x0c\x08", b"\0" * 8, size)
+        tail = _u32(T1, 1 | 1 << 14 | 1 << 28)
+        _fill(path, b"% Data file\n% Width 640\n% Height 480\n\x0c\x08", b"\0" * 8, size, tail)
     elif fmt == "es":
         head = b"Event Stream" + bytes([2, 0, 0, 1]) + (640).to_bytes(2, "little")
-        _fill(path, head + (480).to_bytes(2, "little"), b"\0" * 5, size)
+        overflows, rest = divmod(T1, 127)
+        tail = b"\xff" * overflows + bytes([rest << 1 | 1, 1, 0, 1, 0])
+        _fill(path, head + (480).to_bytes(2, "little"), b"\0" * 5, size, tail)
     elif fmt == "h5":
         import h5py
 
-        n = size // 7
+        n = size // 13
         with h5py.File(path, "w") as f:
             for key, dtype in (("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")):
-                ds = f.create_dataset(key, shape=(n,), dtype=dtype, chunks=(1 << 20,))
+                ds = f.create_dataset(key, shape=(n,), dtype=dtype, chunks=(min(n, 1 << 20),))
                 for start in range(0, n, 1 << 24):
                     ds[start : start + (1 << 24)] = 0
+                ds[n - 1] = T1 if key == "t" else 1
     elif fmt == "npz":
         with zip_writer(path) as add:
-            n = size // 7
+            n = size // 13
             for key, dtype in (("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")):
-                add(key, np.zeros(n, dtype=dtype))
+                values = np.zeros(n, dtype=dtype)
+                values[-1] = T1 if key == "t" else 1
+                add(key, values)
             add("height", np.int64(480))
             add("width", np.int64(640))
     return path
@@ -150,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
         for fmt in args.formats:
             path = write_input(fmt, size, args.workdir / f"{fmt}-{size_text}")
             for command in args.commands:
-                argv_ = [*COMMANDS[command], "--events", str(path), "--memory-limit", "none"]
+                where = [str(path)] if command == "detect" else ["--events", str(path)]
+                argv_ = [*COMMANDS[command], *where, "--memory-limit", "none"]
                 if fmt == "txt":
                     argv_ += ["--sensor-size", "480x640"]
                 if command == "detect":

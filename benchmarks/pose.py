@@ -66,15 +66,9 @@ def _train(train, TrainConfig, work: Path, args: argparse.Namespace, dataset, tr
 
 
 def _perturbed(model: torch.nn.Module, draw: int, rel: float = 1e-6) -> torch.nn.Module:
-    """A copy with every weight scaled by ``1 + rel * N(0, 1)`` (about 10 float32 ulps)."""
-    import copy
+    from neurofeat.evaluation.bootstrap import perturbed_weights
 
-    out = copy.deepcopy(model)
-    gen = torch.Generator().manual_seed(draw)
-    with torch.no_grad():
-        for p in out.parameters():
-            p.mul_(1 + rel * torch.randn(p.shape, generator=gen))
-    return out
+    return perturbed_weights(model, draw, rel)
 
 
 def main(argv: list[str] | None = None) -> int:

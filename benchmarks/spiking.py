@@ -123,6 +123,11 @@ def main(argv: list[str] | None = None) -> int:
         help="95 %% intervals of every AUC and of its paired difference to the ANN, N draws",
     )  # fmt: skip
     parser.add_argument(
+        "--vs", default=None, metavar="LABEL",
+        help="with --bootstrap: also the paired differences to this variant (e.g. paper-32, "
+        "the conversion a fine-tune starts from), stored as vs@T, vs@T_lo, vs@T_hi",
+    )  # fmt: skip
+    parser.add_argument(
         "--perturb", nargs="+", default=[], metavar="LABEL",
         help="variants re-evaluated under 3 draws of weights x (1 + 1e-6 N(0, 1)): AUC spread "
         "and the share of spike counts that flip on the sample",
@@ -210,6 +215,15 @@ def main(argv: list[str] | None = None) -> int:
                 if str(k).endswith(("_lo", "_hi")) or str(k).startswith("diff@"):
                     r[k] = 100 * float(v)
             r["pairs"] = int(by_label.loc[r["label"], "pairs"])
+        if args.vs:
+            vs = bootstrap_auc(pd.concat(pair_tables), args.bootstrap, reference=args.vs)
+            print(format_bootstrap(vs))
+            by_vs = vs.set_index("method")
+            for r in rows:
+                for k, v in by_vs.loc[r["label"]].items():
+                    if str(k).startswith("diff@"):
+                        r["vs" + str(k)[4:]] = 100 * float(v)
+                r["vs"] = args.vs
     real = []
     if args.realdata:
         real = _real(args.realdata, args, variants)
@@ -238,15 +252,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _perturbed(model: torch.nn.Module, draw: int, rel: float = 1e-6) -> torch.nn.Module:
-    """A copy with every weight scaled by ``1 + rel * N(0, 1)`` (about 10 float32 ulps)."""
-    import copy
+    from neurofeat.evaluation.bootstrap import perturbed_weights
 
-    out = copy.deepcopy(model)
-    gen = torch.Generator().manual_seed(draw)
-    with torch.no_grad():
-        for p in out.parameters():
-            p.mul_(1 + rel * torch.randn(p.shape, generator=gen))
-    return out
+    return perturbed_weights(model, draw, rel)
 
 
 def _spike_outputs(model: torch.nn.Module, x: torch.Tensor) -> list[torch.Tensor]:

@@ -39,21 +39,36 @@ print(f"ANN: {ann['mj']:.3f} mJ, AUC@5/10/20 {ann['auc@5']:.2f} / {ann['auc@10']
       f"{ann['auc@20']:.2f}")  # fmt: skip
 cols = ["label", "mode", "D", "mj", "ratio", "gsynops", "gmac_linear", "auc@5", "auc@10", "auc@20"]
 print(snn[cols].round(3).to_string(index=False))
+if "diff@20_lo" in rows:  # paired-bootstrap 95 % intervals (benchmarks/spiking.py --bootstrap)
+    n_pairs = int(rows["pairs"].iloc[0])
+    print(f"\npaired bootstrap over {n_pairs} held-out pairs: SNN - ANN [points]")
+    for _, r in snn.iterrows():
+        cells = [
+            f"@{t} {r[f'diff@{t}']:+.2f} [{r[f'diff@{t}_lo']:+.2f}, {r[f'diff@{t}_hi']:+.2f}]"
+            for t in (5, 10, 20)
+        ]
+        print(f"  {r['label']:<18}" + "  ".join(cells))
 
 # %% [markdown]
 # ## Energy against AUC
 #
 # Each point is one SNN: energy relative to the ANN's on the same input (strict `operator`
 # counting, every category, the shipped sample at 160x240) against AUC@20 on the held-out
-# simulated sequences. The dashed lines are the targets: SNN/ANN ≤ 0.21 (the paper's 4.8x) and
-# ≤ 0.5, and the ANN's AUC minus one point.
+# simulated sequences, with its 95 % paired-bootstrap interval where the JSON has one. The
+# dashed lines are the targets: SNN/ANN ≤ 0.21 (the paper's 4.8x) and ≤ 0.5, and the ANN's AUC
+# minus one point.
 
 # %%
 fig = Figure(figsize=(7.5, 4.5))
 ax = fig.subplots()
 markers = {"paper": "o", "all": "s", "fine-tuned": "^"}
 for kind, group in snn.groupby("kind"):
-    ax.scatter(group["ratio"], group["auc@20"], marker=markers.get(kind, "x"), label=kind)
+    if "auc@20_lo" in group:  # the 95 % interval of each AUC@20
+        err = [group["auc@20"] - group["auc@20_lo"], group["auc@20_hi"] - group["auc@20"]]
+        ax.errorbar(group["ratio"], group["auc@20"], yerr=err, fmt=markers.get(kind, "x"),
+                    label=kind, capsize=3, lw=0.8)  # fmt: skip
+    else:
+        ax.scatter(group["ratio"], group["auc@20"], marker=markers.get(kind, "x"), label=kind)
     for _, r in group.iterrows():
         ax.annotate(r["label"], (r["ratio"], r["auc@20"]), fontsize=7, xytext=(3, 3),
                     textcoords="offset points")  # fmt: skip

@@ -21,10 +21,11 @@ from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
+import torch
 
 from neurofeat.evaluation.pose import pose_auc
 
-__all__ = ["PAIR_KEY", "bootstrap_auc", "format_bootstrap"]
+__all__ = ["PAIR_KEY", "bootstrap_auc", "format_bootstrap", "perturbed_weights"]
 
 #: The columns that identify a pair across methods.
 PAIR_KEY = ("sequence", "ref", "query")
@@ -147,3 +148,16 @@ def format_bootstrap(table: pd.DataFrame) -> str:
             )
         lines.append(f"{r['method']:<14}{cells}")
     return "\n".join(lines)
+
+
+def perturbed_weights(model: torch.nn.Module, draw: int, rel: float = 1e-6) -> torch.nn.Module:
+    """A copy of ``model`` with every weight scaled by ``1 + rel * N(0, 1)`` (about 10 float32
+    ulps at 1e-6), seeded by ``draw``: how much of an AUC is floating-point chance."""
+    import copy
+
+    out = copy.deepcopy(model)
+    gen = torch.Generator().manual_seed(int(draw))
+    with torch.no_grad():
+        for p in out.parameters():
+            p.mul_(1 + rel * torch.randn(p.shape, generator=gen))
+    return out

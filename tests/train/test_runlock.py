@@ -91,17 +91,22 @@ def test_a_lock_left_by_a_killed_process_is_taken_over_and_the_lock_is_reentrant
     assert not path.exists()
 
 
-def test_ctrl_c_during_training_ends_with_one_line_exit_130_and_nothing_half_written(tmp_path):
-    import signal
-
-    out = tmp_path / "run"
+def _training_child(out) -> subprocess.Popen:
+    """A ``neurofeat train`` child that labels one simulated sequence, then trains for long."""
     argv = ["train", "--out", str(out), "--simulate", "1", "--sim-duration", "0.3", "--epochs",
             "1000", "--batch-size", "1", "--crop", "80x120", "--no-progress"]  # fmt: skip
-    proc = subprocess.Popen(
+    return subprocess.Popen(
         [sys.executable, "-c", "import sys; from neurofeat.app.cli import main; "
          "sys.exit(main(sys.argv[1:]))", *argv],
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+
+
+def test_ctrl_c_during_training_ends_with_one_line_exit_130_and_nothing_half_written(tmp_path):
+    import signal
+
+    out = tmp_path / "run"
+    proc = _training_child(out)
     line = proc.stderr.readline()
     assert line.startswith("labelled sim_100"), line
     proc.send_signal(signal.SIGINT)
@@ -132,13 +137,7 @@ def test_a_second_ctrl_c_still_ends_with_one_line_and_exit_130(tmp_path, gap_s):
     import time
 
     out = tmp_path / "run"
-    argv = ["train", "--out", str(out), "--simulate", "1", "--sim-duration", "0.3", "--epochs",
-            "1000", "--batch-size", "1", "--crop", "80x120", "--no-progress"]  # fmt: skip
-    proc = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from neurofeat.app.cli import main; "
-         "sys.exit(main(sys.argv[1:]))", *argv],
-        stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    proc = _training_child(out)
     assert proc.stderr.readline().startswith("labelled sim_100")
     proc.send_signal(signal.SIGINT)
     time.sleep(gap_s)
