@@ -429,3 +429,11 @@ def test_messages_name_the_option_as_typed_with_its_value(argv, message, recordi
     assert exit_code(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
+
+
+def test_version_prints_the_package_version(capsys):
+    # issue 27: it answered that a COMMAND is required
+    import neurofeat
+
+    assert exit_code(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"neurofeat {neurofeat.__version__}"

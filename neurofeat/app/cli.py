@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from neurofeat import __version__
 from neurofeat.app.inputs import (
     COMPILE_HELP,
     RESOLUTION_HELP,
@@ -94,6 +95,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="neurofeat",
         description="Spiking event-camera features: energy accounting, firing rates, detection.",
     )
+    parser.add_argument("--version", action="version", version=f"neurofeat {__version__}")
     sub = parser.add_subparsers(
         dest="command", metavar="COMMAND", required=True, parser_class=Parser
     )
