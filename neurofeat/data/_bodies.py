@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._raw_stream import jitted
 from .events import DatasetFormatError
 
 __all__ = ["check_body", "prophesee_header_length"]
@@ -85,7 +86,7 @@ def _check_event_stream(path: Path, size: int) -> None:
             return
         length, mask, code, name = spec
         f.seek(20)
-        scan = _scanner()
+        scan = jitted(_scan_py)
         pending, last, offset = 0, -1, 20
         while piece := f.read(_PIECE):
             buf = np.frombuffer(piece, dtype=np.uint8)
@@ -107,18 +108,3 @@ def _scan_py(buf: np.ndarray, pending: int, tail: int, mask: int, code: int) -> 
             pending = tail
             last = i
     return pending, last
-
-
-_SCAN = None
-
-
-def _scanner():
-    global _SCAN
-    if _SCAN is None:
-        try:
-            import numba
-
-            _SCAN = numba.njit(cache=True, nogil=True)(_scan_py)
-        except Exception:  # numba missing or cannot compile here: the same loop in Python
-            _SCAN = _scan_py
-    return _SCAN

@@ -26,12 +26,21 @@ writes and on the shared real recordings).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EVENTS_DTYPE", "PIECE_WORDS", "iter_dat", "iter_es_dvs", "iter_evt2", "iter_evt3"]
+__all__ = [
+    "EVENTS_DTYPE",
+    "PIECE_WORDS",
+    "iter_dat",
+    "iter_es_dvs",
+    "iter_evt2",
+    "iter_evt3",
+    "jitted",
+]
 
 EVENTS_DTYPE = np.dtype([("t", "<u8"), ("x", "<u2"), ("y", "<u2"), ("on", "?")])
 #: 32-bit words decoded at a time (4 MiB of file).
@@ -111,24 +120,21 @@ def _es_dvs_py(buf, t, out_t, out_x, out_y, out_on):  # pragma: no cover - compi
     return n, i, t
 
 
-_ES_DVS = None
+@functools.cache
+def jitted(fn):
+    """``fn`` compiled by numba (once per process, cached on disk), or ``fn`` itself where
+    numba cannot be imported: the same loop in Python."""
+    try:
+        import numba
 
-
-def _es_decoder():
-    global _ES_DVS
-    if _ES_DVS is None:
-        try:
-            import numba
-
-            _ES_DVS = numba.njit(cache=True, nogil=True)(_es_dvs_py)
-        except Exception:  # numba missing or cannot compile here
-            _ES_DVS = _es_dvs_py
-    return _ES_DVS
+        return numba.njit(cache=True, nogil=True)(fn)
+    except Exception:  # numba missing or cannot compile here
+        return fn
 
 
 def iter_es_dvs(path: Path) -> Iterator[np.ndarray]:
     """The events of an Event Stream DVS file, a piece at a time (module docstring)."""
-    decode = _es_decoder()
+    decode = jitted(_es_dvs_py)
     t = np.uint64(0)
     carry = b""
     with path.open("rb") as f:
@@ -193,26 +199,16 @@ def _evt3_py(w, state, out_t, out_x, out_y, out_on):  # pragma: no cover - compi
     return n
 
 
-_EVT3 = None
-
-
 def iter_evt3(path: Path, header_bytes: int) -> Iterator[np.ndarray]:
     """The CD events of an EVT 3.0 RAW file, a piece at a time."""
-    global _EVT3
-    if _EVT3 is None:
-        try:
-            import numba
-
-            _EVT3 = numba.njit(cache=True, nogil=True)(_evt3_py)
-        except Exception:  # numba missing or cannot compile here
-            _EVT3 = _evt3_py
+    decode = jitted(_evt3_py)
     state = np.zeros(7, dtype=np.int64)
     for w in _pieces(path, header_bytes, 2, PIECE_WORDS * 2):
         cap = 12 * len(w)
         ts = np.empty(cap, np.int64)
         xs, ys = np.empty(cap, np.int64), np.empty(cap, np.int64)
         ons = np.empty(cap, np.int64)
-        n = _EVT3(w.astype(np.int64), state, ts, xs, ys, ons)
+        n = decode(w.astype(np.int64), state, ts, xs, ys, ons)
         out = np.empty(n, dtype=EVENTS_DTYPE)
         out["t"], out["x"], out["y"], out["on"] = ts[:n], xs[:n], ys[:n], ons[:n] == 1
         yield out
