@@ -260,12 +260,7 @@ def _read_npz(path: Path) -> Recording:
         )
     try:
         with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in NPZ_FIELDS if k not in data.files]
-            if missing:
-                raise DatasetFormatError(
-                    f"{path}: missing field(s) {', '.join(missing)}; a neurofeat recording "
-                    f"holds {', '.join(NPZ_FIELDS)}"
-                )
+            _check_fields(path, data.files)
             _check_claimed_size(path, data)
             arrays = {k: data[k] for k in NPZ_FIELDS}
     except (DatasetFormatError, MemoryLimitError):
@@ -280,23 +275,35 @@ def _read_npz(path: Path) -> Recording:
             f"{path}: not a readable .npz recording ({reason}); the file may be truncated"
         ) from err
     height, width = (_positive_scalar(path, arrays[k], k) for k in ("height", "width"))
+    chunk = _npz_events(path, arrays["t"], arrays["x"], arrays["y"], arrays["p"], height, width)
+    return Recording(chunk, height, width, str(path))
+
+
+def _npz_events(path: Path, t: Any, x: Any, y: Any, p: Any, height: int, width: int,
+                first: bool = True) -> EventChunk:  # fmt: skip
+    """The checks every event input gets (dtype, lengths, sensor bounds, polarity, time order),
+    on the arrays of a ``.npz`` recording (or a chunk of them; ``first``: the file's first)."""
     try:
-        # The checks every event input gets (dtype, lengths, sensor bounds, polarity, time order).
-        events = validate_events(
-            arrays["t"], arrays["x"], arrays["y"], arrays["p"],
-            height=height, width=width, time_unit="us",
-        )  # fmt: skip
+        events = validate_events(t, x, y, p, height=height, width=width, time_unit="us")
     except (TypeError, ValueError) as err:
         raise DatasetFormatError(f"{path}: {err}") from None
     if events.polarity_convention == "pm1":
         raise DatasetFormatError(f"{path}: field 'p' must hold only 0 and 1")
-    t = events.t
-    if len(t) and int(t[0]) < 0:  # one rule for every format (README, "Event files")
+    t64 = events.t
+    if first and len(t64) and int(t64[0]) < 0:  # one rule for every format (README)
         raise DatasetFormatError(
-            f"{path}: field 't'[0] = {int(t[0])} us is negative; timestamps are microseconds >= 0"
+            f"{path}: field 't'[0] = {int(t64[0])} us is negative; timestamps are microseconds >= 0"
         )
-    chunk = EventChunk.from_arrays(t, arrays["x"], arrays["y"], arrays["p"])
-    return Recording(chunk, height, width, str(path))
+    return EventChunk.from_arrays(t64, x, y, p)
+
+
+def _check_fields(path: Path, files: list[str]) -> None:
+    missing = [k for k in NPZ_FIELDS if k not in files]
+    if missing:
+        raise DatasetFormatError(
+            f"{path}: missing field(s) {', '.join(missing)}; a neurofeat recording holds "
+            f"{', '.join(NPZ_FIELDS)}"
+        )
 
 
 def _check_claimed_size(path: Path, data: Any) -> None:
@@ -449,23 +456,13 @@ class NpzWindows:
         h, w = self.sensor_hw
         last = None
         for t, x, y, p in self._members():
-            try:
-                events = validate_events(t, x, y, p, height=h, width=w, time_unit="us")
-            except (TypeError, ValueError) as err:
-                raise DatasetFormatError(f"{self.path}: {err}") from None
-            if events.polarity_convention == "pm1":
-                raise DatasetFormatError(f"{self.path}: field 'p' must hold only 0 and 1")
-            t64 = events.t
-            if last is None and len(t64) and int(t64[0]) < 0:
+            chunk = _npz_events(self.path, t, x, y, p, h, w, first=last is None)
+            if last is not None and len(chunk) and int(chunk.t[0]) < last:
                 raise DatasetFormatError(
-                    f"{self.path}: field 't'[0] = {int(t64[0])} us is negative; timestamps are "
-                    "microseconds >= 0"
+                    f"{self.path}: field 't' decreases; events must be time-sorted"
                 )
-            if last is not None and len(t64) and int(t64[0]) < last:
-                raise DatasetFormatError(f"{self.path}: field 't' decreases; events must be "
-                                         "time-sorted")  # fmt: skip
-            last = int(t64[-1]) if len(t64) else last
-            yield EventChunk.from_arrays(t64, x, y, p)
+            last = int(chunk.t[-1]) if len(chunk) else last
+            yield chunk
 
     def scan(self) -> CameraScan:
         if self._scan is None:
@@ -486,12 +483,7 @@ def _read_npz_size(path: Path) -> tuple[int, int]:
             f"{path}: not a .npz recording (not a zip archive: truncated, or another format)"
         )
     with np.load(path, allow_pickle=False) as data:
-        missing = [k for k in NPZ_FIELDS if k not in data.files]
-        if missing:
-            raise DatasetFormatError(
-                f"{path}: missing field(s) {', '.join(missing)}; a neurofeat recording holds "
-                f"{', '.join(NPZ_FIELDS)}"
-            )
+        _check_fields(path, data.files)
         return tuple(_positive_scalar(path, data[k], k) for k in ("height", "width"))  # type: ignore[return-value]
 
 
