@@ -227,7 +227,7 @@ def register(subparsers: Any) -> None:
     e.add_argument(
         "--bootstrap", type=positive_int, metavar="N",
         help="pose: 95 %% intervals of every AUC and of each method's paired difference to "
-        "--reference, from N bootstrap draws over pairs (e.g. 2000)",
+        "--reference, from N bootstrap draws over pairs (e.g. 2000; default: no intervals)",
     )  # fmt: skip
     e.add_argument(
         "--reference", metavar="METHOD",
