@@ -11,26 +11,33 @@ matching), :mod:`neurofeat.training`, :mod:`neurofeat.evaluation` and :mod:`neur
 command line). :mod:`neurofeat.workflows` gathers the commands' library functions for notebooks.
 """
 
-from neurofeat.features.keypoints import (
-    Keypoints,
-    detect_keypoints,
-    detect_keypoints_batch,
-    sample_descriptors,
-    sample_descriptors_bilinear,
-)
-from neurofeat.features.matching import mutual_nearest_neighbours
-from neurofeat.input.crop import (
-    center_crop,
-    check_size,
-    crop_offset,
-    keypoints_to_crop,
-    keypoints_to_full,
-    valid_crop_size,
-)
+from __future__ import annotations
 
-# ``mcts`` itself stays in its module: re-exporting it would hide ``neurofeat.input.mcts``.
-from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, MCTSAccumulator, mcts_batch
-from neurofeat.input.validation import validate_events
+from neurofeat._lazy import lazy_exports
+
+#: Public names and the module each lives in. They load on first use (PEP 562), so that
+#: ``import neurofeat`` and the command line's ``--help`` do not import torch.
+_EXPORTS = {
+    "Keypoints": "neurofeat.features.keypoints",
+    "detect_keypoints": "neurofeat.features.keypoints",
+    "detect_keypoints_batch": "neurofeat.features.keypoints",
+    "sample_descriptors": "neurofeat.features.keypoints",
+    "sample_descriptors_bilinear": "neurofeat.features.keypoints",
+    "mutual_nearest_neighbours": "neurofeat.features.matching",
+    "center_crop": "neurofeat.input.crop",
+    "check_size": "neurofeat.input.crop",
+    "crop_offset": "neurofeat.input.crop",
+    "keypoints_to_crop": "neurofeat.input.crop",
+    "keypoints_to_full": "neurofeat.input.crop",
+    "valid_crop_size": "neurofeat.input.crop",
+    # ``mcts`` itself stays in its module: re-exporting it would hide ``neurofeat.input.mcts``.
+    "DEFAULT_WINDOWS_MS": "neurofeat.input.mcts",
+    "MCTSAccumulator": "neurofeat.input.mcts",
+    "mcts_batch": "neurofeat.input.mcts",
+    "validate_events": "neurofeat.input.validation",
+}
+
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)
 
 __version__ = "0.1.0"
 __all__ = [

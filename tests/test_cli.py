@@ -49,9 +49,18 @@ def test_energy_json_carries_the_documented_fields(recording, tmp_path, capsys):
     assert totals["energy_mj"] == pytest.approx(layer_pj * 1e-9, rel=1e-9)
     assert {"name", "macs", "synops", "energy_pj"} <= set(doc["layers"][0])
     # The provenance of the weights is said plainly: the shipped trained ANN, and how it was made.
-    assert doc["weights"].startswith("trained weights shipped with neurofeat")
-    assert "benchmarks/pose.py --epochs" in doc["weights"]
-    assert "calibr" not in doc["weights"] and "MCTS" in doc["calibration"]
+    # ... and as fields (issue 27): the same header as every command's JSON.
+    assert doc["schema"] == "neurofeat.report/1" and doc["command"] == "energy"
+    assert doc["weights"]["source"] == "shipped" and doc["weights"]["converted"] is True
+    assert doc["weights"]["file"] == "es2feat_ann_sim.pt"
+    assert doc["weights"]["note"].startswith("trained weights shipped with neurofeat")
+    assert "benchmarks/pose.py --epochs" in doc["weights"]["note"]
+    calibration = doc["calibration"]
+    assert calibration["source"] == "calibrated" and calibration["method"] == "max"
+    assert (
+        calibration["batches"] == 4 and calibration["D"] == 32 and calibration["sites"] == "paper"
+    )
+    assert "calibr" not in doc["weights"]["note"] and "MCTS" in calibration["note"]
 
 
 def test_energy_with_random_weights_says_so_for_both_compared_models(recording, tmp_path, capsys):
@@ -62,8 +71,11 @@ def test_energy_with_random_weights_says_so_for_both_compared_models(recording, 
     )  # fmt: skip
     assert code == 0, err
     doc = json.loads(out.read_text())
-    assert doc["weights"] == "seeded random weights (seed 2)"
-    assert doc["compare"]["weights"] == "seeded random weights (seed 2)"
+    assert doc["weights"] == {"source": "random", "seed": 2, "converted": True,
+                              "note": "seeded random weights (seed 2)"}  # fmt: skip
+    assert doc["compare"]["weights"] == {"source": "random", "seed": 2,
+                                         "note": "seeded random weights (seed 2)"}  # fmt: skip
+    assert doc["compare"]["model"] == "ann" and doc["compare"]["calibration"] is None
 
 
 def test_energy_compare_reports_the_ratio_of_the_two_totals(recording, capsys):
@@ -94,21 +106,71 @@ def test_energy_table_and_plot(recording, tmp_path, capsys):
 def test_energy_table_shows_every_column_it_lists_and_plots_like_open(recording, tmp_path, capsys):
     import os
 
-    from neurofeat.app.cli import LAYER_COLUMNS
+    from neurofeat.app.energy_text import HEADERS
 
     plot = tmp_path / "energy.png"
     code, out, err = run(
         capsys, "energy", "--model", "superevent", "--events", recording, "--resolution",
-        "80x120", "--plot", plot, "--out", tmp_path / "energy.txt",
+        "80x120", "--plot", plot, "--out", tmp_path / "energy.txt", "--top", "all",
     )  # fmt: skip
     assert code == 0, err
     text = (tmp_path / "energy.txt").read_text().splitlines()
-    header = next(line for line in text if not line.startswith("#")).split()
-    assert header == list(LAYER_COLUMNS)  # acs included, none dropped
+    header = next(line for line in text if line.lstrip().startswith("layer "))
+    assert [h for h in HEADERS.values() if h in header] == list(HEADERS.values())  # units, all
     mask = os.umask(0)
     os.umask(mask)
     for path in (plot, tmp_path / "energy.txt"):  # one writer: the mode a plain open() gives
         assert path.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_energy_table_puts_the_totals_first_and_the_rest_in_an_others_row(recording, capsys):
+    code, out, err = run(
+        capsys, "energy", "--model", "snn", "--events", recording, "--resolution", "80x120",
+        "--top", "5",
+    )  # fmt: skip
+    assert code == 0, err
+    lines = out.splitlines()
+    total = next(i for i, line in enumerate(lines) if line.startswith("TOTAL snn @ 80x120"))
+    header = next(i for i, line in enumerate(lines) if line.lstrip().startswith("layer "))
+    assert total < header and "GMAC" in lines[total] and "G synops" in lines[total]
+    assert any(line.startswith("FIRING ") and "neuron layers" in line for line in lines[:header])
+    rows = lines[header + 1 : header + 7]
+    assert rows[-1].split()[0] == "others" and "layers)" in rows[-1]
+    assert lines[1].startswith("# input: MCTS of") and " s from its first event" in lines[1]
+    assert len(lines[0]) < 200 and "--verbose" in lines[0]  # the weights note: one short line
+    code, verbose, _ = run(
+        capsys, "energy", "--model", "snn", "--events", recording, "--resolution", "80x120",
+        "--verbose",
+    )  # fmt: skip
+    assert code == 0 and "benchmarks/pose.py --epochs" in verbose.splitlines()[0]
+
+
+def test_top_layers_others_row_holds_exactly_the_rest(recording):
+    import torch
+
+    import energy
+    from neurofeat.app.energy_text import top_layers
+    from neurofeat.input import load_recording
+    from neurofeat.models import load_model
+
+    rec = load_recording(recording)
+    x = torch.from_numpy(rec.surface(rec.t_range_us[1], (80, 120)))[None]
+    report = energy.profile(load_model("snn", calibrate_on=[x]).model, x)
+    layers = report.by_layer()
+    shown = top_layers(layers, report.firing, 7)
+    assert len(shown) == 8 and shown["name"].iloc[-1] == f"others ({len(layers) - 7} layers)"
+    for column in ("macs", "synops", "acs", "neuron_updates"):  # exact integer counts
+        assert int(shown[column].sum()) == int(layers[column].sum())
+    assert shown["energy_pj"].sum() == pytest.approx(report.totals["energy_pj"], rel=1e-9)
+    kept = list(shown["name"].iloc[:-1])
+    assert set(kept) == set(layers.nlargest(7, "energy_pj")["name"])  # the costliest ...
+    assert kept == [n for n in layers["name"] if n in kept]  # ... in the network's order
+    neurons = set(report.firing["name"])
+    everything = top_layers(layers, report.firing, None)
+    fired = everything.set_index("name")["fired"]
+    pairs = zip(report.firing["name"], report.firing["fired_fraction"], strict=True)
+    assert all(fired[n] == pytest.approx(100 * f) for n, f in pairs)
+    assert fired.drop(index=list(neurons)).isna().all()
 
 
 def test_energy_csv_has_one_row_per_layer(recording, tmp_path, capsys):
@@ -305,8 +367,9 @@ def test_energy_recipe_all_reconciles_every_recipe_with_the_compared_model(recor
     code, out, err = run(capsys, *argv)
     assert code == 0, err
     lines = out.splitlines()
-    assert "billed by each recipe" in lines[3]
-    assert [line.split()[0] for line in lines[5:10]] == [
+    at = next(i for i, line in enumerate(lines) if "billed by each recipe" in line)
+    assert at == 2  # after the two provenance lines (--verbose: the full provenance)
+    assert [line.split()[0] for line in lines[at + 2 : at + 7]] == [
         "operator", "rate", "all-ac", "neurobench", "spikingjelly",
     ]  # fmt: skip
 

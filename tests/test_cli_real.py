@@ -80,9 +80,11 @@ def test_a_short_recording_calibrates_on_surfaces_before_the_profiled_one(capsys
     times = rec.calibration_times(4)
     t_last = rec.t_range_us[1]
     assert len(set(times)) == 4 and max(times) < t_last
-    code, out, _ = run(capsys, "energy", "--events", path, "--resolution", "160x240")
+    code, out, _ = run(capsys, "energy", "--events", path, "--resolution", "160x240", "--verbose")
     assert code == 0
-    assert f"before the profiled input at its last event (t={t_last} us)" in out
+    first, *_, last = ((t - rec.t_range_us[0]) / 1e6 for t in [*times, t_last])
+    assert f"at {first:.3f}.." in out  # seconds from the first event, not Unix microseconds
+    assert f"before the profiled input at its last event ({last:.3f} s)" in out
     # the calibration surfaces really differ from the profiled one
     profiled = rec.surface(t_last, (160, 240))
     for t in times:

@@ -14,12 +14,10 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 from neurofeat import __version__
 from neurofeat.app.inputs import (
-    COMPILE_HELP,
     RESOLUTION_HELP,
     add_events_options,
     check_request_memory,
@@ -29,17 +27,18 @@ from neurofeat.app.inputs import (
     resolution,
 )
 from neurofeat.app.options import (
+    WEIGHTS_METAVAR,
     Parser,
     UsageError,
     add_memory_option,
     add_spiking_options,
     check_outputs,
     check_plot_path,
-    finite_seconds,
+    emit,
     network_size,
-    non_negative_int,
     positive_int,
     seed,
+    top_count,
 )
 from neurofeat.app.process import join_negative_values, once_on_ctrl_c, own_warnings_only
 
@@ -50,6 +49,17 @@ FORMATS = ("table", "json", "csv", "markdown")
 
 #: ``energy.RECIPES`` and ``all`` (spelled out: importing energy here would load torch for --help).
 RECIPE_CHOICES = ("operator", "rate", "all-ac", "neurobench", "spikingjelly", "all")
+#: ``energy.PRESETS``.
+PRESET_CHOICES = (
+    "fp32-45nm",
+    "fp32",
+    "fp16-45nm",
+    "fp16",
+    "int32-45nm",
+    "int32",
+    "int8-45nm",
+    "int8",
+)
 #: ``energy.SPIKE_DETECTION``.
 SPIKE_DETECTION_CHOICES = ("provenance", "value")
 
@@ -65,7 +75,7 @@ def _add_model_options(
     )
     p.add_argument(
         "--weights",
-        metavar="CKPT",
+        metavar=WEIGHTS_METAVAR,
         default="shipped",
         help="shipped (default: the trained E-S2Feat ANN weights that ship with neurofeat; "
         "SuperEvent: seeded random, none ship), random (seeded by --seed), or a checkpoint",
@@ -86,8 +96,20 @@ def _add_model_options(
 
 def _add_output_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=FORMATS, default="table", help="output format")
-    p.add_argument("--out", metavar="FILE", help="write the report here (atomically)")
-    p.add_argument("--plot", metavar="FILE.png", help="also write a plot")
+    p.add_argument(
+        "--out", metavar="FILE", help="write the report here, atomically (default: stdout)"
+    )
+    p.add_argument("--plot", metavar="FILE.png", help="also write a plot (default: none)")
+    _add_verbose_option(p)
+
+
+def _add_verbose_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--verbose",
+        action="store_true",
+        help="the full provenance of the weights and neuron bounds in the table's header (the "
+        "JSON always carries it)",
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -112,7 +134,12 @@ def _parser() -> argparse.ArgumentParser:
         metavar="HxW",
         help=RESOLUTION_HELP,
     )
-    e.add_argument("--preset", default="fp32-45nm", help="cost preset (default fp32-45nm)")
+    e.add_argument(
+        "--preset",
+        default="fp32-45nm",
+        metavar="PRESET",
+        help="cost preset: " + ", ".join(PRESET_CHOICES) + " (default: fp32-45nm)",
+    )
     e.add_argument(
         "--convention",
         choices=("bitplane", "count"),
@@ -128,9 +155,15 @@ def _parser() -> argparse.ArgumentParser:
         "--sram",
         choices=("8KB", "32KB", "1MB"),
         help="bill memory traffic as 64-bit SRAM reads of this size (Horowitz 2014: 10 / 20 / "
-        "100 pJ); implies --memory",
+        "100 pJ); implies --memory (default: memory traffic is not billed)",
     )
-    e.add_argument("--compare", metavar="MODEL", choices=("snn", "ann", "superevent"))
+    e.add_argument(
+        "--compare",
+        metavar="MODEL",
+        choices=("snn", "ann", "superevent"),
+        help="also profile snn, ann or superevent on the same input and print the energy ratio "
+        "(default: no comparison)",
+    )
     e.add_argument(
         "--recipe",
         choices=RECIPE_CHOICES,
@@ -162,6 +195,14 @@ def _parser() -> argparse.ArgumentParser:
         "integer (integer); the MCTS surfaces are neither, so this is for --events inputs of "
         "that kind; default: the input is dense",
     )
+    e.add_argument(
+        "--top",
+        type=top_count,
+        default=20,
+        metavar="N",
+        help="layers in the table: the N costliest, then one 'others' row; all: every layer "
+        "(default: 20; csv and json always hold every layer)",
+    )
     _add_output_options(e)
 
     f = sub.add_parser(
@@ -180,65 +221,23 @@ def _parser() -> argparse.ArgumentParser:
     )
     _add_model_options(i)
     i.add_argument("--resolution", type=network_size, metavar="HxW", help=RESOLUTION_HELP)
-    i.add_argument("--format", choices=("table", "json"), default="table")
-    i.add_argument("--out", metavar="FILE")
-
-    d = sub.add_parser(
-        "detect",
-        help="keypoints and matches between two times of a recording",
-        description="Detect keypoints at two times of a recording, match them, draw both.",
-    )
-    add_events_options(d, positional=True)
-    d.add_argument("--out", required=True, metavar="FILE.png", help="image to write")
-    _add_model_options(d, default_model="ann", events=False)
-    d.add_argument("--t0", type=finite_seconds, metavar="S", help="first time, s from the start")
-    d.add_argument(
-        "--t1", type=finite_seconds, metavar="S", help="second time, s (default: last event)"
-    )
-    d.add_argument("--resolution", type=network_size, metavar="HxW", help="crop (default: sensor)")
-    d.add_argument("--top-k", type=positive_int, metavar="K", help="keypoints per image")
-    d.add_argument(
-        "--border",
-        type=non_negative_int,
-        default=4,
-        metavar="PX",
-        help="pixels at the image edge without keypoints (default 4, SuperPoint's; the pose "
-        "protocol of eval uses 0)",
-    )
-    d.add_argument(
-        "--allow-event-free",
-        action="store_true",
-        help="keep keypoints on 5x5 patches with no event in the last 100 ms (dropped by "
-        "default: they carry no information)",
+    i.add_argument("--format", choices=("table", "json"), default="table", help="output format")
+    _add_verbose_option(i)
+    i.add_argument(
+        "--out", metavar="FILE", help="write the report here, atomically (default: stdout)"
     )
 
-    d.add_argument("--compile", action="store_true", help=COMPILE_HELP)
-    from neurofeat.app import cli_export, cli_train
+    from neurofeat.app import cli_detect, cli_eval, cli_export, cli_train
 
-    cli_train.register(sub)  # train, eval
+    cli_detect.register(sub, _add_model_options)
+
+    cli_train.register(sub)
+    cli_eval.register(sub)
     cli_export.register(sub, _add_model_options)
     return parser
 
 
 # ------------------------------------------------------------------------------------ helpers
-def _write_atomic(path: str, data: str | bytes) -> None:
-    from neurofeat.atomic import atomic_write_bytes
-
-    target = Path(path)  # checked up front by _check_outputs
-    try:
-        atomic_write_bytes(target, data.encode("utf-8") if isinstance(data, str) else data)
-    except OSError as err:
-        raise UsageError(f"cannot write {path}: {err.strerror or err}") from None
-
-
-def _emit(text: str, out: str | None) -> None:
-    if out:
-        _write_atomic(out, text)
-        print(f"wrote {out}", file=sys.stderr)
-    else:
-        print(text, end="" if text.endswith("\n") else "\n")
-
-
 def _include(args: argparse.Namespace) -> tuple[str, ...] | None:
     """``--include`` as a tuple of categories (UsageError naming a bad one and the choices)."""
     import energy
@@ -289,12 +288,10 @@ def _profile(args: argparse.Namespace, prepared: Any, x: Any, preset: str) -> An
     return report
 
 
-def _provenance(prepared: Any, source: str) -> str:
-    lines = [f"# model {prepared.name}: {prepared.params:,} parameters, {prepared.weights}"]
-    if prepared.calibration:
-        lines.append(f"# neuron bounds: {prepared.calibration}")
-    lines.append(f"# input: {source}")
-    return "\n".join(lines)
+def _provenance(prepared: Any, source: str, verbose: bool = True) -> str:
+    from neurofeat.app.energy_text import provenance_lines
+
+    return "\n".join(provenance_lines(prepared, source, verbose))
 
 
 def _table(df: Any, columns: Sequence[str]) -> str:
@@ -303,12 +300,10 @@ def _table(df: Any, columns: Sequence[str]) -> str:
     return df[list(columns)].to_string(index=False, float_format=lambda v: f"{v:.4g}")
 
 
-LAYER_COLUMNS = ("name", "macs", "synops", "acs", "neuron_updates", "energy_pj", "share")
-
-
 # ------------------------------------------------------------------------------------ commands
 def _cmd_energy(args: argparse.Namespace) -> None:
     import energy
+    from neurofeat.app.energy_text import energy_text
     from neurofeat.app.reports import compare_document, energy_document
 
     check_outputs(args.out, args.plot)
@@ -343,39 +338,28 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     if args.plot:
         _plot_energy(report, other[1] if other else None, args)
     if args.format == "json":
-        _emit(json.dumps(doc, indent=2) + "\n", args.out)
+        emit(json.dumps(doc, indent=2) + "\n", args.out)
         return
     if args.recipe == "all":
-        _emit(_reconciliation_text(args, prepared, source, table, res), args.out)
+        emit(_reconciliation_text(args, prepared, source, table, res), args.out)
         return
     layers = report.by_layer()
     if args.format == "csv":
-        _emit(layers.to_csv(index=False), args.out)
+        emit(layers.to_csv(index=False), args.out)
         return
     if args.format == "markdown":
         text = report.to_markdown()
         if other:
             text += "\n\n" + energy.compare(other[1], report).to_markdown()
-        _emit(text, args.out)
+        emit(text, args.out)
         return
-    t = report.totals
-    parts = [
-        _provenance(prepared, source),
-        _table(layers, LAYER_COLUMNS),
-        "",
-        report.summary(),
-        f"TOTAL {args.model} @ {res[0]}x{res[1]}: {t['energy_mj']:.4f} mJ  "
-        f"(MACs {t['macs']:,}, synops {t['synops']:,}; {args.preset}, {args.convention})",
-    ]
-    if other:
-        ot = other[1].totals
-        parts.append(
-            f"COMPARE {args.compare}: {ot['energy_mj']:.4f} mJ (MACs {ot['macs']:,}, synops "
-            f"{ot['synops']:,}); {args.model}/{args.compare} energy ratio "
-            f"{doc['compare']['energy_ratio']:.4f}; {args.compare} weights: "
-            f"{doc['compare']['weights']}"
-        )
-    _emit("\n".join(parts) + "\n", args.out)
+    emit(
+        energy_text(
+            report, prepared, source, res, preset=args.preset, top=args.top,
+            verbose=args.verbose, compare=other,
+        ),
+        args.out,
+    )  # fmt: skip
 
 
 def _reconciliation_text(
@@ -392,7 +376,7 @@ def _reconciliation_text(
     for c in ("linear_mac_ops", "linear_ac_ops"):
         shown[c] = shown[c].map(lambda v: f"{v:,.0f}")
     lines = [
-        _provenance(prepared, source),
+        _provenance(prepared, source, args.verbose),
         f"# {args.model} @ {res[0]}x{res[1]}, {args.preset}, {args.convention}: the same pass "
         "billed by each recipe (ratio = "
         + (f"{args.model}/{args.compare}, saving = {args.compare}/{args.model})" if args.compare
@@ -422,7 +406,7 @@ def _save_figure(fig: Any, path: str) -> None:
 
 def _cmd_firing_rates(args: argparse.Namespace) -> None:
     import energy
-    from neurofeat.app.reports import firing_rate_table
+    from neurofeat.app.reports import document_header, firing_rate_table
 
     if args.model != "snn":
         raise UsageError(f"--model {args.model} has no spiking neurons; use --model snn")
@@ -436,13 +420,17 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
         _save_figure(energy.plot_firing_rates(report), args.plot)
     if args.format == "json":
         records = table.astype(object).where(table.notna(), None).to_dict("records")
-        _emit(json.dumps({"model": "snn", "layers": records}, indent=2) + "\n", args.out)
+        head = document_header("firing-rates", prepared, args.resolution, source)
+        emit(json.dumps({**head, "layers": records}, indent=2) + "\n", args.out)
     elif args.format == "csv":
-        _emit(table.to_csv(index=False), args.out)
+        emit(table.to_csv(index=False), args.out)
     elif args.format == "markdown":
-        _emit(energy.markdown_table(table) + "\n", args.out)
+        emit(energy.markdown_table(table) + "\n", args.out)
     else:
-        _emit(_provenance(prepared, source) + "\n" + _table(table, table.columns), args.out)
+        emit(
+            _provenance(prepared, source, args.verbose) + "\n" + _table(table, table.columns),
+            args.out,
+        )
 
 
 def _cmd_info(args: argparse.Namespace) -> None:
@@ -454,9 +442,9 @@ def _cmd_info(args: argparse.Namespace) -> None:
     args.resolution = resolution(args, rec)
     check_request_memory(args, args.model, rec, args.resolution)
     prepared = prepare_network(args, args.model, rec, args.resolution)
-    info = model_info(prepared)
+    info = model_info(prepared, args.resolution, rec.source if rec is not None else None)
     if args.format == "json":
-        _emit(json.dumps(info, indent=2) + "\n", args.out)
+        emit(json.dumps(info, indent=2) + "\n", args.out)
         return
     lines = [f"# model {prepared.name}, {prepared.weights}"]
     if prepared.calibration:
@@ -473,87 +461,13 @@ def _cmd_info(args: argparse.Namespace) -> None:
             f"  {s['name']:<48} {s['type']:<13} {s['conversion']:<5} "
             f"counts [{s['count_min']}, {s['count_max']}] step {step} {s['bound']} {bound}"
         )
-    _emit("\n".join(lines) + "\n", args.out)
-
-
-def _optimized(model: Any) -> Any:
-    from neurofeat.models import optimize
-
-    return optimize(model)
-
-
-def _cmd_detect(args: argparse.Namespace) -> None:
-    import cv2
-
-    from neurofeat.features import detect_and_match, draw_matches
-    from neurofeat.input.crop import valid_crop_size
-
-    check_outputs(args.out)
-    suffix = Path(args.out).suffix.lower()
-    if suffix not in (".png", ".jpg", ".jpeg"):
-        raise UsageError(f"--out {args.out}: expected a .png, .jpg or .jpeg file name")
-    rec = recording(args, args.events)
-    res = args.resolution or valid_crop_size(rec.height, rec.width)
-    if args.resolution is None and res != (rec.height, rec.width):
-        print(
-            f"# resolution {res[0]}x{res[1]}: the largest centred crop in multiples of 40 of the "
-            f"{rec.height}x{rec.width} sensor (--resolution to choose)",
-            file=sys.stderr,
-        )
-    t_start, t_end = rec.t_range_us
-
-    def at(seconds: float | None, default: int) -> int:
-        if seconds is None:
-            return default
-        t = t_start + int(round(seconds * 1e6))
-        if not t_start <= t <= t_end:
-            raise UsageError(
-                f"time {seconds} s is outside the recording (0 to {(t_end - t_start) / 1e6:.3f} s)"
-            )
-        return t
-
-    t0 = at(args.t0, rec.reference_times(2)[0])
-    t1 = at(args.t1, t_end)
-    if t0 == t1:
-        raise UsageError(
-            f"both times are t={t0} us, so detect would match a surface against itself; "
-            + (
-                "the recording spans one timestamp"
-                if t_start == t_end
-                else "give --t0 and --t1 that differ"
-            )
-        )
-    import torch
-
-    check_request_memory(args, args.model, rec, res)
-    s0 = torch.from_numpy(rec.surface(t0, res))
-    s1 = torch.from_numpy(rec.surface(t1, res))
-    prepared = prepare_network(args, args.model, rec, res)
-    matches = detect_and_match(
-        _optimized(prepared.model) if args.compile else prepared.model,
-        s0,
-        s1,
-        top_k=args.top_k,
-        t_ref_us=(t0, t1),
-        border=args.border,
-        require_events=not args.allow_event_free,
-    )
-    image = draw_matches(s0, s1, matches)
-    ok, encoded = cv2.imencode(suffix, image)
-    if not ok:
-        raise UsageError(f"OpenCV could not encode {args.out}")
-    _write_atomic(args.out, encoded.tobytes())
-    print(
-        f"{prepared.name} ({prepared.weights}): {len(matches.xy0)} and {len(matches.xy1)} "
-        f"keypoints at t={t0} and {t1} us, {len(matches.pairs)} mutual-NN matches; wrote {args.out}"
-    )
+    emit("\n".join(lines) + "\n", args.out)
 
 
 COMMANDS = {
     "energy": _cmd_energy,
     "firing-rates": _cmd_firing_rates,
     "info": _cmd_info,
-    "detect": _cmd_detect,
 }
 
 

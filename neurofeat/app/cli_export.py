@@ -29,7 +29,7 @@ def register(subparsers: Any, add_model_options: Callable[[argparse.ArgumentPars
         "spiking neurons export exactly. Needs the onnx extra: pip install 'neurofeat[onnx]'.",
     )
     add_model_options(x)
-    x.add_argument("--format", choices=("onnx",), default="onnx", help="file format (onnx)")
+    x.add_argument("--format", choices=("onnx",), default="onnx", help="file format")
     x.add_argument("--out", required=True, metavar="FILE.onnx", help="file to write (atomically)")
     x.add_argument("--resolution", type=network_size, metavar="HxW", help=RESOLUTION_HELP)
     x.set_defaults(func=cmd_export)

@@ -1,51 +1,45 @@
-"""The ``neurofeat train`` and ``neurofeat eval`` subcommands (thin layers over the library).
+"""The ``neurofeat train`` subcommand (a thin layer over the library).
 
-``register(subparsers)`` adds both to an ``argparse`` subparsers object; each parser sets
-``func`` to its handler, called as ``args.func(args)``. Handlers raise ``ValueError`` /
+``register(subparsers)`` adds it to an ``argparse`` subparsers object; the parser sets ``func``
+to its handler, called as ``args.func(args)``. The handler raises ``ValueError`` /
 ``FileNotFoundError`` with a one-line message for bad arguments or files (the main entry point
 turns them into exit code 2).
 
-* ``train``: the trainer (:func:`neurofeat.training.train`) on ECD or EDS folders (layout
-  detected) and/or freshly simulated sequences, labelled by the weight-free labeller unless labels
-  already exist in the label store; or on SuperEvent's prepared data (any folder at or under a
-  SEQUENCE with ``time_surfaces/`` and ``sg_matches/``; of a data root, its ``train/`` split),
-  SuperGlue's matches as the labels (:class:`neurofeat.training.PreparedPairDataset`).
-* ``eval``: ``--protocol pose`` (default): :func:`neurofeat.evaluation.evaluate_sequences` on
-  ECD, EDS or TUM-VIE folders (layout detected; DSEC, without 6-DoF poses, is refused), prints the
-  AUC table and writes the JSON and the recall-curve plot. ``--protocol matches``:
-  :func:`neurofeat.evaluation.evaluate_prepared` on SuperEvent's prepared data (of a data root,
-  its ``test/`` split): epipolar and SuperGlue-agreement shares and match counts, table and JSON.
+``train`` runs the trainer (:func:`neurofeat.training.train`) on ECD or EDS folders (layout
+detected) and/or freshly simulated sequences, labelled by the weight-free labeller unless labels
+already exist in the label store; or on SuperEvent's prepared data (any folder at or under a
+SEQUENCE with ``time_surfaces/`` and ``sg_matches/``; of a data root, its ``train/`` split),
+SuperGlue's matches as the labels (:class:`neurofeat.training.PreparedPairDataset`). ``eval``
+lives in :mod:`neurofeat.app.cli_eval`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
-from neurofeat.app.inputs import COMPILE_HELP
 from neurofeat.app.options import (
+    WEIGHTS_METAVAR,
     add_memory_option,
+    add_renamed,
     add_spiking_options,
-    check_outputs,
     network_size,
     non_negative_int,
     positive_int,
     positive_seconds,
     seed,
     size_hw,
-    thresholds,
     train_config,
 )
-from neurofeat.models.loading import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
+from neurofeat.models.names import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
 
-__all__ = ["cmd_eval", "cmd_train", "register"]
+__all__ = ["cmd_train", "holds_prepared", "register", "sort_sequences"]
 
 
 def register(subparsers: Any) -> None:
-    """Add the ``train`` and ``eval`` subcommands to ``subparsers`` (from ``add_subparsers``)."""
+    """Add the ``train`` subcommand to ``subparsers`` (from ``add_subparsers``)."""
     t = subparsers.add_parser(
         "train",
         help="train the ANN, fine-tune or convert the SNN",
@@ -63,10 +57,8 @@ def register(subparsers: Any) -> None:
         "--simulate", type=non_negative_int, default=0, metavar="N",
         help="also train on N simulated sequences (seeds --sim-seed, --sim-seed+1, ...)",
     )  # fmt: skip
-    t.add_argument("--sim-seed", type=int, default=100, help="first simulator seed (100)")
-    t.add_argument(
-        "--sim-duration", type=positive_seconds, default=1.0, help="simulated seconds (1.0)"
-    )
+    t.add_argument("--sim-seed", type=int, default=100, help="first simulator seed")
+    t.add_argument("--sim-duration", type=positive_seconds, default=1.0, help="simulated seconds")
     t.add_argument(
         "--labels", metavar="DIR",
         help="label stores, one subfolder per sequence name (default OUT/labels); missing "
@@ -74,18 +66,23 @@ def register(subparsers: Any) -> None:
     )  # fmt: skip
     t.add_argument(
         "--sensor-size", dest="sensor_hw", type=size_hw, default=(180, 240), metavar="HxW",
-        help="sensor of the ECD-layout folders, height x width (180x240); EDS folders take "
+        help="sensor of the ECD-layout folders, height x width; EDS folders take "
         "theirs from the calibration",
     )  # fmt: skip
-    t.add_argument(
-        "--calibration", metavar="FILE",
+    add_renamed(
+        t, "--camera-calibration", "--calibration", metavar="FILE",
         help="EDS Kalibr camchain for every EDS folder (default: calib.yaml / camchain*.yaml "
         "in the folder or its parent)",
     )  # fmt: skip
-    t.add_argument("--model", choices=("ann", "superevent", "snn"), default="ann")
+    t.add_argument(
+        "--model", choices=("ann", "superevent", "snn"), default="ann",
+        help="network to train (default: ann; the other commands default to snn, which train "
+        "reaches by fine-tuning an ANN: --finetune snn)",
+    )  # fmt: skip
     t.add_argument(
         "--finetune", choices=("snn",), metavar="snn",
-        help="fine-tune the SNN through its surrogate gradients (the same as --model snn)",
+        help="fine-tune the SNN through its surrogate gradients (the same as --model snn; "
+        "default: train --model as it is)",
     )  # fmt: skip
     add_spiking_options(t, inherit=True)
     t.add_argument(
@@ -94,7 +91,7 @@ def register(subparsers: Any) -> None:
         "loss, so that fewer spikes fire (default: the starting checkpoint's, else 0: off)",
     )  # fmt: skip
     t.add_argument(
-        "--teacher", metavar="WEIGHTS", default=None,
+        "--teacher", metavar="shipped|PATH", default=None,
         help="SNN fine-tuning: distil from this frozen ANN, shipped or an ANN checkpoint of the "
         "student's architecture (detector KL, descriptor cosine, semantic KL; default: none, "
         "labels only)",
@@ -122,7 +119,7 @@ def register(subparsers: Any) -> None:
         "trained with, else cosine; the shipped weights: superevent)",
     )  # fmt: skip
     t.add_argument(
-        "--init", metavar="CKPT", default=DEFAULT_WEIGHTS,
+        "--init", metavar=WEIGHTS_METAVAR, default=DEFAULT_WEIGHTS,
         help="weights to start from: shipped (default: the trained E-S2Feat ANN that ships with "
         "neurofeat; SuperEvent: seeded random), random (seeded by --seed), or a checkpoint "
         "(snn: an SNN, or the ANN to convert)",
@@ -131,7 +128,7 @@ def register(subparsers: Any) -> None:
                    "convert + calibrate only")  # fmt: skip
     t.add_argument("--batch-size", type=positive_int, default=4, help="pairs per step (4)")
     t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (1e-3)")
-    t.add_argument("--seed", type=seed, default=0)
+    t.add_argument("--seed", type=seed, default=0, help="seed of weights, crops and batches")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     add_memory_option(t)
     t.add_argument(
@@ -139,8 +136,8 @@ def register(subparsers: Any) -> None:
         action="store_true",
         help="start afresh in an --out that already holds a run (refused otherwise)",
     )
-    t.add_argument(
-        "--crop", type=network_size, metavar="HxW",
+    add_renamed(
+        t, "--resolution", "--crop", type=network_size, metavar="HxW",
         help="training crop, multiples of 40 (default: the starting checkpoint's, else the "
         "largest that fits; the shipped weights: 80x120)",
     )  # fmt: skip
@@ -150,94 +147,20 @@ def register(subparsers: Any) -> None:
         "centred; the shipped weights: random)",
     )  # fmt: skip
     t.add_argument("--no-augment", action="store_true", help="no homography, no event noise")
-    t.add_argument("--max-steps-per-epoch", type=positive_int, metavar="N")
-    t.add_argument("--time-budget", type=float, metavar="MIN", help="stop after MIN minutes")
+    t.add_argument(
+        "--max-steps-per-epoch", type=positive_int, metavar="N",
+        help="end each epoch after N steps (default: one pass over the pairs)",
+    )  # fmt: skip
+    t.add_argument(
+        "--time-budget",
+        type=float,
+        metavar="MIN",
+        help="stop after MIN minutes (default: no limit)",
+    )
     t.add_argument("--workers", type=non_negative_int, default=0, help="DataLoader workers")
     t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
-
-    e = subparsers.add_parser(
-        "eval",
-        help="relative-pose AUC of superevent / ann / snn / ORB on sequences, or match quality "
-        "on SuperEvent prepared data",
-        description="SuperEvent/E-S2Feat pose protocol: pairs by ground-truth rotation, NMS + "
-        "top-k, mutual NN, recoverPose RANSAC, AUC@5/10/20. --protocol matches, on SuperEvent "
-        "prepared data: the same keypoints and matches, scored against SuperGlue's (Sampson "
-        "distance under its RANSAC F, agreement within 3 px, match counts).",
-    )
-    e.add_argument(
-        "sequences", nargs="+", metavar="SEQUENCE",
-        help="sequence folders, ECD, EDS or TUM-VIE layout (detected from their files); with "
-        "--protocol matches, SuperEvent prepared data (a data root: its test/ split)",
-    )  # fmt: skip
-    e.add_argument(
-        "--protocol", choices=("pose", "matches"), default="pose",
-        help="pose: relative-pose AUC on sequences with ground-truth poses (default); matches: "
-        "match quality against SuperGlue's pseudo ground truth on SuperEvent prepared data",
-    )  # fmt: skip
-    e.add_argument(
-        "--methods", default=None,
-        help="comma list of superevent, ann, snn, orb, sift, oracle (default: pose "
-        "superevent,ann,snn,orb; matches ann,snn,orb)",
-    )  # fmt: skip
-    for name in ("superevent", "ann", "snn"):
-        e.add_argument(
-            f"--{name}-weights", metavar="CKPT",
-            help=f"weights of {name}: shipped (default; SuperEvent: seeded random), random, or a "
-            "checkpoint" + (" (an SNN, or an ANN to convert; default: --ann-weights converted)"
-                            if name == "snn" else ""),
-        )  # fmt: skip
-    e.add_argument(
-        "--sensor-size", dest="sensor_hw", type=size_hw, default=(180, 240), metavar="HxW",
-        help="sensor of the ECD-layout folders, height x width (180x240); EDS and TUM-VIE "
-        "folders take theirs from the calibration",
-    )  # fmt: skip
-    e.add_argument(
-        "--calibration", metavar="FILE",
-        help="calibration for every EDS (Kalibr camchain) or TUM-VIE (Basalt JSON) folder "
-        "(default: searched in the folder, then its parent)",
-    )  # fmt: skip
-    e.add_argument("--tumvie-side", choices=("left", "right"), default="left",
-                   help="event camera of TUM-VIE folders (left)")  # fmt: skip
-    e.add_argument(
-        "--crop", type=network_size, metavar="HxW", help="network input (default: largest)"
-    )
-    e.add_argument(
-        "--ransac-threshold", type=float, default=None, metavar="PX",
-        help="RANSAC threshold in pixels (default: the dataset's, ECD 1.0, EDS 3.0; TUM-VIE 1.0)",
-    )  # fmt: skip
-    e.add_argument("--max-depth-ratio", type=float, default=50.0, help="recoverPose distanceThresh")
-    e.add_argument("--thresholds", type=thresholds, default=None, help="pair rotations, 1:45")
-    e.add_argument("--partial-thresholds", action="store_true",
-                   help="keep references that reach only some thresholds")  # fmt: skip
-    e.add_argument("--max-pairs", type=positive_int, metavar="N", help="pairs per sequence")
-    e.add_argument("--top-k", type=positive_int, metavar="K", help="default max(H, W) / 2")
-    e.add_argument("--calibration-samples", type=positive_int, default=4)
-    add_spiking_options(e)
-    e.add_argument("--seed", type=seed, default=0)
-    e.add_argument(
-        "--epipolar-threshold", type=float, default=2.0, metavar="PX",
-        help="matches: Sampson distance below which a match fits the SuperGlue F (2.0)",
-    )  # fmt: skip
-    e.add_argument(
-        "--agreement-threshold", type=float, default=3.0, metavar="PX",
-        help="matches: distance of both ends to a SuperGlue match's (3.0)",
-    )  # fmt: skip
-    e.add_argument(
-        "--bootstrap", type=positive_int, metavar="N",
-        help="pose: 95 %% intervals of every AUC and of each method's paired difference to "
-        "--reference, from N bootstrap draws over pairs (e.g. 2000; default: no intervals)",
-    )  # fmt: skip
-    e.add_argument(
-        "--reference", metavar="METHOD",
-        help="with --bootstrap: the method differences are taken to (default: ann if scored)",
-    )  # fmt: skip
-    e.add_argument("--format", choices=("table", "json"), default="table")
-    e.add_argument("--json", metavar="FILE", help="write the full results here")
-    e.add_argument("--plot", metavar="FILE.png", help="write the recall curves here")
-    e.add_argument("--compile", action="store_true", help=COMPILE_HELP)
-    e.set_defaults(func=cmd_eval)
 
 
 # --------------------------------------------------------------------------- handlers
@@ -263,7 +186,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         )
     if args.time_budget is not None and not args.time_budget > 0:
         raise ValueError(f"--time-budget must be > 0 minutes, got {args.time_budget}")
-    prepared, folders = _sort_sequences(args.sequences, "train")
+    prepared, folders = sort_sequences(args.sequences, "train")
     if prepared and (folders or args.simulate):
         raise ValueError(
             "train takes SuperEvent prepared data, or ECD/EDS folders and --simulate, not both "
@@ -279,7 +202,7 @@ def cmd_train(args: argparse.Namespace) -> None:
                 "ECD or EDS folders"
             )
     if args.calibration and not Path(args.calibration).is_file():
-        raise FileNotFoundError(f"--calibration file not found: {args.calibration}")
+        raise FileNotFoundError(f"--camera-calibration file not found: {args.calibration}")
     if args.init not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS) and not Path(args.init).is_file():
         raise FileNotFoundError(f"--init checkpoint not found: {args.init}")
     if args.init not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS):
@@ -397,115 +320,7 @@ def _train_and_report(config: Any, dataset: Any) -> None:
         )
 
 
-def cmd_eval(args: argparse.Namespace) -> None:
-    """Handler of ``neurofeat eval``."""
-    from neurofeat.data import DatasetFormatError, open_sequence
-    from neurofeat.evaluation.sequences import (
-        METHODS,
-        EvalConfig,
-        calibration_surfaces,
-        evaluate_sequences,
-        load_eval_models,
-    )
-
-    default = "superevent,ann,snn,orb" if args.protocol == "pose" else "ann,snn,orb"
-    methods = tuple(m.strip() for m in (args.methods or default).split(",") if m.strip())
-    bad = [m for m in methods if m not in METHODS]
-    if bad:
-        raise ValueError(f"--methods: unknown {bad}; choose from {', '.join(METHODS)}")
-    if args.reference is not None and args.reference not in methods:
-        raise ValueError(f"--reference {args.reference}: not one of the methods {methods}")
-    if args.protocol == "matches" and (args.bootstrap or args.reference):
-        raise ValueError("--bootstrap and --reference are for --protocol pose")
-    if args.protocol == "matches":
-        _eval_matches(args, methods)
-        return
-    if args.calibration and not Path(args.calibration).is_file():
-        raise FileNotFoundError(f"--calibration file not found: {args.calibration}")
-    sequences = []
-    for path in args.sequences:
-        try:
-            sequences.append(open_sequence(
-                path, calibration=args.calibration, ecd_sensor_hw=args.sensor_hw,
-                tumvie_side=args.tumvie_side, purpose="evaluation",
-            ))  # fmt: skip
-        except DatasetFormatError:
-            if _holds_prepared(path):
-                raise ValueError(
-                    f"{path} holds SuperEvent prepared data, which has no poses: evaluate it "
-                    "with --protocol matches"
-                ) from None
-            raise
-    check_outputs(args.json, args.plot)  # before the evaluation, not after it
-    if args.plot and Path(args.plot).suffix.lower() not in (".png", ".pdf", ".svg"):
-        raise ValueError(f"--plot must end in .png, .pdf or .svg, got {args.plot}")
-    options: dict[str, Any] = {}
-    if args.thresholds is not None:
-        options["thresholds_deg"] = args.thresholds
-    config = EvalConfig(
-        methods=methods,
-        crop=args.crop,
-        ransac_threshold_px=args.ransac_threshold,
-        max_depth_ratio=args.max_depth_ratio,
-        top_k=args.top_k,
-        require_all_thresholds=not args.partial_thresholds,
-        max_pairs_per_sequence=args.max_pairs,
-        seed=args.seed,
-        **options,
-    )
-    weights = {
-        name: getattr(args, f"{name}_weights")
-        for name in ("superevent", "ann", "snn")
-        if getattr(args, f"{name}_weights")
-    }
-    loaded = load_eval_models(
-        methods,
-        weights,
-        lambda: calibration_surfaces(sequences[0], args.calibration_samples, args.crop),
-        seed=args.seed,
-        D=args.levels,
-        sites=args.spiking,
-    )
-    result = evaluate_sequences(sequences, config, _models(loaded, args.compile))
-    if args.bootstrap:
-        result.with_bootstrap(args.bootstrap, seed=args.seed, reference=args.reference)
-    if args.json:
-        result.write_json(args.json)
-    if args.plot:
-        result.plot(args.plot)
-    if args.format == "json":
-        doc = result.to_dict()  # the summary rows; with --bootstrap, beside the intervals
-        shown = {"summary": doc["summary"], "bootstrap": doc["bootstrap"]} if args.bootstrap else (
-            doc["summary"])  # fmt: skip
-        print(json.dumps(shown, indent=1, default=float))
-    else:
-        print(result.format_table())
-    for name, m in loaded.items():  # which weights each network scored with
-        print(f"{name} weights: {m.weights}" + (f"; neuron bounds: {m.calibration}"
-              if m.calibration else ""), file=sys.stderr)  # fmt: skip
-
-
-def _models(loaded: dict[str, Any], compile: bool) -> dict[str, Any]:
-    """The networks by name, compiled (:func:`neurofeat.models.optimize`) with ``--compile``."""
-    from torch import nn
-
-    from neurofeat.models import optimize
-
-    models = {name: m.model for name, m in loaded.items()}
-    if compile:
-        models = {n: optimize(m) if isinstance(m, nn.Module) else m for n, m in models.items()}
-    return models
-
-
-def _holds_prepared(path: str | Path) -> bool:
-    """Whether SuperEvent prepared data lies at or under ``path``."""
-    from neurofeat.data.prepared import is_prepared_sequence
-
-    root = Path(path)
-    return is_prepared_sequence(root) or any(p.is_dir() for p in root.rglob("sg_matches"))
-
-
-def _sort_sequences(paths: list[str], split: str) -> tuple[list[Any], list[str]]:
+def sort_sequences(paths: list[str], split: str) -> tuple[list[Any], list[str]]:
     """``(prepared sequences, other folders)`` of the SEQUENCE arguments: a folder that no
     dataset layout recognises but that holds SuperEvent prepared data (at or under it; of a
     data root, only ``split``) gives its prepared sequences."""
@@ -517,7 +332,7 @@ def _sort_sequences(paths: list[str], split: str) -> tuple[list[Any], list[str]]
     for path in paths:
         if not Path(path).is_dir():
             raise FileNotFoundError(f"sequence folder not found: {path}")
-        if not _holds_prepared(path):
+        if not holds_prepared(path):
             folders.append(path)
             continue
         try:
@@ -536,62 +351,9 @@ def _sort_sequences(paths: list[str], split: str) -> tuple[list[Any], list[str]]
     return prepared, folders
 
 
-def _eval_matches(args: argparse.Namespace, methods: tuple[str, ...]) -> None:
-    """``neurofeat eval --protocol matches``: SuperGlue pseudo ground truth on prepared data."""
-    from neurofeat.data.prepared import PreparedSequence, find_prepared_sequences
-    from neurofeat.evaluation.config import MatchesConfig
-    from neurofeat.evaluation.matches import evaluate_prepared, prepared_calibration_surfaces
-    from neurofeat.evaluation.sequences import load_eval_models
+def holds_prepared(path: str | Path) -> bool:
+    """Whether SuperEvent prepared data lies at or under ``path``."""
+    from neurofeat.data.prepared import is_prepared_sequence
 
-    pose_only = {
-        "--plot": args.plot, "--thresholds": args.thresholds,
-        "--partial-thresholds": args.partial_thresholds,
-        "--ransac-threshold": args.ransac_threshold, "--calibration": args.calibration,
-    }  # fmt: skip
-    given = [flag for flag, value in pose_only.items() if value]
-    if given:
-        raise ValueError(f"{', '.join(given)}: pose protocol only (not with --protocol matches)")
-    if "oracle" in methods:
-        raise ValueError("--methods: oracle needs ground-truth depth, which prepared data lacks")
-    check_outputs(args.json)
-    sequences: list[PreparedSequence] = []
-    for path in args.sequences:
-        if not Path(path).is_dir():
-            raise FileNotFoundError(f"sequence folder not found: {path}")
-        found = list(find_prepared_sequences(path, "test"))
-        if not found:
-            raise ValueError(
-                f"{path}: no SuperEvent prepared sequence (time_surfaces/ and sg_matches/) at "
-                "or under it; --protocol matches evaluates that layout"
-            )
-        sequences.extend(found)
-    config = MatchesConfig(
-        methods=methods, crop=args.crop, top_k=args.top_k, seed=args.seed,
-        max_pairs_per_sequence=args.max_pairs, sampson_threshold_px=args.epipolar_threshold,
-        agreement_px=args.agreement_threshold,
-    )  # fmt: skip
-    weights = {
-        name: getattr(args, f"{name}_weights")
-        for name in ("superevent", "ann", "snn")
-        if getattr(args, f"{name}_weights")
-    }
-    loaded = load_eval_models(
-        methods,
-        weights,
-        lambda: prepared_calibration_surfaces(sequences[0], args.calibration_samples, args.crop),
-        seed=args.seed,
-        D=args.levels,
-        sites=args.spiking,
-    )
-    result = evaluate_prepared(sequences, config, _models(loaded, args.compile))
-    if args.json:
-        result.write_json(args.json)
-    if args.format == "json":
-        print(json.dumps(result.to_dict()["summary"], indent=1))
-    else:
-        print(result.format_table())
-    print(f"{len(sequences)} prepared sequence(s), {result.summary['num_pairs'].iloc[0]} "
-          "SuperGlue pairs each method", file=sys.stderr)  # fmt: skip
-    for name, m in loaded.items():
-        print(f"{name} weights: {m.weights}" + (f"; neuron bounds: {m.calibration}"
-              if m.calibration else ""), file=sys.stderr)  # fmt: skip
+    root = Path(path)
+    return is_prepared_sequence(root) or any(p.is_dir() for p in root.rglob("sg_matches"))

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from neurofeat.app.options import UsageError, size_hw
+from neurofeat.app.options import UsageError, existing_path, since_start, size_hw
 
 __all__ = [
     "COMPILE_HELP",
@@ -42,11 +42,12 @@ EVENTS_HELP = (
 
 def add_events_options(p: argparse.ArgumentParser, *, positional: bool = False) -> None:
     if positional:
-        p.add_argument("events", metavar="EVENTS", help=EVENTS_HELP)
+        p.add_argument("events", metavar="EVENTS", type=existing_path, help=EVENTS_HELP)
     else:
         p.add_argument(
             "--events",
             metavar="PATH",
+            type=existing_path,
             help=EVENTS_HELP + " (default: the sample recording shipped with neurofeat)",
         )
     p.add_argument(
@@ -149,7 +150,12 @@ def profiled_input(args: argparse.Namespace) -> tuple[Any, Any, str]:
     check_request_memory(args, args.model, rec, res)
     t_ref = rec.reference_times(1)[0]
     x = torch.from_numpy(rec.surface(t_ref, res))[None]
-    return rec, x, f"MCTS of {rec.source} at t={t_ref} us, {res[0]}x{res[1]}"
+    at = since_start(t_ref, rec.t_range_us[0])
+    return (
+        rec,
+        x,
+        f"MCTS of {rec.source} at {at} from its first event (its last), {res[0]}x{res[1]}",
+    )
 
 
 def check_request_memory(args: argparse.Namespace, name: str, rec: Any, res: Any) -> None:

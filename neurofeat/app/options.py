@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -42,8 +43,46 @@ class UsageError(Exception):
     """A bad argument or input file: printed as one line, exit code 2."""
 
 
+WEIGHTS_METAVAR = "shipped|random|PATH"
+"""The placeholder of every option that takes weights (``--weights``, ``--init``, ...)."""
+
+
+def add_renamed(p: argparse.ArgumentParser, name: str, old: str, **kwargs: Any) -> None:
+    """Add option ``name`` and, hidden from ``--help``, its 0.1 spelling ``old`` (same ``dest``:
+    the old name's), so that scripts written for 0.1 keep working."""
+    dest = kwargs.pop("dest", old.lstrip("-").replace("-", "_"))
+    p.add_argument(name, dest=dest, **kwargs)
+    hidden = {k: v for k, v in kwargs.items() if k in ("type", "metavar")}
+    p.add_argument(old, dest=dest, help=argparse.SUPPRESS, **hidden)
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help states its default: an option whose help does not say it gets
+    ``(default: VALUE)``; options without a value (``None``) say in words what happens."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if (
+            "default" in text
+            or not action.option_strings
+            or action.required
+            or action.nargs == 0
+            or action.default in (None, argparse.SUPPRESS)
+        ):
+            return text
+        value = action.default
+        if isinstance(value, tuple) and len(value) == 2 and all(isinstance(v, int) for v in value):
+            value = f"{value[0]}x{value[1]}"  # a (height, width) pair, as it is typed
+        return f"{text} (default: {value})".replace("%", "%%")
+
+
 class Parser(argparse.ArgumentParser):
-    """argparse with a one-line error (no usage dump): ``neurofeat energy: error: ...``."""
+    """argparse with a one-line error (no usage dump): ``neurofeat energy: error: ...``, and
+    help that states every default (:class:`HelpFormatter`)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -63,9 +102,34 @@ def size_hw(text: str) -> tuple[int, int]:
     return h, w
 
 
+def since_start(t_us: int, t_first_us: int) -> str:
+    """``t_us`` of a recording as ``"0.200 s"`` from its first event ``t_first_us``."""
+    return f"{(int(t_us) - int(t_first_us)) / 1e6:.3f} s"
+
+
+def top_count(text: str) -> int | None:
+    """``--top``: a positive count, or ``all`` (None)."""
+    if text.strip().lower() == "all":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive count or all, got {text!r}")
+    return value
+
+
+def existing_path(text: str) -> str:
+    """A file or folder that exists (checked before any network or dataset module loads)."""
+    if not Path(text).exists():
+        raise argparse.ArgumentTypeError(f"{text}: no such file or folder")
+    return text
+
+
 def network_size(text: str) -> tuple[int, int]:
     """``"HxW"`` -> ``(H, W)`` of a network input: both multiples of 40."""
-    from neurofeat.input.recording import parse_resolution
+    from neurofeat.input.sizes import parse_resolution
 
     try:
         return parse_resolution(text)
@@ -235,3 +299,23 @@ def train_config(cls: Any, **fields: Any) -> Any:
             return _OPTION_OF.get(m.group(1), "--" + m.group(1).replace("_", "-"))
 
         raise ValueError(re.sub(r"TrainConfig\.(\w+)", option, str(err))) from None
+
+
+def write_atomic(path: str, data: str | bytes) -> None:
+    """Write ``data`` to ``path`` atomically (a failure is a one-line :class:`UsageError`)."""
+    from neurofeat.atomic import atomic_write_bytes
+
+    target = Path(path)  # checked up front by _check_outputs
+    try:
+        atomic_write_bytes(target, data.encode("utf-8") if isinstance(data, str) else data)
+    except OSError as err:
+        raise UsageError(f"cannot write {path}: {err.strerror or err}") from None
+
+
+def emit(text: str, out: str | None) -> None:
+    """``text`` to ``out`` (atomically; "wrote FILE" on stderr), or to stdout."""
+    if out:
+        write_atomic(out, text)
+        print(f"wrote {out}", file=sys.stderr)
+    else:
+        print(text, end="" if text.endswith("\n") else "\n")

@@ -19,6 +19,8 @@ from neurofeat.models import LoadedModel, parameter_breakdown, spiking_sites
 
 __all__ = [
     "DEFAULT_RESOLUTION",
+    "SCHEMA",
+    "document_header",
     "compare_document",
     "energy_document",
     "firing_rate_table",
@@ -29,13 +31,42 @@ DEFAULT_RESOLUTION: tuple[int, int] = (480, 640)
 """``neurofeat energy``'s default input size (EDS / DSEC sensors), height x width."""
 
 
-def model_info(prepared: LoadedModel) -> dict[str, Any]:
+SCHEMA = "neurofeat.report/1"
+"""The ``schema`` field of every JSON document the commands write; the number changes when a
+documented key changes meaning or goes away (keys are documented in the README)."""
+
+
+def document_header(
+    command: str,
+    prepared: LoadedModel | None,
+    resolution: tuple[int, int] | None,
+    source: str | None,
+) -> dict[str, Any]:
+    """The keys every command's JSON starts with: ``schema``, ``neurofeat_version``,
+    ``command``, ``resolution`` ([height, width]), ``input`` (what was profiled, in words) and
+    the model's :meth:`~neurofeat.models.LoadedModel.header` (``model``, ``params``, structured
+    ``weights`` and ``calibration``)."""
+    from neurofeat import __version__
+
+    head: dict[str, Any] = {
+        "schema": SCHEMA,
+        "neurofeat_version": __version__,
+        "command": command,
+        "resolution": None if resolution is None else [int(resolution[0]), int(resolution[1])],
+        "input": source,
+    }
+    if prepared is not None:
+        head.update(prepared.header())
+    return head
+
+
+def model_info(
+    prepared: LoadedModel, resolution: tuple[int, int] | None = None, source: str | None = None
+) -> dict[str, Any]:
     """Parameters per part and the spiking sites with their levels, step and bound."""
     sites = spiking_sites(prepared.model)
     return {
-        "model": prepared.name,
-        "weights": prepared.weights,
-        "calibration": prepared.calibration,
+        **document_header("info", prepared, resolution, source),
         "spiking": getattr(prepared.model, "spiking_sites", None),
         "params": parameter_breakdown(prepared.model),
         "spiking_sites": sites.astype(object).where(sites.notna(), None).to_dict("records"),
@@ -59,12 +90,7 @@ def energy_document(
     by_layer = report.by_layer()
     layers = by_layer.astype(object).where(by_layer.notna(), None).to_dict("records")
     return {
-        "model": prepared.name,
-        "resolution": [int(resolution[0]), int(resolution[1])],
-        "params": prepared.params,
-        "weights": prepared.weights,
-        "calibration": prepared.calibration,
-        "input": source,
+        **document_header("energy", prepared, resolution, source),
         "cost_preset": cost_preset,
         "recipe": report.recipe,
         "convention": report.convention,
@@ -104,9 +130,7 @@ def compare_document(
     and the energy ratio ``report / other_report`` (None when the other's energy is 0)."""
     ratio = (report.energy_pj / other_report.energy_pj) if other_report.energy_pj else None
     return {
-        "model": other.name,
-        "params": other.params,
-        "weights": other.weights,
+        **other.header(),
         "totals": other_report.totals,
         "energy_ratio": ratio,
     }

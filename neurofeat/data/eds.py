@@ -89,12 +89,12 @@ def find_eds_calibration(root: str | Path) -> Path:
         if len(found) > 1:
             raise FileNotFoundError(
                 f"{folder}: several calibration files ({', '.join(p.name for p in found)}); "
-                "choose one (calibration=... or --calibration FILE)"
+                "choose one (calibration=... or --camera-calibration FILE)"
             )
     raise FileNotFoundError(
         f"{root}: no EDS calibration (a Kalibr camchain named calib.yaml or camchain*.yaml) in "
         f"the sequence folder or in {root.parent}; download EDS's calibration there or pass "
-        "calibration=... (--calibration FILE)"
+        "calibration=... (--camera-calibration FILE)"
     )
 
 

@@ -250,11 +250,11 @@ def find_tumvie_calibration(root: str | Path) -> Path:
             raise FileNotFoundError(
                 f"{folder}: several calibration files ({', '.join(p.name for p in found)}): "
                 "TUM-VIE's A and B calibrations belong to different recording periods; choose "
-                "the sequence's one (calibration=... or --calibration FILE)"
+                "the sequence's one (calibration=... or --camera-calibration FILE)"
             )
     raise FileNotFoundError(
         f"{root}: no TUM-VIE calibration (calibration.json or camera-calibration*.json) in the "
-        f"sequence folder or in {root.parent}; pass calibration=... (--calibration FILE)"
+        f"sequence folder or in {root.parent}; pass calibration=... (--camera-calibration FILE)"
     )
 
 

@@ -6,32 +6,41 @@ sensor and ``resolution`` / ``crop`` for a network input. ``mcts`` itself stays 
 re-exporting it would hide the module ``neurofeat.input.mcts``.
 """
 
-import importlib
-from typing import Any
+from __future__ import annotations
 
-from .crop import (
-    SIZE_MULTIPLE,
-    center_crop,
-    check_size,
-    crop_offset,
-    keypoints_to_crop,
-    keypoints_to_full,
-    valid_crop_size,
-)
-from .mcts import (
-    DEFAULT_WINDOWS_MS,
-    MCTSAccumulator,
-    mcts_batch,
-    mcts_num_channels,
-)
-from .validation import (
-    TIME_UNITS,
-    PolarityConvention,
-    TimeUnit,
-    ValidatedEvents,
-    detect_polarity_convention,
-    validate_events,
-)
+from neurofeat._lazy import lazy_exports
+
+#: Public names and their modules. They load on first use, so that the torch-free size checks
+#: (:mod:`.sizes`, read by the command line) and ``import neurofeat`` stay light; recordings
+#: and the sample read dataset files (h5py, OpenCV).
+_EXPORTS = {
+    "DEFAULT_WINDOWS_MS": ".mcts",
+    "MCTSAccumulator": ".mcts",
+    "PolarityConvention": ".validation",
+    "Recording": ".recording",
+    "SIZE_MULTIPLE": ".sizes",
+    "TIME_UNITS": ".validation",
+    "TimeUnit": ".validation",
+    "ValidatedEvents": ".validation",
+    "center_crop": ".crop",
+    "check_size": ".sizes",
+    "crop_offset": ".crop",
+    "detect_polarity_convention": ".validation",
+    "keypoints_to_crop": ".crop",
+    "keypoints_to_full": ".crop",
+    "load_recording": ".recording",
+    "load_sample": ".sample",
+    "make_sample": ".sample",
+    "mcts_batch": ".mcts",
+    "mcts_num_channels": ".mcts",
+    "parse_resolution": ".sizes",
+    "sample_config": ".sample",
+    "sample_path": ".sample",
+    "valid_crop_size": ".sizes",
+    "validate_events": ".validation",
+}
+
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)
 
 __all__ = [
     "DEFAULT_WINDOWS_MS",
@@ -59,21 +68,3 @@ __all__ = [
     "valid_crop_size",
     "validate_events",
 ]
-
-# Recordings and the sample read dataset files (h5py, OpenCV) and write through energy's writer;
-# they load on first use, so that ``import neurofeat`` stays as light as the MCTS it needs.
-_LAZY = {
-    "Recording": "recording",
-    "load_recording": "recording",
-    "parse_resolution": "recording",
-    "load_sample": "sample",
-    "make_sample": "sample",
-    "sample_config": "sample",
-    "sample_path": "sample",
-}
-
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

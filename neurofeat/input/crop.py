@@ -12,10 +12,12 @@ shapes.
 
 from __future__ import annotations
 
-from typing import Any, TypeVar
+from typing import TypeVar
 
 import numpy as np
 import torch
+
+from .sizes import SIZE_MULTIPLE, _check_pair, check_size, valid_crop_size
 
 __all__ = [
     "SIZE_MULTIPLE",
@@ -27,67 +29,7 @@ __all__ = [
     "valid_crop_size",
 ]
 
-SIZE_MULTIPLE = 40
-"""Height and width of a network input must be multiples of this."""
-
 ArrayOrTensor = TypeVar("ArrayOrTensor", np.ndarray, torch.Tensor)
-
-
-def _check_pair(name: str, size: Any) -> tuple[int, int]:
-    if (
-        not isinstance(size, (tuple, list))
-        or len(size) != 2
-        or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) for v in size)
-    ):
-        raise TypeError(f"{name} must be a (height, width) pair of ints, got {size!r}")
-    h, w = int(size[0]), int(size[1])
-    if h <= 0 or w <= 0:
-        raise ValueError(f"{name} must be positive, got {h}x{w}")
-    return h, w
-
-
-def _neighbours(n: int) -> str:
-    below = (n // SIZE_MULTIPLE) * SIZE_MULTIPLE
-    above = below + SIZE_MULTIPLE
-    return f"{below} or {above}" if below > 0 else f"{above}"
-
-
-def valid_crop_size(height: int, width: int) -> tuple[int, int]:
-    """Largest ``(h, w)``, multiples of 40, that fit in ``height x width`` (180x240 -> 160x240).
-
-    Raises:
-        ValueError: a side shorter than 40 pixels.
-    """
-    h, w = _check_pair("size", (height, width))
-    if h < SIZE_MULTIPLE or w < SIZE_MULTIPLE:
-        raise ValueError(
-            f"a {h}x{w} frame is too small: the network needs at least "
-            f"{SIZE_MULTIPLE}x{SIZE_MULTIPLE} (height and width multiples of {SIZE_MULTIPLE})"
-        )
-    return (h // SIZE_MULTIPLE) * SIZE_MULTIPLE, (w // SIZE_MULTIPLE) * SIZE_MULTIPLE
-
-
-def check_size(height: int, width: int, *, what: str = "input") -> None:
-    """Raise ``ValueError`` unless both sides are multiples of 40; the message names the
-    nearest valid sizes and the largest centre crop that fits.
-
-    Args:
-        height, width: the size to check, in pixels.
-        what: how to call the size in the message (e.g. ``"crop size"``, ``"model input"``).
-    """
-    h, w = _check_pair(what, (height, width))
-    bad = [
-        f"{side} {n} is not a multiple of {SIZE_MULTIPLE} (nearest valid: {_neighbours(n)})"
-        for side, n in (("height", h), ("width", w))
-        if n % SIZE_MULTIPLE
-    ]
-    if not bad:
-        return
-    hint = ""
-    if h >= SIZE_MULTIPLE and w >= SIZE_MULTIPLE:
-        ch, cw = valid_crop_size(h, w)
-        hint = f"; centre-crop {h}x{w} to {ch}x{cw} with neurofeat.input.crop.center_crop"
-    raise ValueError(f"{what} {h}x{w}: " + "; ".join(bad) + hint)
 
 
 def crop_offset(full_size: tuple[int, int], crop_size: tuple[int, int]) -> tuple[int, int]:

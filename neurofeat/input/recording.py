@@ -47,6 +47,7 @@ from neurofeat.data.eds import detect_eds_layout
 from neurofeat.input.crop import center_crop, check_size
 from neurofeat.input.mcts import DEFAULT_WINDOWS_MS, MCTSAccumulator, window_surface
 from neurofeat.input.memory import MemoryLimitError, check_memory
+from neurofeat.input.sizes import parse_resolution
 from neurofeat.input.validation import validate_events
 
 __all__ = [
@@ -241,16 +242,6 @@ def load_windows(
         time_range_us=(scan.t_first_us, scan.t_last_us),
         surfaces_by_time=accs,
     )
-
-
-def parse_resolution(text: str) -> tuple[int, int]:
-    """``"480x640"`` -> ``(480, 640)`` (height x width), both multiples of 40."""
-    parts = str(text).lower().split("x")
-    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
-        raise ValueError(f"resolution {text!r} is not HEIGHTxWIDTH, e.g. 480x640")
-    h, w = (int(p) for p in parts)
-    check_size(h, w, what="resolution")
-    return h, w
 
 
 def _read_npz(path: Path) -> Recording:

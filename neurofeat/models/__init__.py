@@ -6,33 +6,59 @@ seeded random weights; :mod:`.checkpoint` saves and loads weights. The building 
 ``maxvit`` (backbone), ``fpn`` (PAFPN neck), ``heads`` (detector / descriptor) and ``semantic``.
 """
 
-from .checkpoint import (
-    CheckpointError,
-    CheckpointMismatchError,
-    LoadedCheckpoint,
-    load_checkpoint,
-    save_checkpoint,
-)
-from .es2feat import ES2Feat, convert_to_snn
-from .fpn import PAFPN, BaseConv, Bottleneck, CSPLayer
-from .heads import ConvBN, DescriptorHead, DetectorHead, dense_descriptors, keypoint_probability
-from .inference import keep_freed_memory, optimize
-from .introspection import spiking_sites
-from .loading import (
-    DEFAULT_WEIGHTS,
-    RANDOM_WEIGHTS,
-    SHIPPED_ANN,
-    SHIPPED_ANN_RECIPE,
-    SHIPPED_WEIGHTS,
-    LoadedModel,
-    load_model,
-    prepare_model,
-    shipped_weights_path,
-)
-from .maxvit import MaxViTBackbone, MaxViTConfig, PartitionAttentionBlock, PartitionSelfAttention
-from .registry import MODEL_NAMES, build_model, count_parameters, parameter_breakdown
-from .semantic import DescriptorSemanticFusion, SemanticAttention, SemanticHead
-from .superevent import FeatureOutputs, SuperEvent, check_input, nearest_valid_sizes
+from __future__ import annotations
+
+from neurofeat._lazy import lazy_exports
+
+#: Public names and their modules, imported on first use so that the torch-free
+#: :mod:`.names` (read by the command line for ``--help``) does not load the networks.
+_EXPORTS = {
+    "CheckpointError": ".checkpoint",
+    "CheckpointMismatchError": ".checkpoint",
+    "LoadedCheckpoint": ".checkpoint",
+    "load_checkpoint": ".checkpoint",
+    "save_checkpoint": ".checkpoint",
+    "ES2Feat": ".es2feat",
+    "convert_to_snn": ".es2feat",
+    "PAFPN": ".fpn",
+    "BaseConv": ".fpn",
+    "Bottleneck": ".fpn",
+    "CSPLayer": ".fpn",
+    "ConvBN": ".heads",
+    "DescriptorHead": ".heads",
+    "DetectorHead": ".heads",
+    "dense_descriptors": ".heads",
+    "keypoint_probability": ".heads",
+    "keep_freed_memory": ".inference",
+    "optimize": ".inference",
+    "spiking_sites": ".introspection",
+    "DEFAULT_WEIGHTS": ".names",
+    "RANDOM_WEIGHTS": ".names",
+    "SHIPPED_ANN": ".loading",
+    "SHIPPED_ANN_RECIPE": ".loading",
+    "SHIPPED_WEIGHTS": ".names",
+    "LoadedModel": ".loading",
+    "load_model": ".loading",
+    "prepare_model": ".loading",
+    "shipped_weights_path": ".loading",
+    "MaxViTBackbone": ".maxvit",
+    "MaxViTConfig": ".maxvit",
+    "PartitionAttentionBlock": ".maxvit",
+    "PartitionSelfAttention": ".maxvit",
+    "MODEL_NAMES": ".names",
+    "build_model": ".registry",
+    "count_parameters": ".registry",
+    "parameter_breakdown": ".registry",
+    "DescriptorSemanticFusion": ".semantic",
+    "SemanticAttention": ".semantic",
+    "SemanticHead": ".semantic",
+    "FeatureOutputs": ".superevent",
+    "SuperEvent": ".superevent",
+    "check_input": ".superevent",
+    "nearest_valid_sizes": ".superevent",
+}
+
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)
 
 __all__ = [
     "DEFAULT_WEIGHTS",

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -30,7 +30,8 @@ from torch import nn
 
 from .checkpoint import load_checkpoint
 from .es2feat import convert_to_snn
-from .registry import MODEL_NAMES, build_model, count_parameters
+from .names import DEFAULT_WEIGHTS, MODEL_NAMES, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
+from .registry import build_model, count_parameters
 
 __all__ = [
     "DEFAULT_WEIGHTS",
@@ -43,15 +44,6 @@ __all__ = [
     "prepare_model",
     "shipped_weights_path",
 ]
-
-SHIPPED_WEIGHTS = "shipped"
-"""``weights=`` value (and ``--weights shipped``) for the weights that ship with neurofeat."""
-
-RANDOM_WEIGHTS = "random"
-"""``weights=`` value (and ``--weights random``) for seeded random weights."""
-
-DEFAULT_WEIGHTS = SHIPPED_WEIGHTS
-"""What every command and workflow loads when it is not told otherwise."""
 
 SHIPPED_ANN = "es2feat_ann_sim.pt"
 """The shipped E-S2Feat ANN weights (``neurofeat/assets``), the default of ``ann`` and ``snn``."""
@@ -74,23 +66,42 @@ def shipped_weights_path() -> Path:
 
 @dataclass
 class LoadedModel:
-    """A network ready to run, with the provenance of its weights said in words.
+    """A network ready to run, with the provenance of its weights said in words and as fields.
 
     Attributes:
         name: ``"superevent"``, ``"ann"`` or ``"snn"``.
         model: the module, in eval mode.
         weights: where the weights came from (the shipped file, a checkpoint path, or the seed).
         calibration: how the SNN's neuron bounds were set (None for ANNs).
+        origin: the same as fields, for JSON documents: ``{"weights": {"source": "shipped" |
+            "random" | "checkpoint", "file" | "seed" | "path": ..., "converted": bool},
+            "calibration": None | {"source": "checkpoint"} | {"source": "calibrated",
+            "method": ..., "batches": n, "D": ..., "sites": ...}}``.
     """
 
     name: str
     model: nn.Module
     weights: str
     calibration: str | None
+    origin: dict[str, Any] = field(default_factory=dict)
 
     @property
     def params(self) -> int:
         return count_parameters(self.model)
+
+    def header(self) -> dict[str, Any]:
+        """``{"model", "params", "weights", "calibration"}`` with structured weights and
+        calibration (each with its ``note`` in words), as every command's JSON carries them."""
+        weights = {**self.origin.get("weights", {}), "note": self.weights}
+        calibration = self.origin.get("calibration")
+        if self.calibration is not None:
+            calibration = {**(calibration or {}), "note": self.calibration}
+        return {
+            "model": self.name,
+            "params": self.params,
+            "weights": weights,
+            "calibration": calibration,
+        }
 
 
 def _random(name: str, seed: int, shipped_asked: bool) -> tuple[nn.Module, str]:
@@ -136,9 +147,11 @@ def load_model(
     ann_name = "ann" if name == "snn" else name
     if weights == RANDOM_WEIGHTS or (weights == SHIPPED_WEIGHTS and name == "superevent"):
         ann, provenance = _random(ann_name, seed, weights == SHIPPED_WEIGHTS)
+        origin: dict[str, Any] = {"source": RANDOM_WEIGHTS, "seed": seed}
     elif weights == SHIPPED_WEIGHTS:
         ann = load_checkpoint(shipped_weights_path()).model
         provenance = f"trained weights shipped with neurofeat ({SHIPPED_ANN}: {SHIPPED_ANN_RECIPE})"
+        origin = {"source": SHIPPED_WEIGHTS, "file": SHIPPED_ANN}
     else:
         path = Path(weights)
         if not path.is_file():
@@ -152,16 +165,21 @@ def load_model(
                     f"{sites!r}; pass --spiking {stored}, or convert its ANN again"
                 )
             calibration = "bounds from the checkpoint" if name == "snn" else None
-            return LoadedModel(name, loaded.model.eval(), f"checkpoint {path}", calibration)
+            origin = {
+                "weights": {"source": "checkpoint", "path": str(path), "converted": False},
+                "calibration": {"source": "checkpoint"} if name == "snn" else None,
+            }
+            return LoadedModel(name, loaded.model.eval(), f"checkpoint {path}", calibration, origin)
         if loaded.model_name != ann_name:
             raise ValueError(
                 f"checkpoint {path} holds a {loaded.model_name!r} network, not {name!r}; "
                 f"pass --model {loaded.model_name}"
             )
         ann, provenance = loaded.model, f"checkpoint {path} (an ANN, converted)"
+        origin = {"source": "checkpoint", "path": str(path)}
     ann.eval()
     if name != "snn":
-        return LoadedModel(name, ann, provenance, None)
+        return LoadedModel(name, ann, provenance, None, {"weights": origin, "calibration": None})
     batches = calibrate_on() if callable(calibrate_on) else calibrate_on
     if batches is None:
         raise ValueError(
@@ -171,7 +189,16 @@ def load_model(
     batches = list(batches)
     model = convert_to_snn(ann, batches, D=D, gamma=gamma, method=calibration_method, sites=sites)
     note = calibration_note or f"{calibration_method} over {len(batches)} calibration batches"
-    return LoadedModel("snn", model, provenance, note)
+    calibrated = {
+        "source": "calibrated",
+        "method": calibration_method,
+        "batches": len(batches),
+        "D": D,
+        "gamma": gamma,
+        "sites": sites,
+    }
+    origin = {"weights": {**origin, "converted": True}, "calibration": calibrated}
+    return LoadedModel("snn", model, provenance, note, origin)
 
 
 def prepare_model(
@@ -226,12 +253,19 @@ def _calibration_place(recording: Any, count: int, resolution: tuple[int, int]) 
     """Where the calibration surfaces lie, said plainly when they coincide with the profiled
     one (the last event's)."""
     times = recording.calibration_times(count)
-    t_last = recording.t_range_us[1]
+    t_first, t_last = recording.t_range_us
     where = f"{recording.source} at {resolution[0]}x{resolution[1]}"
+
+    def at(t: int) -> str:  # from the recording's first event: cameras count Unix microseconds
+        return f"{(t - t_first) / 1e6:.3f}"
+
     if all(t == t_last for t in times):
         return (
-            f"{where}, all at t={t_last} us: the recording spans one timestamp, so they "
-            "coincide with the profiled input"
+            f"{where}, all at its last event ({at(t_last)} s from the first): the recording spans "
+            "one timestamp, so they coincide with the profiled input"
         )
-    span = f"t={times[0]}" if len(times) == 1 else f"t={times[0]}..{times[-1]}"
-    return f"{where}, at {span} us, before the profiled input at its last event (t={t_last} us)"
+    span = at(times[0]) if len(times) == 1 else f"{at(times[0])}..{at(times[-1])}"
+    return (
+        f"{where}, at {span} s from its first event, before the profiled input at its last "
+        f"event ({at(t_last)} s)"
+    )

@@ -16,7 +16,7 @@ from .superevent import SuperEvent
 
 __all__ = ["MODEL_NAMES", "build_model", "count_parameters", "parameter_breakdown"]
 
-MODEL_NAMES: tuple[str, ...] = ("superevent", "ann", "snn")
+from .names import MODEL_NAMES
 
 # Top-level children in the order a report lists them.
 _PARTS: tuple[str, ...] = (

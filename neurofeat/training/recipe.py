@@ -137,7 +137,7 @@ FLAGS = {
     "negative_margin": "negative_margin",
     "semantic_weight": "semantic_weight",
     "desc_normalization": "desc_normalization",
-    "crop": "--crop",
+    "crop": "--resolution",
     "random_crop": "--random-crop",
     "D": "--levels",
     "gamma": "gamma",

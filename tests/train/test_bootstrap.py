@@ -63,7 +63,7 @@ def test_bad_bootstrap_input_names_the_problem():
 
 
 def _cli(argv: list[str]) -> argparse.Namespace:
-    from neurofeat.app.cli_train import register
+    from neurofeat.app.cli_eval import register
 
     parser = argparse.ArgumentParser(prog="neurofeat")
     register(parser.add_subparsers(dest="command", required=True))

@@ -97,12 +97,14 @@ def test_eds_default_ransac_threshold_is_three_pixels(eds_dir, tmp_path, capsys)
     out = tmp_path / "r.json"
     argv = ["eval", eds_dir, "--methods", "oracle", "--thresholds", "1:2",
             "--partial-thresholds", "--max-pairs", "1", "--max-depth-ratio", "1e4",
-            "--format", "json", "--json", out]  # fmt: skip
+            "--format", "json", "--out", out]  # fmt: skip
     assert main([str(a) for a in argv]) == 0
     doc = json.loads(out.read_text())
     assert doc["config"]["ransac_threshold_px"] is None
     assert [r["ransac_threshold_px"] for r in doc["per_sequence"]] == [3.0]
-    assert json.loads(capsys.readouterr().out)[0]["method"] == "oracle"
+    assert doc["summary"][0]["method"] == "oracle"
+    captured = capsys.readouterr()
+    assert captured.out == "" and f"wrote {out}" in captured.err  # --out: the report goes there
 
 
 def test_training_source_from_an_eds_folder_matches_the_simulation(eds_dir, simulated):

@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from neurofeat.app.cli_train import register
+from neurofeat.app.cli_eval import register
+from neurofeat.app.cli_train import register as register_train
 from neurofeat.data import ECDSequence
 from neurofeat.evaluation.sequences import EvalConfig, evaluate_sequences, load_eval_models
 from neurofeat.input.mcts import mcts, surfaces_at_times
@@ -24,7 +25,9 @@ ORACLE = dict(
 
 def _cli(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="neurofeat")
-    register(parser.add_subparsers(dest="command", required=True))
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    register_train(sub)
     return parser.parse_args(argv)
 
 
@@ -65,15 +68,24 @@ def test_eval_command_writes_table_json_and_plot(ecd_sequence_dir, tmp_path, cap
     args = _cli([
         "eval", str(ecd_sequence_dir), "--methods", "oracle,sift", "--thresholds", "1:2",
         "--partial-thresholds", "--max-pairs", "2", "--ransac-threshold", "0.1",
-        "--max-depth-ratio", "1e4", "--json", str(tmp_path / "r.json"),
+        "--max-depth-ratio", "1e4", "--format", "json", "--out", str(tmp_path / "r.json"),
         "--plot", str(tmp_path / "r.png"),
     ])  # fmt: skip
     args.func(args)
-    out = capsys.readouterr().out
-    assert out.splitlines()[0].split()[:4] == ["method", "AUC@5", "AUC@10", "AUC@20"]
-    assert "oracle" in out and "sift" in out
-    assert json.loads((tmp_path / "r.json").read_text())["config"]["methods"] == ["oracle", "sift"]
+    assert capsys.readouterr().out == ""  # the report went to --out
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert doc["schema"] == "neurofeat.report/1" and doc["command"] == "eval"
+    assert doc["config"]["methods"] == ["oracle", "sift"] and doc["models"] == {}
     assert (tmp_path / "r.png").is_file()
+    args = _cli([
+        "eval", str(ecd_sequence_dir), "--methods", "oracle,sift", "--thresholds", "1:2",
+        "--partial-thresholds", "--max-pairs", "2", "--ransac-threshold", "0.1",
+        "--max-depth-ratio", "1e4", "--out", str(tmp_path / "r.txt"),
+    ])  # fmt: skip
+    args.func(args)
+    table = (tmp_path / "r.txt").read_text()
+    assert table.splitlines()[0].split()[:4] == ["method", "AUC@5", "AUC@10", "AUC@20"]
+    assert "oracle" in table and "sift" in table
 
 
 def test_eval_refuses_a_folder_as_json_before_evaluating(ecd_sequence_dir, tmp_path, capsys):
@@ -81,7 +93,7 @@ def test_eval_refuses_a_folder_as_json_before_evaluating(ecd_sequence_dir, tmp_p
     from neurofeat.app.cli import main
 
     argv = ["eval", str(ecd_sequence_dir), "--methods", "oracle", "--thresholds", "1:2",
-            "--partial-thresholds", "--max-pairs", "2", "--json", str(tmp_path)]  # fmt: skip
+            "--partial-thresholds", "--max-pairs", "2", "--out", str(tmp_path)]  # fmt: skip
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"cannot write {tmp_path}: it is a directory" in err
@@ -103,7 +115,7 @@ def test_eval_refuses_bad_methods_files_and_missing_models(ecd_sequence_dir, tmp
 
 def test_train_command_trains_on_a_simulated_sequence_and_resumes(tmp_path, capsys):
     base = ["train", "--out", str(tmp_path / "run"), "--simulate", "1", "--sim-duration", "0.12",
-            "--model", "superevent", "--batch-size", "1", "--crop", "40x80",
+            "--model", "superevent", "--batch-size", "1", "--resolution", "40x80",
             "--max-steps-per-epoch", "1", "--no-progress"]  # fmt: skip
     args = _cli(base + ["--epochs", "1"])
     args.func(args)
@@ -123,7 +135,7 @@ def test_train_command_refuses_missing_inputs(tmp_path):
         args = _cli(["train", "--out", str(tmp_path), str(tmp_path)])
         args.func(args)
     with pytest.raises(SystemExit):
-        _cli(["train", "--out", str(tmp_path), "--crop", "big"])
+        _cli(["train", "--out", str(tmp_path), "--resolution", "big"])
 
 
 def test_eval_command_scores_the_shipped_weights_by_default(ecd_sequence_dir, capsys):
@@ -134,7 +146,9 @@ def test_eval_command_scores_the_shipped_weights_by_default(ecd_sequence_dir, ca
     args.func(args)
     captured = capsys.readouterr()
     assert "ann weights: trained weights shipped with neurofeat" in captured.err
-    by_default = json.loads(captured.out)
+    doc = json.loads(captured.out)
+    by_default = doc["summary"]
+    assert doc["models"]["ann"]["weights"]["source"] == "shipped"
     cfg = EvalConfig(methods=("ann",), thresholds_deg=(1.0, 2.0), require_all_thresholds=False,
                      max_pairs_per_sequence=1)  # fmt: skip
     shipped = {"ann": load_checkpoint(shipped_weights_path()).model}

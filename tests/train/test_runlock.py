@@ -94,7 +94,7 @@ def test_a_lock_left_by_a_killed_process_is_taken_over_and_the_lock_is_reentrant
 def _training_child(out) -> subprocess.Popen:
     """A ``neurofeat train`` child that labels one simulated sequence, then trains for long."""
     argv = ["train", "--out", str(out), "--simulate", "1", "--sim-duration", "0.3", "--epochs",
-            "1000", "--batch-size", "1", "--crop", "80x120", "--no-progress"]  # fmt: skip
+            "1000", "--batch-size", "1", "--resolution", "80x120", "--no-progress"]  # fmt: skip
     return subprocess.Popen(
         [sys.executable, "-c", "import sys; from neurofeat.app.cli import main; "
          "sys.exit(main(sys.argv[1:]))", *argv],
@@ -159,7 +159,7 @@ def test_a_disk_that_fills_before_the_first_checkpoint_leaves_no_run_folder(tmp_
 
     out = tmp_path / "run"
     argv = ["train", "--out", str(out), "--simulate", "1", "--sim-duration", "0.3", "--epochs",
-            "1", "--max-steps-per-epoch", "1", "--batch-size", "1", "--crop", "80x120",
+            "1", "--max-steps-per-epoch", "1", "--batch-size", "1", "--resolution", "80x120",
             "--no-progress"]  # fmt: skip
     proc = subprocess.run(
         [sys.executable, "-m", "neurofeat", *argv], capture_output=True, text=True,

@@ -1,0 +1,18 @@
+"""The names a network and its weights are asked for by (no torch: the command line reads them
+for ``--help``)."""
+
+from __future__ import annotations
+
+__all__ = ["DEFAULT_WEIGHTS", "MODEL_NAMES", "RANDOM_WEIGHTS", "SHIPPED_WEIGHTS"]
+
+MODEL_NAMES: tuple[str, ...] = ("superevent", "ann", "snn")
+"""The built-in networks (:func:`neurofeat.models.register_model` adds more)."""
+
+SHIPPED_WEIGHTS = "shipped"
+"""``weights=`` value (and ``--weights shipped``) for the weights that ship with neurofeat."""
+
+RANDOM_WEIGHTS = "random"
+"""``weights=`` value (and ``--weights random``) for seeded random weights."""
+
+DEFAULT_WEIGHTS = SHIPPED_WEIGHTS
+"""What every command and workflow loads when it is not told otherwise."""
