@@ -36,7 +36,7 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
-from neurofeat.models import maxvit, optimize, prepare_model  # noqa: E402
+from neurofeat.models import load_model, maxvit, optimize  # noqa: E402
 from neurofeat.models.inference import keep_freed_memory  # noqa: E402
 
 EXPLICIT = maxvit._attention
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     for h, w in [(160, 240), (480, 640)]:
         x = torch.from_numpy(rec.surface(rec.t_range_us[1], (h, w)))[None]
         for name in ("superevent", "ann"):
-            model = prepare_model(name, recording=rec, resolution=(h, w)).model.eval()
+            model = load_model(name, recording=rec, resolution=(h, w)).model.eval()
             twin = _sdpa_copy(model)
             runs = {"eager": (twin, model)}
             if args.compiled:

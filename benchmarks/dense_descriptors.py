@@ -97,7 +97,7 @@ def _interleaved(ways: dict, rounds: int, before=None) -> dict[str, float]:
 
 def _networks(args: argparse.Namespace) -> int:
     from neurofeat.input.sample import load_sample
-    from neurofeat.models import optimize, prepare_model
+    from neurofeat.models import load_model, optimize
 
     if len(args.threads) != 1:
         raise SystemExit("--networks times one --threads value per run (inductor fixes it)")
@@ -108,7 +108,7 @@ def _networks(args: argparse.Namespace) -> int:
     for h, w in [(160, 240), (480, 640)]:
         x = torch.from_numpy(rec.surface(rec.t_range_us[1], (h, w)))[None]
         for name in ("superevent", "ann"):
-            model = optimize(prepare_model(name, recording=rec, resolution=(h, w)).model)
+            model = optimize(load_model(name, recording=rec, resolution=(h, w)).model)
             with torch.no_grad():
                 model(x)  # compile
                 ways = {

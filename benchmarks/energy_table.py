@@ -28,7 +28,7 @@ import torch  # noqa: E402
 import energy  # noqa: E402
 from neurofeat.input.recording import parse_resolution  # noqa: E402
 from neurofeat.input.sample import load_sample  # noqa: E402
-from neurofeat.workflows import prepare_model  # noqa: E402
+from neurofeat.workflows import load_model  # noqa: E402
 
 PAPER_MJ = {"superevent": 7.50, "ann": 12.02, "snn": 2.52}  # Table "at 480x640" in the paper
 
@@ -54,7 +54,7 @@ def main() -> None:
         res = parse_resolution(size)
         x = torch.from_numpy(rec.surface(rec.reference_times(1)[0], res))[None]
         for name in ("superevent", "ann", "snn"):
-            prepared = prepare_model(name, recording=rec, resolution=res)
+            prepared = load_model(name, recording=rec, resolution=res)
             bit = energy.profile(prepared.model, x, convention="bitplane", costs=args.preset)
             cnt = energy.profile(prepared.model, x, convention="count", costs=args.preset)
             linear = bit.recost(include="linear")

@@ -151,12 +151,12 @@ def main(argv: list[str] | None = None) -> int:
     sample = None
     if args.weights == "trained":
         from neurofeat.input.sample import load_sample
-        from neurofeat.workflows import prepare_model
+        from neurofeat.workflows import load_model
 
         sample = load_sample()
         t_last = sample.reference_times(1)[0]
         for name in args.models:
-            models[name] = prepare_model(name, recording=sample, resolution=(h0, w0)).model
+            models[name] = load_model(name, recording=sample, resolution=(h0, w0)).model
     else:
         calib = [mcts_like(h0, w0, seed=100 + i) for i in range(4)]
         for name in args.models:

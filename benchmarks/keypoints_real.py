@@ -31,7 +31,7 @@ from neurofeat.data.camera import CAMERA_FORMATS  # noqa: E402
 from neurofeat.features import DETECT_BORDER, detect_keypoints, event_support  # noqa: E402
 from neurofeat.input.crop import valid_crop_size  # noqa: E402
 from neurofeat.input.recording import load_recording  # noqa: E402
-from neurofeat.models import prepare_model  # noqa: E402
+from neurofeat.models import load_model  # noqa: E402
 
 EDGE = 4  # the share "on the border" counts keypoints within this many pixels of the edge
 
@@ -66,7 +66,7 @@ def main() -> None:
         support = event_support(surface)
         active = 100 * float((surface > 0).any(0).float().mean())
         for name in ("ann", "snn"):
-            prepared = prepare_model(name, recording=rec, resolution=res)
+            prepared = load_model(name, recording=rec, resolution=res)
             with torch.no_grad():
                 prob = prepared.model(surface[None])["prob"][0]
             for rule, kwargs in (

@@ -35,7 +35,7 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
 import torch  # noqa: E402
 
 import neurons  # noqa: E402
-from neurofeat.models import prepare_model  # noqa: E402
+from neurofeat.models import load_model  # noqa: E402
 
 GROUPS = ("backbone.stages.0", "backbone.stages.1", "backbone.stages.2", "fpn", "detector",
           "descriptor", "semantic", "")  # fmt: skip
@@ -69,7 +69,7 @@ def _medians(model, nodes, inputs) -> dict[str, torch.Tensor]:
 
 def measure(rec, resolution, levels) -> dict[str, dict[str, float]]:
     """{coding: {neuron: sum of popcounts}} on the MCTS of ``rec`` at its last event."""
-    loaded = prepare_model("snn", recording=rec, resolution=resolution, D=levels, sites="all")
+    loaded = load_model("snn", recording=rec, resolution=resolution, D=levels, sites="all")
     model = loaded.model
     nodes = {n: m for n, m in model.named_modules() if isinstance(m, neurons.MultiLevelNode)}
     cal = [s[None] for s in rec.calibration_surfaces(4, resolution)]

@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from neurofeat.evaluation import EvalConfig, evaluate_sequences
     from neurofeat.input.sample import load_sample
-    from neurofeat.models import convert_to_snn, load_model, prepare_model
+    from neurofeat.models import convert_to_snn, load_model
 
     t0 = time.monotonic()
     args.workdir.mkdir(parents=True, exist_ok=True)
@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         variants.append((label, "checkpoint", None, path))
     for label, mode, D, path in variants:
         if path is None:
-            prof = prepare_model(
+            prof = load_model(
                 "snn", recording=rec, resolution=RES, weights=args.ann, D=D, sites=mode
             ).model
             ev = None if args.no_auc else convert_to_snn(ann, calib, D=D, sites=mode)
@@ -304,7 +304,7 @@ def _sites_of(path: str) -> str:
 def _real(folder: Path, args: argparse.Namespace, variants) -> list[dict[str, object]]:
     from neurofeat.data.camera import CAMERA_FORMATS
     from neurofeat.input.recording import load_recording
-    from neurofeat.models import load_model, prepare_model
+    from neurofeat.models import load_model
 
     out = []
     files = sorted(p for p in folder.glob("*") if p.suffix.lower() in CAMERA_FORMATS)
@@ -319,7 +319,7 @@ def _real(folder: Path, args: argparse.Namespace, variants) -> list[dict[str, ob
             if ckpt is None and label not in args.real_variants:
                 continue
             if ckpt is None:
-                model = prepare_model(
+                model = load_model(
                     "snn", recording=rec, resolution=REAL_RES, weights=args.ann, D=D, sites=mode
                 ).model
             else:  # fine-tuned: its own bounds, as trained

@@ -36,7 +36,12 @@ COMMANDS = {
     "energy --resolution 7x7 (usage error)": [*NEUROFEAT, "energy", "--resolution", "7x7"],
     "energy --events missing (usage error)": [*NEUROFEAT, "energy", "--events", "/no/such.raw"],
     "energy --model snn --resolution 160x240": [
-        *NEUROFEAT, "energy", "--model", "snn", "--resolution", "160x240",
+        *NEUROFEAT,
+        "energy",
+        "--model",
+        "snn",
+        "--resolution",
+        "160x240",
     ],  # fmt: skip
 }
 
@@ -47,11 +52,11 @@ import torch
 t.append(time.perf_counter())
 import energy
 from neurofeat.input import load_sample
-from neurofeat.models import prepare_model
+from neurofeat.models import load_model
 t.append(time.perf_counter())
 rec = load_sample()
 x = torch.from_numpy(rec.surface(rec.t_range_us[1], (160, 240)))[None]
-net = prepare_model("snn", recording=rec, resolution=(160, 240)).model
+net = load_model("snn", recording=rec, resolution=(160, 240)).model
 t.append(time.perf_counter())
 with torch.no_grad():
     net(x)

@@ -18,6 +18,7 @@ from .costs import (
     with_sram,
 )
 from .counting import CONVENTIONS, SPIKE_DETECTION, OpCounter
+from .neurobench import NEURON_TYPES, neurobench_model
 from .plots import plot_energy, plot_firing_rates, save_figure
 from .profiling import EnergyWarning, profile
 from .readings import READINGS, RECIPE_CITATIONS, RECIPES
@@ -42,6 +43,8 @@ from .sources import (
 from .spikes import SpikeInfo
 
 __all__ = [
+    "NEURON_TYPES",
+    "neurobench_model",
     "CATEGORIES",
     "COMPUTE_CATEGORIES",
     "CONVENTIONS",

@@ -2,9 +2,9 @@
 
 Each ``neurofeat`` command is a thin layer over one of these (they live in their stage folders):
 
-* :func:`load_model` / :func:`prepare_model` — a network by name with the shipped, random or
-  checkpoint weights (:mod:`neurofeat.models.loading`); ``prepare_model`` calibrates an SNN on
-  MCTS surfaces of a recording;
+* :func:`load_model` — the one entry point to a network by name, with the shipped (default),
+  random or checkpoint weights (:mod:`neurofeat.models.loading`); ``recording=`` calibrates an
+  SNN on MCTS surfaces of a recording as the commands do (``prepare_model`` is its 0.1 name);
 * :func:`energy_document`, :func:`firing_rate_table`, :func:`model_info` — the reports of
   ``neurofeat energy``, ``firing-rates`` and ``info`` (:mod:`neurofeat.app.reports`);
 * :func:`detect_and_match` / :func:`draw_matches` — ``neurofeat detect``
@@ -32,7 +32,7 @@ from neurofeat.models import (
 )
 
 PreparedModel = LoadedModel
-"""The name :func:`prepare_model`'s result had before :func:`load_model` existed."""
+"""The 0.1 name of :class:`LoadedModel`."""
 TRAINED_ANN = SHIPPED_ANN
 trained_ann_path = shipped_weights_path
 

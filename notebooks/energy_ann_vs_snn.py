@@ -16,12 +16,11 @@
 #    $E = E_{MAC}\cdot\mathrm{MACs} + E_{AC}\cdot\mathrm{SOPs}$ recipe) and all-category energy,
 #    and the operation counts behind every mJ figure.
 #
-# The networks carry **seeded random weights** (seed 0, `weights="random"`; the library's default
-# is now the trained ANN that ships with neurofeat, whose figures `benchmarks/README.md` lists).
-# Operation
-# counts of the ANNs do not depend on the weights; the SNN's synaptic operations do (they follow
-# its spike counts), so its figures are those of this calibrated random network on the sample
-# recording.
+# The networks carry the library's default, **the shipped weights** (the trained E-S2Feat ANN,
+# converted and calibrated on the sample for the SNN): the same networks `neurofeat energy`
+# profiles, so the SNN/ANN ratio printed below is the CLI's for the same input
+# (`neurofeat energy --model snn --resolution 160x240 --compare ann`). No SuperEvent weights
+# ship, so SuperEvent has seeded random ones (its operation counts do not depend on them).
 
 # %%
 import numpy as np
@@ -32,7 +31,7 @@ from nbsetup import Figure, ran_for, show  # Agg backend, one torch thread, the 
 
 import energy
 from neurofeat.input.sample import load_sample
-from neurofeat.workflows import prepare_model
+from neurofeat.workflows import load_model
 
 # The paper's energy table (E-S2Feat, Sec. IV), "at 480x640", fp32 45 nm.
 PAPER_MJ = {"superevent": 7.50, "ann": 12.02, "snn": 2.52}
@@ -46,9 +45,9 @@ rec = load_sample()
 t_ref = rec.reference_times(1)[0]  # the surface `neurofeat energy` profiles
 x = torch.from_numpy(rec.surface(t_ref, RES))[None]
 models = {
-    "superevent": prepare_model("superevent", weights="random"),
-    "ann": prepare_model("ann", weights="random"),
-    "snn": prepare_model("snn", recording=rec, resolution=RES, weights="random"),
+    "superevent": load_model("superevent"),  # no SuperEvent weights ship: seeded random
+    "ann": load_model("ann"),
+    "snn": load_model("snn", recording=rec, resolution=RES),
 }
 for name, prepared in models.items():
     print(f"{name:10s} {prepared.params:>9,} parameters; {prepared.weights}")
@@ -132,11 +131,8 @@ display(
         f"convolution reads spikes concatenated with the dense attention-weighted "
         f"descriptors). Its most expensive op is `{top['name']}` ({top['op']}, "
         f"{top['energy_pj'] * 1e-6:.1f} µJ, {int(top['macs']):,} MACs, input {top['input_kind']}). "
-        f"The semantic branch alone costs {sem:.3f} mJ in the ANN. The heads are cheap in the SNN "
-        f"because the FPN output site `{fpn_out['name']}` fired on only "
-        f"{fpn_out['fired_fraction']:.3%} of its elements: with random weights the late FPN "
-        f"activations are mostly below gamma / 2, so the synaptic operations of these layers "
-        f"say little about a trained network."
+        f"The semantic branch alone costs {sem:.3f} mJ in the ANN. The FPN output site "
+        f"`{fpn_out['name']}` fired on {fpn_out['fired_fraction']:.3%} of its elements."
     )
 )
 

@@ -14,11 +14,15 @@
 #    the ANN it was converted from) and on energy (levels and bit-planes grow with D).
 #
 # Everything is computed with the library: `neurons.functional.msf_reconstruct` (Eq. 1-2),
-# `neurofeat.workflows.prepare_model` (conversion and calibration), `neurons.convert`,
-# `energy.profile`. The networks carry **seeded random weights** (`weights="random"`: the library's
-# default is now the trained ANN that ships with neurofeat; this notebook keeps the random network
-# its analysis was written for), so section 4 measures how faithfully the SNN reproduces *this*
-# ANN, not detection quality.
+# `neurofeat.workflows.load_model` (conversion and calibration), `neurons.convert`,
+# `energy.profile`.
+#
+# > **Not the CLI's network: seeded random weights.** This notebook asks `load_model` for
+# > `weights="random"` (seed 0), where every command and the other notebooks use the shipped
+# > trained ANN. Its quantisation-error analysis was written for this random network and its
+# > numbers (error floors, energy against D) are *this* network's, not what
+# > `neurofeat energy --model snn` prints; section 4 measures how faithfully the SNN reproduces
+# > this ANN, not detection quality.
 
 # %%
 import pandas as pd
@@ -30,7 +34,7 @@ from torch import nn
 import energy
 import neurons
 from neurofeat.input.sample import load_sample
-from neurofeat.workflows import prepare_model
+from neurofeat.workflows import load_model
 from neurons.functional import msf_reconstruct
 
 # %% [markdown]
@@ -130,7 +134,7 @@ print(saturation.to_string(index=False))
 # %% [markdown]
 # ## 3. Activations recorded at the network's ReLU sites
 #
-# The E-S2Feat SNN (`prepare_model("snn", weights="random")`: the seed-0 ANN converted with D = 32
+# The E-S2Feat SNN (`load_model("snn", weights="random")`: the seed-0 ANN converted with D = 32
 # and calibrated by
 # the maximum over 4 MCTS surfaces of the sample recording at 160x240) has MSF neurons at the
 # ReLU sites of the detector, descriptor and semantic heads. Each site's $x_{max}$ is the largest
@@ -145,11 +149,9 @@ print(saturation.to_string(index=False))
 # %%
 RESOLUTION = (160, 240)  # height x width; the MSF bounds are per site, independent of size
 rec = load_sample()
-snn = prepare_model(
-    "snn", recording=rec, resolution=RESOLUTION, weights="random"
-)  # D=32, gamma=0.1
-ann = prepare_model("ann", weights="random")  # the same seed: the ANN the SNN came from
-calibration_times = rec.reference_times(4)  # the surfaces prepare_model calibrated on
+snn = load_model("snn", recording=rec, resolution=RESOLUTION, weights="random")  # D=32, gamma=0.1
+ann = load_model("ann", weights="random")  # the same seed: the ANN the SNN came from
+calibration_times = rec.reference_times(4)  # the surfaces load_model calibrated on
 t_held_out = rec.reference_times(3)[1]  # half-way between two calibration times
 assert t_held_out not in calibration_times
 x_eval = torch.from_numpy(rec.surface(t_held_out, RESOLUTION))[None]

@@ -30,7 +30,7 @@ from scipy.optimize import least_squares
 
 import neurons
 from neurofeat.input.sample import load_sample
-from neurofeat.workflows import prepare_model, spiking_sites
+from neurofeat.workflows import load_model, spiking_sites
 from neurons.functional import EPS_GELU, EPS_SILU, negative_count_range, positive_count_range
 
 gelu_params = neurons.load_gelu_params()
@@ -220,16 +220,16 @@ display(
 # %% [markdown]
 # ### At the sites of the calibrated network
 #
-# `prepare_model("snn", weights="random")` converts the seed-0 E-S2Feat ANN (seeded random
-# weights; the library's default is now the shipped trained ANN) and calibrates each site's bound
-# on 4 MCTS surfaces of the sample recording at
+# `load_model("snn", recording=rec, resolution=(160, 240))` converts the shipped E-S2Feat ANN
+# (the library's default weights, what `neurofeat energy --model snn` profiles) and calibrates
+# each site's bound on 4 MCTS surfaces of the sample recording at
 # 160x240. The table lists each site's count range; one forward pass on another surface then
 # shows how often the counts sit at the ends of their range (read from each neuron's
 # `last_counts`).
 
 # %%
 rec = load_sample()
-snn = prepare_model("snn", recording=rec, resolution=(160, 240), weights="random")
+snn = load_model("snn", recording=rec, resolution=(160, 240))
 print(snn.calibration)
 table = spiking_sites(snn.model)
 signed = table[table["type"].isin(["SpikingGELU", "SpikingSiLU"])]

@@ -24,7 +24,7 @@ from nbsetup import Figure, ran_for, show  # Agg backend, one torch thread, the 
 
 import energy
 from neurofeat.input.sample import load_sample
-from neurofeat.workflows import prepare_model
+from neurofeat.workflows import load_model
 
 doc = json.loads(Path("../benchmarks/spiking_results.json").read_text())
 rows = pd.DataFrame(doc["rows"])
@@ -122,7 +122,7 @@ rec = load_sample()
 RES = (160, 240)
 x = torch.from_numpy(rec.surface(rec.t_range_us[1], RES))[None]
 row = snn[snn["kind"] == "all"].sort_values("D").iloc[0]
-model = prepare_model("snn", recording=rec, resolution=RES, D=int(row["D"]), sites="all").model
+model = load_model("snn", recording=rec, resolution=RES, D=int(row["D"]), sites="all").model
 mj = energy.profile(model, x).totals["energy_pj"] / 1e9
 print(f"all, D={int(row['D'])}: {mj:.4f} mJ now, {row['mj']:.4f} mJ stored")
 print(ran_for())

@@ -1,6 +1,6 @@
 """The ``neurofeat`` command line: argument parsing and printing over the library.
 
-Networks come from :func:`neurofeat.models.prepare_model` (the one resolver,
+Networks come from :func:`neurofeat.models.load_model` (the one resolver,
 :func:`neurofeat.models.load_model`), documents from :mod:`neurofeat.app.reports`.
 
 Commands: ``energy``, ``firing-rates``, ``info``, ``detect``, and ``train`` / ``eval``

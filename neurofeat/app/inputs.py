@@ -174,12 +174,12 @@ def check_request_memory(args: argparse.Namespace, name: str, rec: Any, res: Any
 
 
 def prepare_network(args: argparse.Namespace, name: str, recording: Any, resolution: Any) -> Any:
-    """The network ``name`` as the commands build it (:func:`neurofeat.models.prepare_model`)
+    """The network ``name`` as the commands build it (:func:`neurofeat.models.load_model`)
     from ``--weights``, ``--seed``, ``--calibration-samples``, ``--levels`` and ``--spiking``,
     the SNN calibrated on ``recording`` at ``resolution``."""
-    from neurofeat.models import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, prepare_model
+    from neurofeat.models import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, load_model
 
-    return prepare_model(
+    return load_model(
         name,
         recording=recording,
         resolution=resolution,

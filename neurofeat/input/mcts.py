@@ -50,6 +50,8 @@ __all__ = [
     "mcts",
     "mcts_batch",
     "mcts_num_channels",
+    "sensor_hw",
+    "structured_fields",
     "surfaces_at_times",
     "window_surface",
 ]
@@ -149,14 +151,53 @@ def _decay(
     return out.reshape(2 * num_windows, height, width)
 
 
+def structured_fields(events: Any) -> tuple[Any, Any, Any, Any] | None:
+    """``(t, x, y, p)`` of a NumPy structured array with fields ``t``, ``x``, ``y``, ``p`` (the
+    layout of Tonic, ``tonic.io.make_structured_array``), else None."""
+    names = getattr(getattr(events, "dtype", None), "names", None)
+    if not isinstance(events, np.ndarray) or not names:
+        return None
+    missing = [f for f in ("t", "x", "y", "p") if f not in names]
+    if missing:
+        raise ValueError(
+            f"a structured event array needs the fields t, x, y, p (Tonic's layout); it has "
+            f"{', '.join(names)}, missing {', '.join(missing)}"
+        )
+    return events["t"], events["x"], events["y"], events["p"]
+
+
+def sensor_hw(
+    height: int | None, width: int | None, sensor_size: Sequence[int] | None
+) -> tuple[int, int]:
+    """``(height, width)`` from ``height``/``width`` or from Tonic's ``sensor_size = (W, H, P)``
+    (width first: Tonic's order; everything in neurofeat is height first)."""
+    if sensor_size is not None:
+        size = tuple(sensor_size)
+        if len(size) not in (2, 3) or not all(isinstance(v, (int, np.integer)) for v in size):
+            raise ValueError(f"sensor_size must be Tonic's (width, height, polarities), got {size}")
+        if len(size) == 3 and int(size[2]) not in (1, 2):
+            raise ValueError(f"sensor_size {size}: polarities must be 1 or 2, got {size[2]}")
+        w, h = int(size[0]), int(size[1])
+        if (height is not None and int(height) != h) or (width is not None and int(width) != w):
+            raise ValueError(
+                f"sensor_size {size} is width x height {w}x{h}, but height={height}, "
+                f"width={width} were given; pass one of the two"
+            )
+        return h, w
+    if height is None or width is None:
+        raise TypeError("mcts needs height= and width=, or Tonic's sensor_size=(W, H, P)")
+    return height, width
+
+
 def mcts(
     t: Any,
-    x: Any,
-    y: Any,
-    p: Any,
+    x: Any = None,
+    y: Any = None,
+    p: Any = None,
     *,
-    height: int,
-    width: int,
+    height: int | None = None,
+    width: int | None = None,
+    sensor_size: Sequence[int] | None = None,
     time_unit: TimeUnit,
     t_ref: int | float | None = None,
     windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
@@ -166,11 +207,13 @@ def mcts(
 
     Args:
         t: timestamps ``[N]``: integer microseconds (``time_unit="us"``) or float64 seconds
-            (``time_unit="s"``).
+            (``time_unit="s"``); or, alone, a structured array with fields ``t``, ``x``, ``y``,
+            ``p`` (Tonic's events).
         x: pixel columns ``[N]`` in ``[0, width)``.
         y: pixel rows ``[N]`` in ``[0, height)``.
         p: polarities ``[N]`` in ``{0, 1}`` or ``{-1, 1}`` (detected).
-        height: sensor rows; width: sensor columns.
+        height: sensor rows; width: sensor columns; or ``sensor_size=(W, H, P)`` in Tonic's
+            order (width first).
         time_unit: ``"us"`` or ``"s"``; required (never guessed).
         t_ref: time the surface is taken at, same unit as ``t``; default: the latest event.
             Must not be earlier than the latest event.
@@ -186,6 +229,17 @@ def mcts(
             stream and ``t_ref`` earlier than the latest event.
     """
     windows = _check_windows(windows_ms)
+    fields = structured_fields(t)
+    if fields is not None:
+        if not (x is None and y is None and p is None):
+            raise TypeError("mcts takes a structured event array alone, or t, x, y, p arrays")
+        t, x, y, p = fields
+    elif x is None or y is None or p is None:
+        raise TypeError(
+            "mcts needs the arrays t, x, y, p, or one structured array with fields t, x, y, p "
+            f"(Tonic's events); got {type(t).__name__}"
+        )
+    height, width = sensor_hw(height, width, sensor_size)
     events = validate_events(t, x, y, p, height=height, width=width, time_unit=time_unit, sort=sort)
     height, width = int(height), int(width)
     t_last = _empty_last_timestamps(height, width, events.time_unit)
@@ -214,6 +268,9 @@ def _resolve_t_ref(t_ref: Any, t_latest: Any, time_unit: TimeUnit) -> int | floa
 
 
 def _stream_arrays(stream: Any, label: str) -> tuple[Any, Any, Any, Any]:
+    fields = structured_fields(stream)
+    if fields is not None:
+        return fields
     if isinstance(stream, (tuple, list)):
         if len(stream) != 4:
             raise ValueError(f"{label} must be (t, x, y, p), got {len(stream)} items")
@@ -222,8 +279,9 @@ def _stream_arrays(stream: Any, label: str) -> tuple[Any, Any, Any, Any]:
         return stream.t, stream.x, stream.y, stream.p
     except AttributeError:
         raise TypeError(
-            f"{label} must be a (t, x, y, p) tuple or have attributes t, x, y, p "
-            f"(like neurofeat.data.EventChunk), got {type(stream).__name__}"
+            f"{label} must be a (t, x, y, p) tuple, a structured array with those fields (Tonic's "
+            f"events) or have attributes t, x, y, p (like neurofeat.data.EventChunk), got "
+            f"{type(stream).__name__}"
         ) from None
 
 

@@ -1,9 +1,12 @@
 """The feature networks: SuperEvent (baseline), E-S2Feat ANN and its spiking conversion.
 
-``load_model(name, weights="shipped" | "random" | PATH)`` (:mod:`.loading`) is the one resolver
-every command uses; ``build_model(name, seed=...)`` (:mod:`.registry`) builds an architecture with
-seeded random weights; :mod:`.checkpoint` saves and loads weights. The building blocks live in
-``maxvit`` (backbone), ``fpn`` (PAFPN neck), ``heads`` (detector / descriptor) and ``semantic``.
+``load_model(name, weights="shipped" | "random" | PATH)`` (:mod:`.loading`) is the one entry
+point: every command and notebook asks it, its default is the shipped weights, and
+``recording=`` calibrates an SNN as the commands do. :mod:`.registry` holds the architectures by
+name (``build_model``, ``register_model``); :mod:`.checkpoint` saves and loads weights. The
+building blocks live in ``maxvit`` (backbone), ``fpn`` (PAFPN neck), ``heads`` (detector /
+descriptor) and ``semantic``. Names load on first use, so that the torch-free :mod:`.names`
+(read by the command line) does not import the networks.
 """
 
 from __future__ import annotations
@@ -47,6 +50,9 @@ _EXPORTS = {
     "PartitionSelfAttention": ".maxvit",
     "MODEL_NAMES": ".names",
     "build_model": ".registry",
+    "model_names": ".registry",
+    "register_model": ".registry",
+    "unregister_model": ".registry",
     "count_parameters": ".registry",
     "parameter_breakdown": ".registry",
     "DescriptorSemanticFusion": ".semantic",
@@ -95,6 +101,9 @@ __all__ = [
     "SemanticHead",
     "SuperEvent",
     "build_model",
+    "model_names",
+    "register_model",
+    "unregister_model",
     "check_input",
     "convert_to_snn",
     "count_parameters",

@@ -248,12 +248,13 @@ def _require(payload: dict[str, Any], key: str, kind: type | tuple[type, ...], p
 def _build(
     model_name: str, conversion: dict[str, Any] | None, arch: dict[str, Any], path: Path
 ) -> nn.Module:
-    from .registry import MODEL_NAMES, build_model
+    from .registry import build_model, model_names
 
-    if model_name not in MODEL_NAMES:
+    if model_name not in model_names():
         raise CheckpointError(
             f"checkpoint {path} holds model {model_name!r}, which neurofeat cannot build; "
-            f"pass the model to load into, or use one of {', '.join(MODEL_NAMES)}"
+            f"pass the model to load into, register it (neurofeat.models.register_model), or "
+            f"use one of {', '.join(model_names())}"
         )
     options = {k: v for k, v in (conversion or {}).items() if k in ("D", "gamma", "sites")}
     if model_name != "snn":

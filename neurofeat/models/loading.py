@@ -30,8 +30,8 @@ from torch import nn
 
 from .checkpoint import load_checkpoint
 from .es2feat import convert_to_snn
-from .names import DEFAULT_WEIGHTS, MODEL_NAMES, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
-from .registry import build_model, count_parameters
+from .names import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
+from .registry import build_model, count_parameters, model_names
 
 __all__ = [
     "DEFAULT_WEIGHTS",
@@ -107,7 +107,8 @@ class LoadedModel:
 def _random(name: str, seed: int, shipped_asked: bool) -> tuple[nn.Module, str]:
     provenance = f"seeded random weights (seed {seed})"
     if shipped_asked:
-        provenance += "; no trained SuperEvent weights ship"
+        what = "SuperEvent" if name == "superevent" else repr(name)
+        provenance += f"; no trained {what} weights ship"
     return build_model(name, seed=seed), provenance
 
 
@@ -122,8 +123,16 @@ def load_model(
     calibration_method: str = "max",
     calibration_note: str | None = None,
     sites: str = "paper",
+    recording: object | None = None,
+    resolution: tuple[int, int] = (480, 640),
+    calibration_samples: int = 4,
+    compile: bool = False,
 ) -> LoadedModel:
     """Build ``name`` with the ``weights`` of the module docstring (None means the default).
+
+    The one entry point to every network: ``load_model("snn")`` is the network ``neurofeat
+    energy --model snn`` profiles (pass the same ``recording`` and ``resolution``), and
+    ``load_model(name, "random")`` the seeded random architecture.
 
     Args:
         name: one of :data:`MODEL_NAMES`.
@@ -135,17 +144,38 @@ def load_model(
             (``sites``: ``"paper"`` or ``"all"``, see :func:`neurofeat.models.convert_to_snn`).
         calibration_note: how ``calibrate_on`` was chosen, said in the provenance; default
             ``"<method> over <n> calibration batches"``.
+        recording: without ``calibrate_on``, calibrate an SNN converted here on
+            ``calibration_samples`` MCTS surfaces of this :class:`neurofeat.input.Recording` at
+            ``resolution`` (height, width), spread over it before its last event
+            (``recording.calibration_surfaces``), as the commands do.
+        compile: return the network compiled for inference (:func:`neurofeat.models.optimize`).
 
     Raises:
         ValueError: unknown name, a checkpoint of another architecture, or an SNN to convert
             without ``calibrate_on``.
         FileNotFoundError: a checkpoint path that does not exist.
     """
-    if name not in MODEL_NAMES:
-        raise ValueError(f"unknown model {name!r}; expected one of {', '.join(MODEL_NAMES)}")
+    if compile:
+        from .inference import optimize
+
+        loaded = load_model(
+            name, weights, seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma,
+            calibration_method=calibration_method, calibration_note=calibration_note,
+            sites=sites, recording=recording, resolution=resolution,
+            calibration_samples=calibration_samples,
+        )  # fmt: skip
+        loaded.model = optimize(loaded.model)
+        return loaded
+    if recording is not None and calibrate_on is None:
+        calibrate_on, note = _recording_calibration(
+            recording, resolution, calibration_samples, calibration_method
+        )
+        calibration_note = calibration_note or note
+    if name not in model_names():
+        raise ValueError(f"unknown model {name!r}; expected one of {', '.join(model_names())}")
     weights = DEFAULT_WEIGHTS if weights is None else weights
     ann_name = "ann" if name == "snn" else name
-    if weights == RANDOM_WEIGHTS or (weights == SHIPPED_WEIGHTS and name == "superevent"):
+    if weights == RANDOM_WEIGHTS or (weights == SHIPPED_WEIGHTS and ann_name != "ann"):
         ann, provenance = _random(ann_name, seed, weights == SHIPPED_WEIGHTS)
         origin: dict[str, Any] = {"source": RANDOM_WEIGHTS, "seed": seed}
     elif weights == SHIPPED_WEIGHTS:
@@ -184,7 +214,8 @@ def load_model(
     if batches is None:
         raise ValueError(
             "an SNN not loaded from an SNN checkpoint is converted from its ANN and needs MCTS "
-            "batches to calibrate its neuron bounds on (calibrate_on=...)"
+            "batches to calibrate its neuron bounds on (calibrate_on=...), or a recording to "
+            "take them from (recording=..., resolution=...)"
         )
     batches = list(batches)
     model = convert_to_snn(ann, batches, D=D, gamma=gamma, method=calibration_method, sites=sites)
@@ -201,52 +232,30 @@ def load_model(
     return LoadedModel("snn", model, provenance, note, origin)
 
 
-def prepare_model(
-    name: str,
-    *,
-    recording: object | None = None,
-    resolution: tuple[int, int] = (480, 640),
-    weights: str | os.PathLike[str] | None = DEFAULT_WEIGHTS,
-    seed: int = 0,
-    calibration_samples: int = 4,
-    D: int = 32,
-    gamma: float = 0.1,
-    calibration_method: str = "max",
-    sites: str = "paper",
-) -> LoadedModel:
-    """:func:`load_model` with an SNN calibrated on MCTS surfaces of ``recording``.
-
-    The ``calibration_samples`` surfaces at ``resolution`` (height, width) are spread over the
-    recording before its last event (``recording.calibration_surfaces``, see
-    :class:`neurofeat.input.Recording`), so that the input the commands profile at was not seen
-    in calibration. They are only made when an SNN is converted.
-
-    Raises:
-        ValueError: as :func:`load_model`, or an SNN to calibrate without a recording.
-    """
+def _recording_calibration(
+    recording: Any, resolution: tuple[int, int], samples: int, method: str
+) -> tuple[Callable[[], list[torch.Tensor]], str]:
+    """``calibrate_on`` and the note of an SNN calibrated on ``samples`` MCTS surfaces of
+    ``recording`` (made only when an SNN is converted)."""
 
     def batches() -> list[torch.Tensor]:
-        if recording is None:
-            raise ValueError("an SNN without a checkpoint needs a recording to calibrate on")
-        surfaces = recording.calibration_surfaces(calibration_samples, resolution)  # type: ignore[attr-defined]
+        surfaces = recording.calibration_surfaces(samples, resolution)
         return [s[None] for s in surfaces]
 
-    note = None
-    if recording is not None:
-        note = f"{calibration_method} over {calibration_samples} MCTS surfaces of " + (
-            _calibration_place(recording, calibration_samples, resolution)
-        )
-    return load_model(
-        name,
-        weights,
-        seed=seed,
-        calibrate_on=batches,
-        D=D,
-        gamma=gamma,
-        calibration_method=calibration_method,
-        calibration_note=note,
-        sites=sites,
+    place = _calibration_place(recording, samples, resolution)
+    return batches, f"{method} over {samples} MCTS surfaces of {place}"
+
+
+def prepare_model(name: str, **kwargs: Any) -> LoadedModel:
+    """Deprecated (0.1): :func:`load_model` takes ``recording=`` and ``resolution=`` itself."""
+    import warnings
+
+    warnings.warn(
+        "prepare_model is load_model now: load_model(name, weights, recording=..., resolution=...)",
+        DeprecationWarning,
+        stacklevel=2,
     )
+    return load_model(name, **kwargs)
 
 
 def _calibration_place(recording: Any, count: int, resolution: tuple[int, int]) -> str:

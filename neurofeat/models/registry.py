@@ -1,22 +1,76 @@
-"""Build the three networks by name: ``"superevent"``, ``"ann"`` (E-S2Feat) and ``"snn"``.
+"""The architectures by name, in the manner of timm's ``register_model``.
 
-Weights are seeded random (``seed``); :func:`neurofeat.models.load_model` adds trained weights.
+``"superevent"`` (SuperEvent, the baseline) and ``"ann"`` (E-S2Feat) are registered here;
+``"snn"`` is the ``"ann"`` architecture converted (:func:`convert_to_snn`). A user architecture
+joins with :func:`register_model` and is then built, saved and loaded by name like these
+(:func:`build_model`, :mod:`.checkpoint`, :func:`neurofeat.models.load_model`). Weights are seeded
+random here; :func:`neurofeat.models.load_model` (the one entry point) adds trained weights.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 import torch
 from torch import nn
 
 from .es2feat import ES2Feat, convert_to_snn
 from .inference import optimize
+from .names import MODEL_NAMES
 from .superevent import SuperEvent
 
-__all__ = ["MODEL_NAMES", "build_model", "count_parameters", "parameter_breakdown"]
+__all__ = [
+    "MODEL_NAMES",
+    "build_model",
+    "count_parameters",
+    "model_names",
+    "parameter_breakdown",
+    "register_model",
+    "unregister_model",
+]
 
-from .names import MODEL_NAMES
+Builder = Callable[..., nn.Module]
+_BUILDERS: dict[str, Builder] = {}
+
+
+def register_model(name: str, *, replace: bool = False) -> Callable[[Builder], Builder]:
+    """Decorator: register ``builder(**arch) -> nn.Module`` (an ANN, random weights from the
+    global RNG) under ``name``, so that :func:`build_model`, checkpoints and
+    :func:`~neurofeat.models.load_model` (``weights="random"`` or a checkpoint) know it.
+
+    Raises:
+        ValueError: ``name`` is ``"snn"`` (the conversion of ``"ann"``), not a non-empty str, or
+            taken (unless ``replace``).
+    """
+    if not isinstance(name, str) or not name or name == "snn":
+        raise ValueError(f"cannot register a model as {name!r}: 'snn' is the converted 'ann'")
+
+    def add(builder: Builder) -> Builder:
+        if name in _BUILDERS and not replace:
+            raise ValueError(f"model {name!r} is already registered (replace=True to override)")
+        _BUILDERS[name] = builder
+        return builder
+
+    return add
+
+
+def unregister_model(name: str) -> None:
+    """Remove a model added by :func:`register_model` (the built-in ones stay)."""
+    if name in MODEL_NAMES:
+        raise ValueError(f"{name!r} is built in and cannot be unregistered")
+    if _BUILDERS.pop(name, None) is None:
+        raise ValueError(f"no model {name!r} is registered")
+
+
+def model_names() -> tuple[str, ...]:
+    """The built-in names (:data:`MODEL_NAMES`) and every registered one."""
+    return (*MODEL_NAMES, *(n for n in _BUILDERS if n not in MODEL_NAMES))
+
+
+register_model("superevent")(lambda: SuperEvent())
+register_model("ann")(lambda semantic="paper": ES2Feat(semantic=semantic))
+
 
 # Top-level children in the order a report lists them.
 _PARTS: tuple[str, ...] = (
@@ -41,6 +95,7 @@ def build_model(
     semantic: str = "paper",
     sites: str = "paper",
     compile: bool = False,
+    **options: Any,
 ) -> nn.Module:
     """Build a network by name, with weights drawn from ``torch.manual_seed(seed)``.
 
@@ -60,17 +115,19 @@ def build_model(
             conversion, :func:`convert_to_snn`).
         compile: return the network compiled for inference (:func:`neurofeat.models.optimize`;
             compiled on its first forward).
+        options: the builder's arguments of a model added by :func:`register_model`.
 
     Raises:
         ValueError: unknown name, or calibration batches given for an ANN.
     """
-    if name not in MODEL_NAMES:
-        raise ValueError(f"unknown model name {name!r}; expected one of {', '.join(MODEL_NAMES)}")
+    if name not in model_names():
+        raise ValueError(f"unknown model name {name!r}; expected one of {', '.join(model_names())}")
     if name != "snn" and calibration_batches is not None:
         raise ValueError(f"calibration_batches only apply to 'snn', not to {name!r}")
+    arch = {"semantic": semantic} if name in ("ann", "snn") else dict(options)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        ann: nn.Module = SuperEvent() if name == "superevent" else ES2Feat(semantic=semantic)
+        ann: nn.Module = _BUILDERS["ann" if name == "snn" else name](**arch)
     ann.eval()
     if name == "snn":
         ann = convert_to_snn(

@@ -50,7 +50,6 @@ from neurofeat.models import (
     RANDOM_WEIGHTS,
     LoadedModel,
     build_model,
-    convert_to_snn,
     load_model,
 )
 from neurofeat.models.checkpoint import load_checkpoint, save_checkpoint
@@ -325,10 +324,9 @@ def build_training_model(
     architecture only (an uncalibrated SNN), whose weights and bounds the checkpoint will set.
     """
     if for_resume:
-        ann = build_model("ann" if config.model == "snn" else config.model, seed=config.seed)
-        model = ann if config.model != "snn" else convert_to_snn(
-            ann, None, D=config.D, gamma=config.gamma, sites=config.sites
-        )  # fmt: skip
+        model = build_model(
+            config.model, seed=config.seed, D=config.D, gamma=config.gamma, sites=config.sites
+        )  # an SNN uncalibrated: the checkpoint sets its bounds
         return LoadedModel(config.model, model, f"the checkpoint {config.checkpoint_path}", None)
 
     def calibration_batches() -> list[torch.Tensor]:

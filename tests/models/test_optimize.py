@@ -11,7 +11,7 @@ from torch import nn
 
 import neurons
 from neurofeat.input.sample import load_sample
-from neurofeat.models import build_model, optimize, prepare_model
+from neurofeat.models import build_model, load_model, optimize
 from neurofeat.models.fpn import BaseConv
 from neurofeat.models.maxvit import MaxViTBackbone, MaxViTConfig
 
@@ -30,7 +30,7 @@ def test_snn_on_the_sample_traces_whole_with_eager_counts() -> None:
     torch._dynamo.reset()
     rec = load_sample()
     x = torch.from_numpy(rec.surface(rec.reference_times(1)[0], (40, 80)))[None]
-    model = prepare_model("snn", recording=rec, resolution=(40, 80), calibration_samples=2).model
+    model = load_model("snn", recording=rec, resolution=(40, 80), calibration_samples=2).model
     nodes = {n: m for n, m in model.named_modules() if isinstance(m, neurons.MultiLevelNode)}
     with torch.no_grad():
         want = model(x).to_dict()
@@ -219,7 +219,7 @@ def test_every_eager_convolution_reads_channels_last(name: str) -> None:
     rec = load_sample()
     x = torch.from_numpy(rec.surface(rec.reference_times(1)[0], (40, 80)))[None]
     if name == "snn":
-        model = prepare_model(name, recording=rec, resolution=(40, 80), calibration_samples=1)
+        model = load_model(name, recording=rec, resolution=(40, 80), calibration_samples=1)
         model = model.model
     else:
         model = build_model(name).eval()

@@ -1,4 +1,4 @@
-"""The trained E-S2Feat ANN weights that ship with neurofeat, and prepare_model's defaults."""
+"""The trained E-S2Feat ANN weights that ship with neurofeat, and load_model's defaults."""
 
 import os
 
@@ -7,7 +7,7 @@ import torch
 
 from neurofeat.models import build_model
 from neurofeat.models.checkpoint import load_checkpoint
-from neurofeat.workflows import RANDOM_WEIGHTS, prepare_model, trained_ann_path
+from neurofeat.workflows import RANDOM_WEIGHTS, load_model, trained_ann_path
 
 
 def _same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
@@ -24,13 +24,13 @@ def test_the_shipped_weights_are_a_small_safe_ann_checkpoint():
 
 
 def test_ann_defaults_to_the_shipped_weights_and_random_is_explicit():
-    shipped = prepare_model("ann")
+    shipped = load_model("ann")
     assert _same_weights(shipped.model, load_checkpoint(trained_ann_path()).model)
     assert "trained weights shipped with neurofeat" in shipped.weights
-    random = prepare_model("ann", weights=RANDOM_WEIGHTS, seed=3)
+    random = load_model("ann", weights=RANDOM_WEIGHTS, seed=3)
     assert _same_weights(random.model, build_model("ann", seed=3))
     assert random.weights == "seeded random weights (seed 3)"
-    superevent = prepare_model("superevent")
+    superevent = load_model("superevent")
     assert _same_weights(superevent.model, build_model("superevent", seed=0))
     assert "no trained SuperEvent weights ship" in superevent.weights
 
@@ -38,7 +38,7 @@ def test_ann_defaults_to_the_shipped_weights_and_random_is_explicit():
 def test_snn_default_is_the_shipped_ann_converted_and_calibrated():
     from neurofeat.input.sample import load_sample
 
-    snn = prepare_model("snn", recording=load_sample(), resolution=(80, 120))
+    snn = load_model("snn", recording=load_sample(), resolution=(80, 120))
     ann = load_checkpoint(trained_ann_path()).model
     assert "trained weights shipped" in snn.weights and snn.calibration is not None
     ann_state = ann.state_dict()
@@ -46,4 +46,4 @@ def test_snn_default_is_the_shipped_ann_converted_and_calibrated():
     assert len(shared) == len(ann_state)
     assert all(torch.equal(v, ann_state[k]) for k, v in shared.items())
     with pytest.raises(ValueError, match="recording"):
-        prepare_model("snn")
+        load_model("snn")
