@@ -31,6 +31,7 @@ from neurofeat.app.options import (
     Parser,
     UsageError,
     add_memory_option,
+    add_progress_option,
     add_spiking_options,
     check_outputs,
     check_plot_path,
@@ -101,6 +102,7 @@ def _add_output_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--plot", metavar="FILE.png", help="also write a plot (default: none)")
     _add_verbose_option(p)
+    add_progress_option(p)
 
 
 def _add_verbose_option(p: argparse.ArgumentParser) -> None:
@@ -223,6 +225,7 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--resolution", type=network_size, metavar="HxW", help=RESOLUTION_HELP)
     i.add_argument("--format", choices=("table", "json"), default="table", help="output format")
     _add_verbose_option(i)
+    add_progress_option(i)
     i.add_argument(
         "--out", metavar="FILE", help="write the report here, atomically (default: stdout)"
     )
@@ -490,8 +493,10 @@ def _main(argv: Sequence[str] | None) -> int:
         from neurofeat.input.memory import set_memory_limit
 
         set_memory_limit(args.memory_limit)
+    from neurofeat._progress import progress_bars
+
     try:
-        with own_warnings_only(args.command):
+        with own_warnings_only(args.command), progress_bars(not args.no_progress):
             handler(args)
     except UsageError as err:
         print(f"neurofeat {args.command}: error: {err}", file=sys.stderr)

@@ -22,6 +22,7 @@ from neurofeat.app.inputs import (
 )
 from neurofeat.app.options import (
     UsageError,
+    add_progress_option,
     check_outputs,
     finite_seconds,
     network_size,
@@ -76,6 +77,7 @@ def register(subparsers: Any, add_model_options: Callable[..., None]) -> None:
     )
 
     d.add_argument("--compile", action="store_true", help=COMPILE_HELP)
+    add_progress_option(d)
     d.set_defaults(func=cmd_detect)
 
 

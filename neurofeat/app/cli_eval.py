@@ -23,6 +23,7 @@ from neurofeat.app.cli_train import holds_prepared
 from neurofeat.app.inputs import COMPILE_HELP
 from neurofeat.app.options import (
     WEIGHTS_METAVAR,
+    add_progress_option,
     add_renamed,
     add_spiking_options,
     check_outputs,
@@ -142,6 +143,7 @@ def register(subparsers: Any) -> None:
         "--plot", metavar="FILE.png", help="write the recall curves here (default: none)"
     )
     e.add_argument("--compile", action="store_true", help=COMPILE_HELP)
+    add_progress_option(e)
     e.set_defaults(func=cmd_eval)
 
 

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 from neurofeat.app.inputs import RESOLUTION_HELP, prepare_network, profiled_input
-from neurofeat.app.options import UsageError, check_outputs, network_size
+from neurofeat.app.options import UsageError, add_progress_option, check_outputs, network_size
 
 __all__ = ["cmd_export", "register"]
 
@@ -32,13 +32,24 @@ def register(subparsers: Any, add_model_options: Callable[[argparse.ArgumentPars
     x.add_argument("--format", choices=("onnx",), default="onnx", help="file format")
     x.add_argument("--out", required=True, metavar="FILE.onnx", help="file to write (atomically)")
     x.add_argument("--resolution", type=network_size, metavar="HxW", help=RESOLUTION_HELP)
+    add_progress_option(x)
+    x.add_argument(
+        "--allow-drift",
+        action="store_true",
+        help="keep the file when onnxruntime differs from PyTorch by more than the tolerance "
+        "(max 1e-4 without spiking neurons, relative L1 0.05 per output with them; refused "
+        "by default)",
+    )
     x.set_defaults(func=cmd_export)
 
 
 def cmd_export(args: argparse.Namespace) -> None:
     """Handler of ``neurofeat export``."""
+    from neurofeat.models import spiking_sites
     from neurofeat.models.export import (
+        DRIFT_TOLERANCE,
         ONNX_OPSET,
+        drift,
         export_onnx,
         missing_packages,
         onnx_session,
@@ -57,18 +68,40 @@ def cmd_export(args: argparse.Namespace) -> None:
 
     with torch.no_grad():
         want = prepared.model(x).to_dict()
-    try:
-        names = export_onnx(prepared.model, x, args.out)
-    except OSError as err:
-        raise UsageError(f"cannot write {args.out}: {err.strerror or err}") from None
-    got = run_onnx(onnx_session(args.out), x)
-    worst = max((want[n] - got[n]).abs().max().item() for n in names)
+    from neurofeat._progress import bar
+
+    for step in bar(("trace and write", "onnxruntime"), desc="export", unit="step"):
+        if step == "trace and write":
+            try:
+                names = export_onnx(prepared.model, x, args.out)
+            except OSError as err:
+                raise UsageError(f"cannot write {args.out}: {err.strerror or err}") from None
+        else:
+            got = run_onnx(onnx_session(args.out), x)
+    spiking = bool(spiking_sites(prepared.model).shape[0])
+    rows = drift({n: want[n] for n in names}, got, spiking)
+    measure, limit = DRIFT_TOLERANCE["spiking" if spiking else "dense"]
     h, w = args.resolution
-    outputs = ", ".join(names)
+    worst = max(rows, key=lambda n: rows[n][measure] / limit)
     print(
-        f"{prepared.name} ({prepared.weights}) at {h}x{w} -> {args.out} (ONNX opset "
-        f"{ONNX_OPSET}; outputs {outputs}); onnxruntime on the {source}: largest "
-        f"difference from PyTorch {worst:.3g}"
+        f"{prepared.name} at {h}x{w} -> {args.out} (ONNX opset {ONNX_OPSET}; outputs "
+        f"{', '.join(names)}); onnxruntime against PyTorch on the {source}: "
+        + "; ".join(
+            f"{n} max {r['max_abs']:.3g}, rel L1 {r['rel_l1']:.3g}" for n, r in rows.items()
+        )
     )
-    if worst > 1e-4:
-        print(f"warning: onnxruntime differs from PyTorch by {worst:.3g}", file=sys.stderr)
+    if not rows[worst]["within"]:
+        what = (
+            f"{worst}: {measure} {rows[worst][measure]:.3g} > {limit:g}, the tolerance of a "
+            f"{'spiking' if spiking else 'non-spiking'} network (README, 'ONNX')"
+        )
+        if not args.allow_drift:
+            import os
+
+            os.unlink(args.out)
+            raise UsageError(f"onnxruntime drifts from PyTorch, {what}; the file is removed "
+                             "(--allow-drift keeps it)")  # fmt: skip
+        print(
+            f"neurofeat export: warning: onnxruntime drifts from PyTorch, {what}", file=sys.stderr
+        )
+    print(f"wrote {args.out}", file=sys.stderr)

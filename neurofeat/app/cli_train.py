@@ -23,6 +23,7 @@ from typing import Any
 from neurofeat.app.options import (
     WEIGHTS_METAVAR,
     add_memory_option,
+    add_progress_option,
     add_renamed,
     add_spiking_options,
     network_size,
@@ -159,7 +160,7 @@ def register(subparsers: Any) -> None:
     )
     t.add_argument("--workers", type=non_negative_int, default=0, help="DataLoader workers")
     t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_option(t)
     t.set_defaults(func=cmd_train)
 
 

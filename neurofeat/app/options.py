@@ -47,6 +47,13 @@ WEIGHTS_METAVAR = "shipped|random|PATH"
 """The placeholder of every option that takes weights (``--weights``, ``--init``, ...)."""
 
 
+def add_progress_option(p: argparse.ArgumentParser) -> None:
+    """``--no-progress``: no progress bars on stderr (they are on by default)."""
+    p.add_argument(
+        "--no-progress", action="store_true", help="no progress bars on stderr (shown by default)"
+    )
+
+
 def add_renamed(p: argparse.ArgumentParser, name: str, old: str, **kwargs: Any) -> None:
     """Add option ``name`` and, hidden from ``--help``, its 0.1 spelling ``old`` (same ``dest``:
     the old name's), so that scripts written for 0.1 keep working."""

@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from neurofeat._progress import bar
+
 from .labels import KeypointLabels, LabelStore, MatchLabels, _as_xy
 from .sequence import CameraIntrinsics
 
@@ -315,7 +317,7 @@ class ClassicalLabeller:
             if seq is not None and len(seq) != n:
                 raise ValueError(f"{name} has {len(seq)} entries but there are {n} frames")
         keypoints = []
-        for i, frame in enumerate(frames):
+        for i, frame in enumerate(bar(frames, desc="labelling: keypoints", unit="frame")):
             mask = None
             if semantic_masks is not None:
                 mask = np.asarray(semantic_masks[i]).astype(bool)
@@ -325,7 +327,7 @@ class ClassicalLabeller:
             keypoints.append(kp)
         pair_list = self.default_pairs(n) if pairs is None else list(pairs)
         num_matches = 0
-        for a, b in pair_list:
+        for a, b in bar(pair_list, desc="labelling: matches", unit="pair"):
             if not (0 <= a < n and 0 <= b < n):
                 raise ValueError(f"pair ({a}, {b}) is outside the {n} frames")
             if geometric:

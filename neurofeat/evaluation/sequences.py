@@ -47,6 +47,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import nn
 
+from neurofeat._progress import bar
 from neurofeat.data import ECDSequence, EDSSequence, TUMVIESequence, open_sequence
 from neurofeat.evaluation.classical import ClassicalConfig, detect_and_describe, match_features
 from neurofeat.evaluation.config import (
@@ -369,7 +370,8 @@ def evaluate_sequences(
         feats: dict[str, dict[int, _Features]] = {m: {} for m in cfg.methods if m != "oracle"}
         pending: list[tuple[list[int], torch.Tensor]] = []
 
-        for t, surface in surfaces_at_times(seq.iter_events(), list(by_time), h_full, w_full):
+        surfaces = surfaces_at_times(seq.iter_events(), list(by_time), h_full, w_full)
+        for t, surface in bar(surfaces, desc=f"eval {name}", total=len(by_time), unit="frame"):
             cropped = np.ascontiguousarray(surface[:, y0 : y0 + crop[0], x0 : x0 + crop[1]])
             for m in cfg.methods:
                 if m in CLASSICAL_METHODS:

@@ -229,7 +229,10 @@ def convert_to_snn(
         batches = list(calibration_batches)
         if not batches:
             raise ValueError("calibration_batches is empty: give at least one MCTS batch")
+        from neurofeat._progress import bar
+
+        shown = batches if method != "max" else bar(batches, desc="SNN calibration", unit="batch")
         neurons.calibrate(
-            snn, batches, method=method, percentile=percentile, forward=forward or _run_model
+            snn, shown, method=method, percentile=percentile, forward=forward or _run_model
         )
     return snn

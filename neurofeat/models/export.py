@@ -23,7 +23,15 @@ from pathlib import Path
 import torch
 from torch import nn
 
-__all__ = ["ONNX_OPSET", "export_onnx", "missing_packages", "onnx_session", "run_onnx"]
+__all__ = [
+    "DRIFT_TOLERANCE",
+    "ONNX_OPSET",
+    "drift",
+    "export_onnx",
+    "missing_packages",
+    "onnx_session",
+    "run_onnx",
+]
 
 #: The first opset with ``BitCast``, which the exact spiking GELU / SiLU lookup needs.
 ONNX_OPSET = 26
@@ -152,3 +160,34 @@ def run_onnx(session, x: torch.Tensor) -> dict[str, torch.Tensor]:
     names = [o.name for o in session.get_outputs()]
     values = session.run(names, {session.get_inputs()[0].name: x.detach().cpu().numpy()})
     return {n: torch.from_numpy(v) for n, v in zip(names, values, strict=True)}
+
+
+#: What ``neurofeat export`` accepts between onnxruntime and PyTorch, per output. A network
+#: without spiking neurons runs the same float operations, so it agrees to float rounding:
+#: ``max_abs`` (largest elementwise difference) at most 1e-4 (measured: 2.4e-5 on the shipped
+#: ANN at 160x240). A spiking network does not: onnxruntime's convolutions sum in another
+#: order, the last bits of a neuron's input differ, and where that input lies on a count
+#: boundary the count flips by one, which every later layer carries on (on the shipped SNN
+#: 0.8-1.3 % of the counts under 1e-6 weight noise). Its elementwise difference is then as
+#: large as one step of a neuron (0.2-0.6 on ``desc_raw``), so its tolerance is on the whole
+#: output: ``rel_l1 = sum|onnx - torch| / sum|torch|`` at most 0.05 (measured 0.002-0.014 on the
+#: shipped SNN at 160x240 and 480x640, ``benchmarks/README.md``).
+DRIFT_TOLERANCE = {"dense": ("max_abs", 1e-4), "spiking": ("rel_l1", 0.05)}
+
+
+def drift(
+    want: dict[str, torch.Tensor], got: dict[str, torch.Tensor], spiking: bool
+) -> dict[str, dict[str, float]]:
+    """Per output: ``max_abs``, ``rel_l1``, the measure :data:`DRIFT_TOLERANCE` judges by, its
+    ``limit`` and whether it is ``within`` it."""
+    measure, limit = DRIFT_TOLERANCE["spiking" if spiking else "dense"]
+    result = {}
+    for name, ref in want.items():
+        d = (ref.double() - got[name].double()).abs()
+        scale = ref.double().abs().sum().item()
+        row = {
+            "max_abs": d.max().item() if d.numel() else 0.0,
+            "rel_l1": d.sum().item() / scale if scale else float(d.sum().item() > 0),
+        }
+        result[name] = {**row, "measure": measure, "limit": limit, "within": row[measure] <= limit}
+    return result

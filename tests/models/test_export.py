@@ -3,6 +3,8 @@ outputs of PyTorch, the command writes a file onnxruntime loads."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 from torch import nn
@@ -91,12 +93,46 @@ def test_export_command_writes_a_file_onnxruntime_runs(tmp_path, capsys) -> None
     out = tmp_path / "superevent.onnx"
     args = ["export", "--model", "superevent", "--resolution", "40x80", "--out", str(out)]
     assert main(args) == 0
-    text = capsys.readouterr().out
-    assert "largest difference from PyTorch" in text
-    assert float(text.rsplit(" ", 1)[1]) < 1e-4
+    captured = capsys.readouterr()
+    assert "onnxruntime against PyTorch" in captured.out and f"wrote {out}" in captured.err
+    worst = max(float(v) for v in re.findall(r" max ([0-9.e+-]+),", captured.out))
+    assert worst < 1e-4  # a network without spiking neurons: float rounding only
     session = onnx_session(out)
     assert [o.name for o in session.get_outputs()][:2] == ["logits", "prob"]
     assert session.get_inputs()[0].shape == [1, 10, 40, 80]
+
+
+def test_drift_is_judged_per_output_by_the_networks_kind() -> None:
+    from neurofeat.models.export import drift
+
+    ref = {"a": torch.linspace(-1, 1, 1000), "b": torch.ones(10)}
+    near = {"a": ref["a"] + 5e-5, "b": ref["b"]}
+    far = {"a": ref["a"].clone(), "b": ref["b"]}
+    far["a"][0] += 0.5  # one flipped count: large elementwise, small on the whole output
+    assert all(r["within"] for r in drift(ref, near, spiking=False).values())
+    assert not drift(ref, far, spiking=False)["a"]["within"]
+    spiking = drift(ref, far, spiking=True)["a"]
+    assert spiking["within"] and spiking["measure"] == "rel_l1"
+    assert spiking["rel_l1"] == pytest.approx(0.5 / ref["a"].abs().sum().item(), rel=1e-6)
+
+
+def test_export_refuses_drift_above_the_tolerance_unless_allowed(tmp_path, capsys, monkeypatch):
+    from neurofeat.app.cli import main
+    from neurofeat.models import export
+
+    out = tmp_path / "snn.onnx"
+    args = ["export", "--model", "snn", "--resolution", "80x120", "--out", str(out)]
+    assert main(args) == 0  # the shipped SNN is within its tolerance
+    rel = [float(v) for v in re.findall(r"rel L1 ([0-9.e+-]+)", capsys.readouterr().out)]
+    assert len(rel) == 6 and max(rel) <= export.DRIFT_TOLERANCE["spiking"][1]
+    monkeypatch.setitem(export.DRIFT_TOLERANCE, "spiking", ("rel_l1", 1e-12))
+    out.unlink()
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "onnxruntime drifts from PyTorch" in err[0]
+    assert "--allow-drift keeps it" in err[0] and not out.exists()
+    assert main([*args, "--allow-drift"]) == 0
+    assert "warning: onnxruntime drifts" in capsys.readouterr().err and out.is_file()
 
 
 def test_export_command_refuses_an_unwritable_target(tmp_path, capsys) -> None:
