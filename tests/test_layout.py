@@ -43,4 +43,6 @@ def test_modules_are_small_and_neurofeat_is_its_stage_folders():
     }
     assert {p: n for p, n in sizes.items() if n > 600} == {}
     top = sorted(p.name for p in (ROOT / "neurofeat").glob("*.py"))
-    assert top == ["__init__.py", "__main__.py", "_lazy.py", "atomic.py", "workflows.py"]
+    assert top == [
+        "__init__.py", "__main__.py", "_lazy.py", "_progress.py", "atomic.py", "workflows.py",
+    ]  # fmt: skip

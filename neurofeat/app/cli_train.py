@@ -161,6 +161,12 @@ def register(subparsers: Any) -> None:
     t.add_argument("--workers", type=non_negative_int, default=0, help="DataLoader workers")
     t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     add_progress_option(t)
+    t.add_argument(
+        "--tensorboard", action="store_true",
+        help="also log every step and epoch to OUT/tensorboard (TensorBoard's SummaryWriter; "
+        "pip install 'neurofeat[tensorboard]'); OUT/steps.csv has every step either way "
+        "(default: steps.csv only)",
+    )  # fmt: skip
     t.set_defaults(func=cmd_train)
 
 
@@ -240,6 +246,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         time_budget_s=None if args.time_budget is None else 60.0 * args.time_budget,
         num_workers=args.workers,
         progress=not args.no_progress,
+        tensorboard=args.tensorboard,
         device=args.device,
         D=args.levels,
         sites=args.spiking,

@@ -13,9 +13,71 @@ import torch
 
 from neurofeat.atomic import atomic_save_figure, atomic_write_text
 
-__all__ = ["LOG_FIELDS", "check_same_dataset", "rng_state", "set_rng_state", "write_logs"]
+__all__ = [
+    "LOG_FIELDS",
+    "StepLog",
+    "check_same_dataset",
+    "rng_state",
+    "set_rng_state",
+    "write_logs",
+]
 
 LOG_FIELDS = ("epoch", "step", "total", "det", "desc", "sem", "spikes", "distill", "lr")
+
+
+def _csv_row(row: dict[str, float]) -> str:
+    return ",".join(
+        str(int(row[k])) if k in ("epoch", "step") else repr(float(row.get(k, 0.0)))
+        for k in LOG_FIELDS
+    )
+
+
+class StepLog:
+    """The live log of a run: ``steps.csv``, one line per step, flushed as it goes (``tail -f``
+    it), and with ``tensorboard`` the same scalars in ``OUT/tensorboard`` (TensorBoard's
+    ``SummaryWriter``; ``pip install 'neurofeat[tensorboard]'``). ``log.csv`` stays the record
+    written atomically at each epoch's end; on resume ``steps.csv`` is rewritten from the
+    checkpoint's history, so steps of an interrupted epoch, which the resumed run redoes,
+    appear once."""
+
+    def __init__(self, out_dir: Path, history_steps: list[dict[str, float]], tensorboard: bool):
+        self.path = Path(out_dir) / "steps.csv"
+        self.file = open(self.path, "w", buffering=1, encoding="utf-8")  # noqa: SIM115
+        self.file.write(",".join(LOG_FIELDS) + "\n")
+        for row in history_steps:
+            self.file.write(_csv_row(row) + "\n")
+        self.file.flush()
+        self.writer = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError as err:
+                self.file.close()
+                raise ImportError(
+                    "--tensorboard needs the tensorboard package: pip install "
+                    "'neurofeat[tensorboard]'"
+                ) from err
+            self.writer = SummaryWriter(log_dir=str(Path(out_dir) / "tensorboard"))
+
+    def step(self, row: dict[str, float]) -> None:
+        self.file.write(_csv_row(row) + "\n")
+        self.file.flush()
+        if self.writer is not None:
+            for key in LOG_FIELDS[2:]:
+                if key in row:
+                    self.writer.add_scalar(f"step/{key}", float(row[key]), int(row["step"]))
+
+    def epoch(self, summary: dict[str, float], step: int) -> None:
+        if self.writer is not None:
+            for key, value in summary.items():
+                if key not in ("epoch", "steps", "seconds"):
+                    self.writer.add_scalar(f"epoch/{key}", float(value), step)
+            self.writer.flush()
+
+    def close(self) -> None:
+        self.file.close()
+        if self.writer is not None:
+            self.writer.close()
 
 
 def write_logs(out_dir: Path, history: dict[str, list[dict[str, float]]], config: dict) -> None:

@@ -21,7 +21,9 @@ Files in ``out_dir`` (rank 0 only, each written atomically):
   history, so ``resume=True`` continues exactly where it stopped;
 * ``log.csv`` / ``log.json`` -- one row per step (``epoch, step, total, det, desc, sem, lr``),
   and per-epoch means in the JSON;
-* ``loss.png`` -- the loss curves (matplotlib, no pyplot state).
+* ``loss.png`` -- the loss curves (matplotlib, no pyplot state);
+* ``steps.csv`` -- the live log: one line per step, flushed as it goes (``tail -f``), and with
+  ``tensorboard=True`` the same scalars under ``tensorboard/``.
 
 Determinism: the batch order comes from ``DistributedSampler(seed=seed)`` with ``set_epoch``; the
 augmentation of item ``k`` in epoch ``e`` from ``default_rng([seed, e, k])``
@@ -47,10 +49,6 @@ from torch.utils.data import DataLoader, DistributedSampler
 
 from neurofeat.models import (
     MODEL_NAMES,
-    RANDOM_WEIGHTS,
-    LoadedModel,
-    build_model,
-    load_model,
 )
 from neurofeat.models.checkpoint import load_checkpoint, save_checkpoint
 from neurofeat.training.dataset import PairDataset, collate_pairs
@@ -63,10 +61,12 @@ from neurofeat.training.distributed import (
     unwrap_model,
     wrap_model,
 )
+from neurofeat.training.initial import build_training_model
 from neurofeat.training.losses import LossConfig
 from neurofeat.training.prepared import PreparedPairDataset
 from neurofeat.training.recipe import CONFIG_FIELDS, LOSS_FIELDS, Recipe, resolve_config
 from neurofeat.training.run_files import (
+    StepLog,
     check_same_dataset,
     rng_state,
     set_rng_state,
@@ -146,6 +146,8 @@ class TrainConfig:
     ``cosine``, SuperEvent's margins). A value set here is honoured, and a note says where
     it differs from the checkpoint's (resuming, it is refused).
         progress: show a tqdm progress bar (rank 0).
+        tensorboard: also log every step and epoch to ``out_dir/tensorboard`` (rank 0;
+            ``steps.csv`` has every step either way).
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (CUDA if available; with
             DDP each rank takes ``cuda:LOCAL_RANK``).
     """
@@ -180,6 +182,7 @@ class TrainConfig:
     desc_normalization: str | None = None
     progress: bool = True
     device: str = "cpu"
+    tensorboard: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "out_dir", str(self.out_dir))
@@ -308,48 +311,6 @@ class TrainResult:
 
 
 # --------------------------------------------------------------------------- model
-
-
-def build_training_model(
-    config: TrainConfig,
-    dataset: PairDataset | PreparedPairDataset | None = None,
-    *,
-    for_resume: bool = False,
-) -> LoadedModel:
-    """The network to train, from ``config.init_checkpoint`` by :func:`neurofeat.models.load_model`.
-
-    ``init_checkpoint`` is ``"shipped"``, ``"random"`` (seeded by ``config.seed``; what None
-    means) or a checkpoint. An ``"snn"`` is an SNN checkpoint as is, or its ANN converted and
-    calibrated on ``config.calibration_samples`` views of ``dataset``. ``for_resume`` builds the
-    architecture only (an uncalibrated SNN), whose weights and bounds the checkpoint will set.
-    """
-    if for_resume:
-        model = build_model(
-            config.model, seed=config.seed, D=config.D, gamma=config.gamma, sites=config.sites
-        )  # an SNN uncalibrated: the checkpoint sets its bounds
-        return LoadedModel(config.model, model, f"the checkpoint {config.checkpoint_path}", None)
-
-    def calibration_batches() -> list[torch.Tensor]:
-        if dataset is None:
-            raise ValueError("converting to an SNN needs a dataset to calibrate on")
-        return dataset.calibration_batches(config.calibration_samples)
-
-    return load_model(
-        config.model,
-        config.init_checkpoint or RANDOM_WEIGHTS,
-        seed=config.seed,
-        calibrate_on=calibration_batches,
-        D=config.D,
-        gamma=config.gamma,
-        calibration_method=config.calibration_method,
-        calibration_note=(
-            f"{config.calibration_method} over {config.calibration_samples} training views"
-        ),
-        sites=config.sites,
-    )
-
-
-# --------------------------------------------------------------------------- files
 
 
 def _save(
@@ -513,9 +474,40 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
         collate_fn=collate_pairs,
     )
     loss_cfg = config.loss_config()
+    t_start = time.monotonic()
+    stopped = False
+    epoch = start_epoch - 1
+    live = StepLog(out_dir, history["steps"], config.tensorboard) if ctx.is_main else None
+    try:
+        epoch, stopped = _epochs(
+            config, net, loader, sampler, dataset, optimizer, teacher, loss_cfg, ctx, history,
+            identity, recipe, live, start_epoch, global_step, t_start,
+        )  # fmt: skip
+    finally:
+        if live is not None:
+            live.close()
+    model = unwrap_model(net)
+    model.eval()
+    return TrainResult(
+        model,
+        config.checkpoint_path if ctx.is_main else None,
+        epoch + 1,
+        history,
+        stopped,
+        built.weights,
+    )
+
+
+def _epochs(
+    config: TrainConfig, net: Any, loader: Any, sampler: Any, dataset: Any, optimizer: Any,
+    teacher: Any, loss_cfg: LossConfig, ctx: Any, history: dict, identity: Any, recipe: Recipe,
+    live: StepLog | None, start_epoch: int, global_step: int, t_start: float,
+) -> tuple[int, bool]:  # fmt: skip
+    """The epochs of :func:`_train`; returns the last epoch run and whether the time budget
+    stopped them."""
     from tqdm.auto import tqdm
 
-    t_start = time.monotonic()
+    out_dir = Path(config.out_dir)
     stopped = False
     epoch = start_epoch - 1
     for epoch in range(start_epoch, config.epochs):
@@ -554,6 +546,8 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
             row = {"epoch": epoch, "step": global_step, "lr": optimizer.param_groups[0]["lr"]}
             row.update(zip(_TERMS, map(float, values), strict=True))
             rows.append(row)
+            if live is not None:
+                live.step(row)
             bar.set_postfix(loss=f"{row['total']:.3f}")
             bar.update(1)
         bar.close()
@@ -568,6 +562,8 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
                 recipe,
             )  # fmt: skip
             write_logs(out_dir, history, asdict(config))
+            if live is not None:
+                live.epoch(summary, global_step)
         if config.time_budget_s is not None:
             elapsed = time.monotonic() - t_start
             epoch_s = time.monotonic() - t_epoch
@@ -575,13 +571,4 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
             if _agree(over, ctx):
                 stopped = True
                 break
-    model = unwrap_model(net)
-    model.eval()
-    return TrainResult(
-        model,
-        config.checkpoint_path if ctx.is_main else None,
-        epoch + 1,
-        history,
-        stopped,
-        built.weights,
-    )
+    return epoch, stopped

@@ -121,10 +121,20 @@ def test_train_command_trains_on_a_simulated_sequence_and_resumes(tmp_path, caps
     args.func(args)
     assert "1 epochs" in capsys.readouterr().out
     assert (tmp_path / "run" / "labels" / "sim_100" / "matches").is_dir()
-    args = _cli(base + ["--epochs", "2", "--resume"])
+    args = _cli(base + ["--epochs", "2", "--resume", "--tensorboard"])
     args.func(args)
     assert "2 epochs" in capsys.readouterr().out
-    assert len((tmp_path / "run" / "log.csv").read_text().strip().splitlines()) == 3
+    run = tmp_path / "run"
+    assert len((run / "log.csv").read_text().strip().splitlines()) == 3
+    # the live log: every step once, across the resume, as log.csv records them
+    assert (run / "steps.csv").read_text() == (run / "log.csv").read_text()
+    pytest.importorskip("tensorboard", reason="tensorboard is an extra (.[tensorboard])")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run / "tensorboard"))
+    events.Reload()
+    assert [e.step for e in events.Scalars("step/total")] == [2]  # the resumed run's step
+    assert "epoch/total" in events.Tags()["scalars"]
 
 
 def test_train_command_refuses_missing_inputs(tmp_path):
