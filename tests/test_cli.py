@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import cv2
 import numpy as np
@@ -216,9 +217,20 @@ def test_detect_draws_keypoints_and_matches(recording, tmp_path, capsys):
     out = tmp_path / "matches.png"
     code, text, err = run(capsys, "detect", recording, "--out", out, "--model", "ann")
     assert code == 0, err
-    assert "mutual-NN matches" in text
+    assert "mutual-NN matches" in text and f"wrote {out}" in err
     image = cv2.imread(str(out))
-    assert image.shape == (H, 2 * W, 3)
+    from neurofeat.features.drawing import INLIER, MIN_WIDTH, OUTLIER
+
+    scale = -(-MIN_WIDTH // (2 * W))
+    assert image.shape[1] == 2 * W * scale >= MIN_WIDTH  # scaled up to be readable
+    assert image.shape[0] > H * scale  # the caption band below the frames
+    band = image[H * scale :]
+    assert (band == 255).mean() > 0.8 and (band < 100).any()  # white, with black text
+    colours = {tuple(int(v) for v in c) for c in image.reshape(-1, 3)}
+    matched = re.search(r"(\d+) mutual-NN matches(, (\d+) RANSAC inliers)?", text)
+    if matched.group(2):  # at least 8 matches: inliers and outliers in their two colours
+        assert INLIER in colours
+        assert (OUTLIER in colours) == (int(matched.group(3)) < int(matched.group(1)))
 
 
 def test_detect_compile_gives_the_eager_keypoints(recording, tmp_path, capsys, monkeypatch):

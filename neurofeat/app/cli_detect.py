@@ -28,6 +28,7 @@ from neurofeat.app.options import (
     network_size,
     non_negative_int,
     positive_int,
+    since_start,
     write_atomic,
 )
 
@@ -143,13 +144,22 @@ def cmd_detect(args: argparse.Namespace) -> None:
         border=args.border,
         require_events=not args.allow_event_free,
     )
-    image = draw_matches(s0, s1, matches)
+    from neurofeat.app.energy_text import provenance_lines
+    from neurofeat.features.drawing import ransac_inliers
+
+    weights = provenance_lines(prepared, "", False)[0].lstrip("# ").split(" (--verbose")[0]
+    at0, at1 = since_start(t0, t_start), since_start(t1, t_start)
+    inliers = ransac_inliers(matches)
+    fit = "" if inliers is None else f", {int(inliers.sum())} RANSAC inliers"
+    summary = (
+        f"{len(matches.xy0)} and {len(matches.xy1)} keypoints at {at0} and {at1} from the "
+        f"first event, {len(matches.pairs)} mutual-NN matches{fit}"
+    )
+    caption = f"{weights}; {rec.source}, {res[0]}x{res[1]}; {summary}"
+    image = draw_matches(s0, s1, matches, caption=caption)
     ok, encoded = cv2.imencode(suffix, image)
     if not ok:
         raise UsageError(f"OpenCV could not encode {args.out}")
     write_atomic(args.out, encoded.tobytes())
-    print(
-        f"{prepared.name} ({prepared.weights}): {len(matches.xy0)} and {len(matches.xy1)} "
-        f"keypoints at t={t0} and {t1} us, {len(matches.pairs)} mutual-NN matches"
-    )
+    print(f"{prepared.name}: {summary}")
     print(f"wrote {args.out}", file=sys.stderr)
