@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -71,15 +72,14 @@ def plot_energy(
     if comp is None:
         df = report.by_layer()  # type: ignore[union-attr]
         df = df[df["energy_pj"] > 0].sort_values("energy_pj", ascending=False)
-        if top is not None:
-            df = df.head(top)
+        df = _with_others(df, top, ["energy_pj", "macs", "acs"])
         df = df.iloc[::-1]
         fig = _new_figure(9, 0.3 * len(df) + 1.5)
         ax = fig.add_subplot()
         y = np.arange(len(df))
         ax.barh(y, df["energy_pj"] * 1e-6, color="tab:blue")
         names = [
-            f"{n}  ({m:,} MAC, {a:,} AC)"
+            f"{n}  ({int(m):,} MAC, {int(a):,} AC)"
             for n, m, a in zip(df["name"], df["macs"], df["acs"], strict=True)
         ]
         ax.set_yticks(y, names, fontsize=7)
@@ -90,8 +90,7 @@ def plot_energy(
         df = comp.table.copy()
         df["peak"] = df[[f"energy_pj_{la}", f"energy_pj_{lb}"]].max(axis=1)
         df = df[df["peak"] > 0].sort_values("peak", ascending=False)
-        if top is not None:
-            df = df.head(top)
+        df = _with_others(df, top, [f"energy_pj_{la}", f"energy_pj_{lb}"])
         df = df.iloc[::-1]
         fig = _new_figure(9, 0.4 * len(df) + 1.5)
         ax = fig.add_subplot()
@@ -109,6 +108,19 @@ def plot_energy(
     if path is not None:
         save_figure(fig, path)
     return fig
+
+
+def _with_others(df: Any, top: int | None, sums: list[str]) -> Any:
+    """The ``top`` rows of ``df`` and one ``others (K layers)`` row holding the sum of the rest
+    in the columns ``sums``, so that the plot accounts for every layer."""
+    import pandas as pd
+
+    if top is None or len(df) <= top:
+        return df
+    rest = df.iloc[top:]
+    row = {c: rest[c].sum() for c in sums}
+    row["name"] = f"others ({len(rest)} layers)"
+    return pd.concat([df.head(top), pd.DataFrame([row])], ignore_index=True)
 
 
 def plot_firing_rates(report: EnergyReport, path: str | os.PathLike[str] | None = None) -> Figure:

@@ -173,6 +173,13 @@ def test_plots_write_png_files(tmp_path, x):
     snn = energy.profile(Net(True), x)
     fig = energy.plot_energy(ann, snn, path=tmp_path / "energy.png")
     assert len(fig.axes[0].patches) == 2 * len(energy.compare(ann, snn).table)
+    layers = ann.by_layer()
+    shown = layers[layers["energy_pj"] > 0]
+    fig = energy.plot_energy(ann, top=2)  # the rest in one bar: every layer accounted for
+    bars = fig.axes[0].patches
+    labels = [t.get_text() for t in fig.axes[0].get_yticklabels()]
+    assert len(bars) == 3 and labels[0].startswith(f"others ({len(shown) - 2} layers)")
+    assert sum(b.get_width() for b in bars) == pytest.approx(shown["energy_pj"].sum() * 1e-6)
     energy.plot_firing_rates(snn, path=tmp_path / "firing.png")
     for name in ("energy.png", "firing.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
