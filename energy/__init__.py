@@ -18,6 +18,7 @@ from .costs import (
     with_sram,
 )
 from .counting import CONVENTIONS, SPIKE_DETECTION, OpCounter
+from .many import ManyReport, profile_many
 from .neurobench import NEURON_TYPES, neurobench_model
 from .plots import plot_energy, plot_firing_rates, save_figure
 from .profiling import EnergyWarning, profile
@@ -43,6 +44,8 @@ from .sources import (
 from .spikes import SpikeInfo
 
 __all__ = [
+    "ManyReport",
+    "profile_many",
     "NEURON_TYPES",
     "neurobench_model",
     "CATEGORIES",

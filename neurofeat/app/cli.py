@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from neurofeat import __version__
+from neurofeat.app.cli_windows import add_window_options, over_time
 from neurofeat.app.inputs import (
     RESOLUTION_HELP,
     add_events_options,
@@ -206,6 +207,7 @@ def _parser() -> argparse.ArgumentParser:
         "(default: 20; csv and json always hold every layer)",
     )
     _add_output_options(e)
+    add_window_options(e)
 
     f = sub.add_parser(
         "firing-rates",
@@ -215,6 +217,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_model_options(f)
     f.add_argument("--resolution", type=network_size, metavar="HxW", help=RESOLUTION_HELP)
     _add_output_options(f)
+    add_window_options(f)
 
     i = sub.add_parser(
         "info",
@@ -309,6 +312,9 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     from neurofeat.app.energy_text import energy_text
     from neurofeat.app.reports import compare_document, energy_document
 
+    if args.every is not None or args.windows is not None:
+        _include(args)
+        return over_time(args, "energy")
     check_outputs(args.out, args.plot)
     check_plot_path(args.plot)
     _include(args)  # a bad --include is refused before any work
@@ -413,6 +419,8 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
 
     if args.model != "snn":
         raise UsageError(f"--model {args.model} has no spiking neurons; use --model snn")
+    if args.every is not None or args.windows is not None:
+        return over_time(args, "firing-rates")
     check_outputs(args.out, args.plot)
     check_plot_path(args.plot)
     rec, x, source = profiled_input(args)

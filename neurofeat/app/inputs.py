@@ -192,3 +192,50 @@ def prepare_network(args: argparse.Namespace, name: str, recording: Any, resolut
         D=args.levels,
         sites=args.spiking,
     )
+
+
+def event_stream(args: argparse.Namespace) -> tuple[Any, tuple[int, int], int, int, str]:
+    """``(chunks(t_start, t_end), sensor_hw, t_first, t_last, source)`` of ``--events`` (the
+    sample without it): the events streamed in time order, for surfaces along the recording
+    (``--every`` / ``--windows``). Camera files, ECD ``events.txt`` and HDF5 / ``.npz`` files
+    stream from disk; other recordings are read whole."""
+    from neurofeat.data.camera import camera_format
+    from neurofeat.input.recording import load_recording, open_windows
+    from neurofeat.input.sample import load_sample
+
+    path = args.events
+    source: Any = None
+    if path is None:
+        if args.sensor_size is not None:
+            raise UsageError("--sensor-size needs --events (the sample stores its size)")
+        rec = load_sample()
+    elif camera_format(path) is not None and Path(path).is_file():
+        from neurofeat.data.camera import CameraFile
+
+        source = CameraFile(path, sensor_hw=args.sensor_size)
+    else:
+        source = _ecd_events(path, args.sensor_size)
+        if source is None and Path(path).exists():
+            source = open_windows(path, args.sensor_size)
+        rec = None if source is not None else load_recording(path, sensor_hw=args.sensor_size)
+    if source is None:  # a recording in memory
+        step = 1 << 20
+
+        def from_memory(t_start: int, t_end: int) -> Any:
+            events = rec.events
+            for i in range(0, len(events), step):
+                yield events.slice(i, min(i + step, len(events)))
+
+        t_first, t_last = rec.t_range_us
+        return from_memory, (rec.height, rec.width), t_first, t_last, rec.source
+    scan = source.scan()
+
+    from neurofeat.data import ECDSequence
+
+    def from_disk(t_start: int, t_end: int) -> Any:
+        if isinstance(source, ECDSequence):  # an ECD events.txt streams from its start
+            return source.iter_events()
+        return source.iter_events(t_start, t_end)
+
+    name = str(getattr(source, "path", path))
+    return from_disk, tuple(source.sensor_hw), scan.t_first_us, scan.t_last_us, name
