@@ -160,3 +160,48 @@ def test_a_failing_rank_ends_every_rank_with_its_one_line_error(tmp_path):
     errors = [(tmp_path / f"rank{r}.txt").read_text() for r in (0, 1)]
     assert errors[0] == errors[1] and errors[0].startswith("rank 1: RuntimeError:")
     assert "\n" not in errors[0]
+
+
+def _prepared(folder, n_ids: int = 3, h: int = 80, w: int = 120):
+    from .prepared_layout import random_surface, save_sg_matches, save_time_surface
+
+    ids = [f"{10 + k:08d}" for k in range(n_ids)]
+    for sub in ("time_surfaces", "sg_matches"):
+        (folder / sub).mkdir(parents=True)
+    for k, image_id in enumerate(ids):
+        save_time_surface(folder / "time_surfaces" / f"{image_id}.npz", random_surface(h, w, k))
+    kp = np.array([[5.0, 5.0], [20.0, 30.0]])
+    for a, b in zip(ids, ids[1:], strict=False):
+        save_sg_matches(folder / "sg_matches" / f"{a}_{b}.npz", kp, kp, np.arange(2), a, b)
+    return folder
+
+
+def test_energy_over_a_data_set_profiles_every_labelled_frame(tmp_path, capsys):
+    from neurofeat.data import SimulatorConfig, simulate, write_ecd_sequence
+    from neurofeat.data.prepared import PreparedSequence
+    from neurofeat.models import load_model
+
+    root = tmp_path / "data" / "test" / "ddd20"
+    _prepared(root / "rec1")
+    _prepared(root / "rec2", n_ids=2)
+    ecd = write_ecd_sequence(simulate(SimulatorConfig(duration_s=0.3, seed=5)), tmp_path / "ecd")
+    out = tmp_path / "d.json"
+    code, _, err = _run(capsys, "energy", tmp_path / "data", ecd, "--model", "ann",
+                        "--resolution", "80x120", "--every", "100ms", "--format", "json",
+                        "--out", out, "--no-progress")  # fmt: skip
+    assert code == 0, err
+    doc = json.loads(out.read_text())
+    sequences = [r["sequence"] for r in doc["rows"]]
+    assert sequences == ["rec1"] * 3 + ["rec2"] * 2 + ["ecd"] * 2  # frames; 100 ms windows
+    per = {r["sequence"]: r for r in doc["per_sequence"]}
+    assert per["rec1"]["count"] == 3 and per["ecd"]["count"] == 2
+    ann = load_model("ann").model  # a hand loop over one prepared frame
+    s = PreparedSequence(root / "rec1").surface("00000010")
+    from neurofeat.input.crop import center_crop
+
+    x = torch.from_numpy(np.ascontiguousarray(center_crop(s, RES)))[None]
+    assert doc["rows"][0]["energy_pj"] == energy.profile(ann, x).energy_pj
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    code, _, err = _run(capsys, "energy", empty, "--model", "ann")
+    assert code == 2 and err.count("\n") == 1 and str(empty) in err

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from neurofeat import __version__
-from neurofeat.app.cli_windows import add_window_options, over_time
+from neurofeat.app.cli_windows import add_window_options, over_data, over_time
 from neurofeat.app.inputs import (
     RESOLUTION_HELP,
     add_events_options,
@@ -312,6 +312,9 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     from neurofeat.app.energy_text import energy_text
     from neurofeat.app.reports import compare_document, energy_document
 
+    if args.data:
+        _include(args)
+        return over_data(args, "energy")
     if args.every is not None or args.windows is not None:
         _include(args)
         return over_time(args, "energy")
@@ -419,6 +422,8 @@ def _cmd_firing_rates(args: argparse.Namespace) -> None:
 
     if args.model != "snn":
         raise UsageError(f"--model {args.model} has no spiking neurons; use --model snn")
+    if args.data:
+        return over_data(args, "firing-rates")
     if args.every is not None or args.windows is not None:
         return over_time(args, "firing-rates")
     check_outputs(args.out, args.plot)

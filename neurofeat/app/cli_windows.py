@@ -18,10 +18,16 @@ from typing import Any
 
 from neurofeat.app.options import UsageError, emit
 
-__all__ = ["add_window_options", "over_time"]
+__all__ = ["add_window_options", "over_data", "over_time"]
 
 
 def add_window_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "data", nargs="*", metavar="DATA",
+        help="data set folders, as eval takes them (ECD, EDS, TUM-VIE sequences; SuperEvent "
+        "prepared data, every time surface): profile their surfaces instead of --events "
+        "(default: none, --events or the sample)",
+    )  # fmt: skip
     group = p.add_mutually_exclusive_group()
     group.add_argument(
         "--every",
@@ -185,3 +191,116 @@ def _plot(many: Any, args: argparse.Namespace, name: str) -> None:
     fig.tight_layout()
     energy.save_figure(fig, args.plot, dpi=110)
     print(f"wrote {args.plot}", file=sys.stderr)
+
+
+def _data_sources(args: argparse.Namespace) -> list[tuple[str, Any]]:
+    """``(name, reader)`` of each DATA folder: SuperEvent prepared sequences (at or under it)
+    or an ECD / EDS / TUM-VIE sequence (layout detected, as ``eval`` does)."""
+    from pathlib import Path
+
+    from neurofeat.app.cli_train import holds_prepared
+    from neurofeat.data import open_sequence
+    from neurofeat.data.prepared import find_prepared_sequences
+
+    found: list[tuple[str, Any]] = []
+    for path in args.data:
+        if not Path(path).is_dir():
+            raise FileNotFoundError(f"data folder not found: {path}")
+        if holds_prepared(path):
+            found += [(s.name, s) for s in find_prepared_sequences(path, None)]
+        else:
+            seq = open_sequence(
+                path, calibration=getattr(args, "calibration", None), purpose="energy"
+            )
+            found.append((seq.root.name or str(seq.root), seq))
+    return found
+
+
+def over_data(args: argparse.Namespace, command: str) -> None:
+    """``neurofeat energy DATA...``: every surface of SuperEvent prepared data (its labelled
+    frames), and of event sequences the surfaces ``--every`` (default 50 ms) or ``--windows``
+    along each; the report of :func:`over_time` with a ``sequence`` column and per-sequence
+    rows."""
+    import numpy as np
+    import torch
+
+    import energy
+    from neurofeat._progress import bar
+    from neurofeat.app.options import check_outputs, check_plot_path
+    from neurofeat.app.reports import document_header
+    from neurofeat.data.prepared import PreparedSequence
+    from neurofeat.input.crop import center_crop, valid_crop_size
+    from neurofeat.input.timeline import active_fraction, stream_surfaces
+    from neurofeat.models import load_model
+
+    check_outputs(args.out, args.plot)
+    check_plot_path(args.plot)
+    sources = _data_sources(args)
+    if args.every is None and args.windows is None:
+        args.every = "50ms"
+
+    def sequence_items(name: str, seq: Any):
+        if isinstance(seq, PreparedSequence):
+            for image_id in sorted({i for pair in seq.pairs for i in pair}):
+                s = seq.surface(image_id)
+                yield name, image_id, s
+            return
+        from neurofeat.data.camera import scan_chunks
+
+        scan = scan_chunks(seq.iter_events(), seq.root)
+        for t, s, _ in stream_surfaces(seq.iter_events(), _times(args, scan.t_first_us,
+                                       scan.t_last_us), (seq.height, seq.width)):  # fmt: skip
+            yield name, (t - scan.t_first_us) / 1e6, s
+
+    first = next(sequence_items(*sources[0]), None)
+    if first is None:
+        raise UsageError(f"{args.data[0]}: no surface to profile")
+    h, w = first[2].shape[-2:]
+    res = args.resolution or valid_crop_size(h, w)
+    args.resolution = res
+    model_name = "snn" if command == "firing-rates" else args.model
+    views = _take(sequence_items(*sources[0]), args.calibration_samples)
+    calibration = [torch.from_numpy(np.ascontiguousarray(center_crop(s, res)))[None]
+                   for _, _, s in views]  # fmt: skip
+    prepared = load_model(model_name, args.weights, seed=args.seed, calibrate_on=calibration,
+                          D=args.levels, sites=args.spiking,
+                          calibration_note=f"max over {len(calibration)} surfaces of "
+                          f"{sources[0][0]} at {res[0]}x{res[1]}")  # fmt: skip
+
+    def items():
+        for name, seq in sources:
+            for seq_name, when, s in sequence_items(name, seq):
+                cropped = np.ascontiguousarray(center_crop(s, res))
+                yield torch.from_numpy(cropped)[None], {
+                    "sequence": seq_name, "frame": str(when), "active_fraction":
+                    active_fraction(cropped)}  # fmt: skip
+
+    options = _profile_options(args) if command == "energy" else {}
+    many = energy.profile_many(prepared.model, bar(items(), desc=f"{command} data set",
+                                                   unit="surface"), **options)  # fmt: skip
+    names = ", ".join(n for n, _ in sources)
+    head = document_header(command, prepared, res, f"{many.count} surfaces of {len(sources)} "
+                           f"sequence(s): {names}")  # fmt: skip
+    per_sequence = many.rows.groupby("sequence", sort=False)["energy_mj"].agg(
+        ["count", "mean", "std", "min", "max"]).reset_index()  # fmt: skip
+    doc = {**head, "windows": {"every": args.every, "count": many.count}, **many.to_dict(),
+           "per_sequence": per_sequence.to_dict("records"),
+           "correlation_energy_active": many.correlation("active_fraction")}  # fmt: skip
+    if args.format == "json":
+        emit(json.dumps(doc, indent=1, default=float) + "\n", args.out)
+    elif args.format == "csv":
+        emit(many.rows.to_csv(index=False), args.out)
+    else:
+        text = _text(many, doc, command, args)
+        text += "\nper sequence (energy per inference, mJ):\n" + per_sequence.to_string(
+            index=False, float_format=lambda v: f"{v:.4f}") + "\n"  # fmt: skip
+        emit(text, args.out)
+
+
+def _take(iterable: Any, n: int) -> list[Any]:
+    out = []
+    for item in iterable:
+        out.append(item)
+        if len(out) == n:
+            break
+    return out
