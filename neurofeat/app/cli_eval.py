@@ -155,7 +155,6 @@ def cmd_eval(args: argparse.Namespace) -> None:
         EvalConfig,
         calibration_surfaces,
         evaluate_sequences,
-        load_eval_models,
     )
 
     default = "superevent,ann,snn,orb" if args.protocol == "pose" else "ann,snn,orb"
@@ -203,19 +202,8 @@ def cmd_eval(args: argparse.Namespace) -> None:
         seed=args.seed,
         **options,
     )
-    weights = {
-        name: getattr(args, f"{name}_weights")
-        for name in ("superevent", "ann", "snn")
-        if getattr(args, f"{name}_weights")
-    }
-    loaded = load_eval_models(
-        methods,
-        weights,
-        lambda: calibration_surfaces(sequences[0], args.calibration_samples, args.crop),
-        seed=args.seed,
-        D=args.levels,
-        sites=args.spiking,
-    )
+    loaded = _load(args, methods, lambda: calibration_surfaces(
+        sequences[0], args.calibration_samples, args.crop))  # fmt: skip
     result = evaluate_sequences(sequences, config, _models(loaded, args.compile))
     if args.bootstrap:
         result.with_bootstrap(args.bootstrap, seed=args.seed, reference=args.reference)
@@ -225,6 +213,21 @@ def cmd_eval(args: argparse.Namespace) -> None:
     for name, m in loaded.items():  # which weights each network scored with
         print(f"{name} weights: {m.weights}" + (f"; neuron bounds: {m.calibration}"
               if m.calibration else ""), file=sys.stderr)  # fmt: skip
+
+
+def _load(args: argparse.Namespace, methods: tuple[str, ...], calibrate_on: Any) -> dict:
+    """The networks of the learned ``methods``, with ``--{name}-weights``, the SNN converted
+    and calibrated on ``calibrate_on()`` (:func:`~neurofeat.evaluation.load_eval_models`)."""
+    from neurofeat.evaluation.sequences import load_eval_models
+
+    weights = {
+        name: getattr(args, f"{name}_weights")
+        for name in ("superevent", "ann", "snn")
+        if getattr(args, f"{name}_weights")
+    }
+    return load_eval_models(
+        methods, weights, calibrate_on, seed=args.seed, D=args.levels, sites=args.spiking
+    )
 
 
 def _write_result(args: argparse.Namespace, result: Any, loaded: dict[str, Any]) -> None:
@@ -274,7 +277,6 @@ def _eval_matches(args: argparse.Namespace, methods: tuple[str, ...]) -> None:
     from neurofeat.data.prepared import PreparedSequence, find_prepared_sequences
     from neurofeat.evaluation.config import MatchesConfig
     from neurofeat.evaluation.matches import evaluate_prepared, prepared_calibration_surfaces
-    from neurofeat.evaluation.sequences import load_eval_models
 
     pose_only = {
         "--plot": args.plot, "--thresholds": args.thresholds,
@@ -303,19 +305,8 @@ def _eval_matches(args: argparse.Namespace, methods: tuple[str, ...]) -> None:
         max_pairs_per_sequence=args.max_pairs, sampson_threshold_px=args.epipolar_threshold,
         agreement_px=args.agreement_threshold,
     )  # fmt: skip
-    weights = {
-        name: getattr(args, f"{name}_weights")
-        for name in ("superevent", "ann", "snn")
-        if getattr(args, f"{name}_weights")
-    }
-    loaded = load_eval_models(
-        methods,
-        weights,
-        lambda: prepared_calibration_surfaces(sequences[0], args.calibration_samples, args.crop),
-        seed=args.seed,
-        D=args.levels,
-        sites=args.spiking,
-    )
+    loaded = _load(args, methods, lambda: prepared_calibration_surfaces(
+        sequences[0], args.calibration_samples, args.crop))  # fmt: skip
     result = evaluate_prepared(sequences, config, _models(loaded, args.compile))
     _write_result(args, result, loaded)
     print(f"{len(sequences)} prepared sequence(s), {result.summary['num_pairs'].iloc[0]} "
