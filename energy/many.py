@@ -16,6 +16,7 @@ error instead of its rows, and every rank then raises it, naming the rank.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -49,6 +50,19 @@ def _interval(values: np.ndarray) -> tuple[float, float, float, float]:
     std = float(np.std(values, ddof=1))
     half = float(t.ppf(0.975, n - 1)) * std / math.sqrt(n)
     return mean, std, mean - half, mean + half
+
+
+def _trim() -> None:
+    """Give glibc's freed heap memory back to the system (``malloc_trim(0)``; nothing elsewhere).
+
+    A profile allocates and frees many blocks of many sizes; without this the heap keeps the
+    holes, and over a recording the process grew by ~10 MB per window (1.71 GB after 198
+    windows at 240x320, against 0.86 GB for one): flat with it, for ~9 ms a window
+    (``benchmarks/energy_windows.py``)."""
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def _record(report: EnergyReport) -> dict[str, Any]:
@@ -199,6 +213,8 @@ def profile_many(
             report = profile(model, *args, **profile_kwargs)
             first = first or report
             mine.append((i, extra, _record(report)))
+            del report
+            _trim()
     except Exception as err:  # sent to every rank, so that none waits for a dead one
         if world == 1:
             raise
