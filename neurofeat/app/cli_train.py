@@ -162,6 +162,11 @@ def register(subparsers: Any) -> None:
     t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     add_progress_option(t)
     t.add_argument(
+        "--val-pairs", type=non_negative_int, default=0, metavar="N",
+        help="hold the last N pairs out of training and log their loss after every epoch "
+        "(log.json, loss.png, TensorBoard; 0: none)",
+    )  # fmt: skip
+    t.add_argument(
         "--tensorboard", action="store_true",
         help="also log every step and epoch to OUT/tensorboard (TensorBoard's SummaryWriter; "
         "pip install 'neurofeat[tensorboard]'); OUT/steps.csv has every step either way "
@@ -247,6 +252,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         num_workers=args.workers,
         progress=not args.no_progress,
         tensorboard=args.tensorboard,
+        val_pairs=args.val_pairs,
         device=args.device,
         D=args.levels,
         sites=args.spiking,

@@ -91,10 +91,14 @@ def write_logs(out_dir: Path, history: dict[str, list[dict[str, float]]], config
     doc = {"config": config, "steps": rows, "epochs": history["epochs"]}
     atomic_write_text(out_dir / "log.json", json.dumps(doc, indent=1) + "\n")
     if rows:
-        plot_losses(out_dir / "loss.png", rows)
+        plot_losses(out_dir / "loss.png", rows, history["epochs"])
 
 
-def plot_losses(path: Path, rows: list[dict[str, float]]) -> None:
+def plot_losses(
+    path: Path, rows: list[dict[str, float]], epochs: list[dict[str, float]] | None = None
+) -> None:
+    """The loss terms per step; with held-out pairs (``val_total`` in the epoch rows), their
+    total loss after each epoch as points."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(6.0, 3.5), dpi=110)
@@ -102,6 +106,11 @@ def plot_losses(path: Path, rows: list[dict[str, float]]) -> None:
     steps = [r["step"] for r in rows]
     for key, label in (("total", "total"), ("det", "L_det"), ("desc", "L_desc"), ("sem", "L_sem")):
         ax.plot(steps, [r[key] for r in rows], label=label, linewidth=1.0)
+    val = [(e, e["val_total"]) for e in epochs or [] if "val_total" in e]
+    if val:
+        ends = {int(r["epoch"]): int(r["step"]) for r in rows}  # last step of each epoch
+        ax.plot([ends.get(int(e["epoch"]), 0) for e, _ in val], [v for _, v in val], "ko",
+                markersize=4, label="held-out total")  # fmt: skip
     ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.set_yscale("log")

@@ -15,7 +15,7 @@ from neurofeat.training.distillation import distillation_loss
 from neurofeat.training.distributed import unwrap_model
 from neurofeat.training.losses import LossComponents, LossConfig, PairTargets, pair_loss
 
-__all__ = ["SpikeCounts", "compute_loss", "reset_states"]
+__all__ = ["SpikeCounts", "compute_loss", "reset_states", "validation_loss"]
 
 
 def _is_spiking(model: nn.Module) -> bool:
@@ -131,3 +131,32 @@ def compute_loss(
         if spike_penalty > 0:
             losses.total = losses.total + spike_penalty * losses.spikes
     return losses
+
+
+def validation_loss(
+    net: nn.Module, pairs: Any, batch_size: int, config: LossConfig, terms: tuple[str, ...],
+    spike_penalty: float = 0.0, teacher: nn.Module | None = None,
+    label_weight: float | None = None, distill_weight: float | None = None,
+) -> dict[str, float]:  # fmt: skip
+    """Mean loss terms ``val_<term>`` over the held-out ``pairs`` (a dataset of labelled pairs),
+    in eval mode and without gradients; the network is back in train mode afterwards."""
+    from torch.utils.data import DataLoader
+
+    from neurofeat.training.dataset import collate_pairs
+
+    values: dict[str, list[float]] = {k: [] for k in terms}
+    net.eval()
+    try:
+        with torch.no_grad():
+            for batch in DataLoader(pairs, batch_size=batch_size, collate_fn=collate_pairs):
+                losses = compute_loss(
+                    net, batch, config, spike_penalty, teacher,
+                    1.0 if teacher is None else label_weight,
+                    1.0 if teacher is None else distill_weight,
+                )  # fmt: skip
+                reset_states(net)
+                for k in terms:
+                    values[k].append(float(getattr(losses, k)))
+    finally:
+        net.train()
+    return {f"val_{k}": sum(v) / len(v) for k, v in values.items() if v}

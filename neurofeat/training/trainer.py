@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, DistributedSampler
+from torch.utils.data import DataLoader, DistributedSampler, Subset
 
 from neurofeat.models import (
     MODEL_NAMES,
@@ -73,7 +73,7 @@ from neurofeat.training.run_files import (
     write_logs,
 )
 from neurofeat.training.runlock import check_run_folder, dataset_identity, run_lock
-from neurofeat.training.step import SpikeCounts, compute_loss, reset_states
+from neurofeat.training.step import SpikeCounts, compute_loss, reset_states, validation_loss
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -91,7 +91,7 @@ CALIBRATION_METHODS = ("max", "percentile", "mse")
 _TERMS = ("total", "det", "desc", "sem", "spikes", "distill")
 # Config fields that must agree between a run and its resumption (the recipe's fields are
 # checked by resolve_config, which refuses a resumption with another objective).
-_RESUME_FIELDS = ("model", "batch_size", "lr", "seed", "max_steps_per_epoch")
+_RESUME_FIELDS = ("model", "batch_size", "lr", "seed", "max_steps_per_epoch", "val_pairs")
 
 
 @dataclass(frozen=True)
@@ -148,6 +148,9 @@ class TrainConfig:
         progress: show a tqdm progress bar (rank 0).
         tensorboard: also log every step and epoch to ``out_dir/tensorboard`` (rank 0;
             ``steps.csv`` has every step either way).
+        val_pairs: hold the last ``val_pairs`` pairs of the dataset out of training and log
+            their mean loss (eval mode, no gradient) after every epoch as ``val_total``,
+            ``val_det``, ... in the epoch rows, ``loss.png`` and TensorBoard (0: none).
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (CUDA if available; with
             DDP each rank takes ``cuda:LOCAL_RANK``).
     """
@@ -183,6 +186,7 @@ class TrainConfig:
     progress: bool = True
     device: str = "cpu"
     tensorboard: bool = False
+    val_pairs: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "out_dir", str(self.out_dir))
@@ -192,7 +196,9 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig.model must be one of {', '.join(MODEL_NAMES)}, got {self.model!r}"
             )
-        for name, low in (("epochs", 0), ("batch_size", 1), ("num_workers", 0), ("D", 1)):
+        for name, low in (
+            ("epochs", 0), ("batch_size", 1), ("num_workers", 0), ("D", 1), ("val_pairs", 0)
+        ):  # fmt: skip
             value = getattr(self, name)
             if value is None and name == "D":
                 continue
@@ -463,11 +469,19 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
         optimizer.load_state_dict(extra["optimizer"])
         set_rng_state(extra["rng"])
     net = wrap_model(model, ctx)
+    if config.val_pairs >= len(dataset):
+        raise ValueError(
+            f"TrainConfig.val_pairs={config.val_pairs} leaves no pair to train on (the dataset "
+            f"has {len(dataset)})"
+        )
+    cut = len(dataset) - config.val_pairs
+    train_set = Subset(dataset, range(cut)) if config.val_pairs else dataset
+    val_set = Subset(dataset, range(cut, len(dataset))) if config.val_pairs else None
     sampler = DistributedSampler(
-        dataset, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True, seed=config.seed
+        train_set, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True, seed=config.seed
     )
     loader = DataLoader(
-        dataset,
+        train_set,
         batch_size=config.batch_size,
         sampler=sampler,
         num_workers=config.num_workers,
@@ -481,7 +495,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
     try:
         epoch, stopped = _epochs(
             config, net, loader, sampler, dataset, optimizer, teacher, loss_cfg, ctx, history,
-            identity, recipe, live, start_epoch, global_step, t_start,
+            identity, recipe, live, start_epoch, global_step, t_start, val_set,
         )  # fmt: skip
     finally:
         if live is not None:
@@ -502,6 +516,7 @@ def _epochs(
     config: TrainConfig, net: Any, loader: Any, sampler: Any, dataset: Any, optimizer: Any,
     teacher: Any, loss_cfg: LossConfig, ctx: Any, history: dict, identity: Any, recipe: Recipe,
     live: StepLog | None, start_epoch: int, global_step: int, t_start: float,
+    val_set: Any = None,
 ) -> tuple[int, bool]:  # fmt: skip
     """The epochs of :func:`_train`; returns the last epoch run and whether the time budget
     stopped them."""
@@ -555,6 +570,11 @@ def _epochs(
         history["steps"].extend(rows)
         summary = {"epoch": epoch, "steps": len(rows), "seconds": time.monotonic() - t_epoch}
         summary.update({k: float(np.mean([r[k] for r in rows])) for k in _TERMS})
+        if val_set is not None:
+            summary.update(validation_loss(
+                net, val_set, config.batch_size, loss_cfg, _TERMS, config.spike_penalty or 0.0,
+                teacher, config.label_weight, config.distill_weight,
+            ))  # fmt: skip
         history["epochs"].append(summary)
         if ctx.is_main:
             _save(

@@ -67,3 +67,30 @@ def test_environment_is_read_and_bad_values_are_refused(monkeypatch):
     monkeypatch.delenv("MASTER_ADDR", raising=False)
     with pytest.raises(ValueError, match="MASTER_ADDR"):
         init_distributed()
+
+
+def test_held_out_pairs_are_not_trained_on_and_log_their_loss(tiny_labelled, tmp_path):
+    import json
+
+    from neurofeat.training.step import validation_loss
+
+    source, store = tiny_labelled
+    dataset = PairDataset([source], [store], DatasetConfig(crop=(40, 80), seed=3))
+    assert len(dataset) >= 3
+    cfg = TrainConfig(out_dir=tmp_path, model="superevent", epochs=2, batch_size=1,
+                      max_steps_per_epoch=2, progress=False, seed=4, val_pairs=1)  # fmt: skip
+    result = train(cfg, dataset)
+    epochs = json.loads((tmp_path / "log.json").read_text())["epochs"]
+    assert len(epochs) == 2 and all("val_total" in e and "val_det" in e for e in epochs)
+    # the logged value is the loss of the last pair, in eval mode, after that epoch
+    from torch.utils.data import Subset
+
+    from neurofeat.training.recipe import resolve_config
+
+    loss = resolve_config(cfg, (40, 80), False)[0].loss_config()
+    again = validation_loss(result.model.train(), Subset(dataset, [len(dataset) - 1]), 1, loss,
+                            ("total",))  # fmt: skip
+    assert again["val_total"] == pytest.approx(epochs[-1]["val_total"], rel=1e-5)
+    with pytest.raises(ValueError, match="leaves no pair to train on"):
+        train(TrainConfig(out_dir=tmp_path / "b", model="superevent", epochs=1, progress=False,
+                          val_pairs=len(dataset)), dataset)  # fmt: skip

@@ -122,6 +122,9 @@ def test_train_command_trains_on_a_simulated_sequence_and_resumes(tmp_path, caps
     assert "1 epochs" in capsys.readouterr().out
     assert (tmp_path / "run" / "labels" / "sim_100" / "matches").is_dir()
     args = _cli(base + ["--epochs", "2", "--resume", "--tensorboard"])
+    other = _cli(base + ["--epochs", "2", "--resume", "--val-pairs", "1"])
+    with pytest.raises(ValueError, match="val_pairs: checkpoint 0, now 1"):  # other data
+        other.func(other)
     args.func(args)
     assert "2 epochs" in capsys.readouterr().out
     run = tmp_path / "run"
