@@ -1,7 +1,8 @@
 """Progress bars on stderr for the long steps (evaluation, SNN calibration, labelling, export).
 
 Off by default in the library; the command line turns them on (``--no-progress`` turns them
-off) with :func:`progress_bars`. A bar is tqdm's, on stderr, and leaves no line behind.
+off) with :func:`progress_bars`. A bar is tqdm's, on stderr when it is a terminal, and leaves no
+line behind.
 """
 
 from __future__ import annotations
@@ -29,8 +30,9 @@ def progress_bars(on: bool = True) -> Iterator[None]:
 
 
 def bar(iterable: Iterable[T], *, desc: str, total: int | None = None, unit: str = "it") -> Any:
-    """``iterable`` itself, or a tqdm bar over it when bars are on."""
-    if not _ON.get():
+    """``iterable`` itself, or a tqdm bar over it when bars are on and stderr is a terminal (a
+    log file or a pipe gets no bar: its lines would break the one-line errors)."""
+    if not _ON.get() or not getattr(sys.stderr, "isatty", lambda: False)():
         return iterable
     from tqdm.auto import tqdm
 

@@ -106,11 +106,14 @@ def test_help_and_argument_errors_do_not_import_torch(tmp_path):
         assert line in done.stderr
 
 
-def test_every_subcommand_has_no_progress_and_bars_go_to_stderr(capsys):
+def test_every_subcommand_has_no_progress_and_bars_go_to_stderr(capsys, monkeypatch):
     for command in SUBCOMMANDS:
         flags = {f for a in _subparsers()[command]._actions for f in a.option_strings}
         assert "--no-progress" in flags, command
     argv = ["info", "--model", "snn", "--resolution", "80x120", "--calibration-samples", "2"]
+    assert main(argv) == 0
+    assert "SNN calibration" not in capsys.readouterr().err  # not a terminal: no bar
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
     assert main(argv) == 0
     shown = capsys.readouterr()
     assert "SNN calibration" in shown.err and "SNN calibration" not in shown.out

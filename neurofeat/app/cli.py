@@ -37,6 +37,7 @@ from neurofeat.app.options import (
     check_outputs,
     check_plot_path,
     emit,
+    included_categories,
     network_size,
     positive_int,
     seed,
@@ -244,25 +245,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 # ------------------------------------------------------------------------------------ helpers
-def _include(args: argparse.Namespace) -> tuple[str, ...] | None:
-    """``--include`` as a tuple of categories (UsageError naming a bad one and the choices)."""
-    import energy
-
-    text = getattr(args, "include", None)
-    if text is None:
-        return None
-    chosen = tuple(c.strip() for c in text.split(",") if c.strip())
-    bad = [c for c in chosen if c not in energy.CATEGORIES]
-    if bad or not chosen:
-        raise UsageError(
-            f"--include {text!r}: unknown category {', '.join(map(repr, bad)) or '(none given)'}"
-            f"; expected a comma-separated list of {', '.join(energy.CATEGORIES)}"
-        )
-    if "memory" in chosen and not (args.memory or args.sram):
-        raise UsageError("--include memory needs --memory (and --sram to bill it)")
-    return chosen
-
-
 def _profile(args: argparse.Namespace, prepared: Any, x: Any, preset: str) -> Any:
     import warnings
 
@@ -283,7 +265,7 @@ def _profile(args: argparse.Namespace, prepared: Any, x: Any, preset: str) -> An
             recipe="operator" if recipe == "all" else recipe,
             readings=True if recipe == "all" else None,
             spike_detection=getattr(args, "spike_detection", "provenance"),
-            include=_include(args),
+            include=included_categories(args),
             spike_inputs=getattr(args, "spike_inputs", None),
         )
     for w in caught:  # one line each, as the errors are
@@ -313,14 +295,14 @@ def _cmd_energy(args: argparse.Namespace) -> None:
     from neurofeat.app.reports import compare_document, energy_document
 
     if args.data:
-        _include(args)
+        included_categories(args)
         return over_data(args, "energy")
     if args.every is not None or args.windows is not None:
-        _include(args)
+        included_categories(args)
         return over_time(args, "energy")
     check_outputs(args.out, args.plot)
     check_plot_path(args.plot)
-    _include(args)  # a bad --include is refused before any work
+    included_categories(args)  # a bad --include is refused before any work
     rec, x, source = profiled_input(args)
     res = args.resolution
     try:
@@ -343,7 +325,7 @@ def _cmd_energy(args: argparse.Namespace) -> None:
             report,
             other[1] if other else None,
             labels=(args.model, args.compare or "compare"),
-            include=_include(args),
+            include=included_categories(args),
         )
         doc["recipe"] = "all"
         doc["reconciliation"] = table.to_dict("records")

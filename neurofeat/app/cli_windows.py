@@ -122,7 +122,7 @@ def over_time(args: argparse.Namespace, command: str) -> None:
 
 def _profile_options(args: argparse.Namespace) -> dict[str, Any]:
     import energy
-    from neurofeat.app.cli import _include
+    from neurofeat.app.options import included_categories
 
     costs = energy.get_costs(args.preset)
     if args.sram:
@@ -132,8 +132,8 @@ def _profile_options(args: argparse.Namespace) -> dict[str, Any]:
         raise UsageError("--recipe all compares recipes on one surface; not with --every/--windows")
     return {
         "convention": args.convention, "costs": costs, "memory": args.memory or bool(args.sram),
-        "recipe": recipe, "spike_detection": args.spike_detection, "include": _include(args),
-        "spike_inputs": args.spike_inputs,
+        "recipe": recipe, "spike_detection": args.spike_detection,
+        "include": included_categories(args), "spike_inputs": args.spike_inputs,
     }  # fmt: skip
 
 

@@ -326,3 +326,22 @@ def emit(text: str, out: str | None) -> None:
         print(f"wrote {out}", file=sys.stderr)
     else:
         print(text, end="" if text.endswith("\n") else "\n")
+
+
+def included_categories(args: argparse.Namespace) -> tuple[str, ...] | None:
+    """``--include`` as a tuple of categories (UsageError naming a bad one and the choices)."""
+    import energy
+
+    text = getattr(args, "include", None)
+    if text is None:
+        return None
+    chosen = tuple(c.strip() for c in text.split(",") if c.strip())
+    bad = [c for c in chosen if c not in energy.CATEGORIES]
+    if bad or not chosen:
+        raise UsageError(
+            f"--include {text!r}: unknown category {', '.join(map(repr, bad)) or '(none given)'}"
+            f"; expected a comma-separated list of {', '.join(energy.CATEGORIES)}"
+        )
+    if "memory" in chosen and not (args.memory or args.sram):
+        raise UsageError("--include memory needs --memory (and --sram to bill it)")
+    return chosen

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -12,13 +12,12 @@ from neurofeat.models import RANDOM_WEIGHTS, LoadedModel, build_model, load_mode
 if TYPE_CHECKING:
     from neurofeat.training.dataset import PairDataset
     from neurofeat.training.prepared import PreparedPairDataset
-    from neurofeat.training.trainer import TrainConfig
 
 __all__ = ["build_training_model"]
 
 
 def build_training_model(
-    config: TrainConfig,
+    config: Any,  # a TrainConfig (neurofeat.training.trainer, which imports this module)
     dataset: PairDataset | PreparedPairDataset | None = None,
     *,
     for_resume: bool = False,
