@@ -82,6 +82,32 @@ ax.legend(fontsize=8)
 show(fig)
 
 # %% [markdown]
+# ## The default SNNs on 1993 pairs
+#
+# The 219 pairs above bound a paired difference to about ±5 points. The converted SNNs were
+# measured again on 1993 held-out pairs from 250 simulated sequences
+# (`benchmarks/spiking_protocol_1993.json`, command in `benchmarks/README.md`): the paired
+# difference to the ANN with its 95 % interval, and for the default SNN its AUC under three
+# draws of 1e-6 relative weight noise.
+
+# %%
+big = json.loads(Path("../benchmarks/spiking_protocol_1993.json").read_text())
+print(big["protocol"])
+for r in big["rows"][1:]:
+    cells = [f"@{t} {r[f'diff@{t}']:+.2f} [{r[f'diff@{t}_lo']:+.2f}, {r[f'diff@{t}_hi']:+.2f}]"
+             for t in (5, 10, 20)]  # fmt: skip
+    print(f"{r['label']:<10} SNN/ANN {r['ratio']:.3f}  SNN - ANN: " + "  ".join(cells))
+    if "perturbed" in r:
+        for t in (5, 10, 20):
+            seen = [r[f"auc@{t}"]] + [p[f"auc@{t}"] for p in r["perturbed"]]
+            print(
+                f"  weight noise, AUC@{t}: {min(seen):.2f}..{max(seen):.2f} "
+                f"(spread {max(seen) - min(seen):.2f})"
+            )
+        flipped = [p["flipped"] for p in r["perturbed"]]
+        print(f"  spike counts changed by the noise: {min(flipped):.2%}..{max(flipped):.2%}")
+
+# %% [markdown]
 # ## Do the synaptic operations follow the events?
 #
 # On the shared real recordings (240x320 centre crop, the MCTS at the last event), synaptic
