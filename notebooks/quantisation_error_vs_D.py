@@ -29,6 +29,7 @@ import pandas as pd
 import torch
 from IPython.display import Markdown, display
 from nbsetup import Figure, ran_for, show  # Agg backend, one torch thread, the notebook's clock
+from spikingjelly.activation_based import monitor
 from torch import nn
 
 import energy
@@ -140,11 +141,11 @@ print(saturation.to_string(index=False))
 # ReLU sites of the detector, descriptor and semantic heads. Each site's $x_{max}$ is the largest
 # ANN activation seen during calibration.
 #
-# **How the distributions are recorded:** a forward hook on every `neurons.MSFNode` of the
-# calibrated SNN keeps the tensor that enters the neuron (the membrane input, i.e. the value the
-# ANN's ReLU would receive) while the SNN runs on a *held-out* surface of the same recording (a
-# reference time between two calibration times), so inputs above the calibrated $x_{max}$ are
-# possible.
+# **How the distributions are recorded:** SpikingJelly's `monitor.InputMonitor` on every
+# `neurons.MSFNode` of the calibrated SNN keeps the tensor that enters the neuron (the
+# membrane input, i.e. the value the ANN's ReLU would receive) while the SNN runs on a
+# *held-out* surface of the same recording (a reference time between two calibration times), so
+# inputs above the calibrated $x_{max}$ are possible.
 
 # %%
 RESOLUTION = (160, 240)  # height x width; the MSF bounds are per site, independent of size
@@ -163,24 +164,21 @@ print("held-out time (us):    ", t_held_out, "-> input", tuple(x_eval.shape))
 
 # %%
 def record_msf_inputs(model, x):
-    """Run ``model`` on ``x``; return {site: flattened MSF input}, {site: x_max}, outputs."""
-    sites = [(n, m) for n, m in neurons.multilevel_nodes(model) if isinstance(m, neurons.MSFNode)]
-    inputs = {}
-
-    def keep_input(name):
-        def hook(module, args, output):
-            inputs[name] = args[0].detach().flatten().double()
-
-        return hook
-
-    handles = [node.register_forward_hook(keep_input(name)) for name, node in sites]
-    try:
-        with torch.no_grad():
-            out = model(x)
-    finally:
-        for handle in handles:
-            handle.remove()
-    return inputs, {name: node.x_max for name, node in sites}, out
+    """Run ``model`` on ``x``; return {site: flattened MSF input}, {site: x_max}, outputs, with
+    SpikingJelly's ``InputMonitor`` on every ``neurons.MSFNode``."""
+    sites = dict(
+        (n, m) for n, m in neurons.multilevel_nodes(model) if isinstance(m, neurons.MSFNode)
+    )
+    with (
+        monitor.InputMonitor(
+            model, neurons.MSFNode, lambda v: v.detach().flatten().double()
+        ) as inputs,
+        torch.no_grad(),
+    ):
+        out = model(x)
+        ran = sorted(sites, key=lambda n: inputs.name_records_index[n][-1])  # as they ran
+        recorded = {name: inputs[name][-1] for name in ran}
+    return recorded, {name: node.x_max for name, node in sites.items()}, out
 
 
 recorded, x_max_site, out_snn32 = record_msf_inputs(snn.model, x_eval)
