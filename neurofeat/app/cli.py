@@ -74,7 +74,12 @@ def _add_model_options(
         "--model",
         choices=("snn", "ann", "superevent"),
         default=default_model,
-        help=f"network (default: {default_model})",
+        help=f"network (default: {default_model}"
+        + (
+            "; detect draws what the trained ANN finds, the profiling commands default to snn)"
+            if default_model == "ann"
+            else ")"
+        ),
     )
     p.add_argument(
         "--weights",

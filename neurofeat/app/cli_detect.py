@@ -55,7 +55,14 @@ def register(subparsers: Any, add_model_options: Callable[..., None]) -> None:
     d.add_argument(
         "--t1", type=finite_seconds, metavar="S", help="second time, s (default: last event)"
     )
-    d.add_argument("--resolution", type=network_size, metavar="HxW", help="crop (default: sensor)")
+    d.add_argument(
+        "--resolution",
+        type=network_size,
+        metavar="HxW",
+        help="centred crop the network sees (default: the largest that fits the sensor, as in "
+        "the pose protocol, so that the picture shows the whole frame; energy and the other "
+        "profiling commands default to 480x640)",
+    )
     d.add_argument(
         "--top-k",
         type=positive_int,
