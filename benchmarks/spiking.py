@@ -132,6 +132,10 @@ def main(argv: list[str] | None = None) -> int:
         help="variants re-evaluated under 3 draws of weights x (1 + 1e-6 N(0, 1)): AUC spread "
         "and the share of spike counts that flip on the sample",
     )  # fmt: skip
+    parser.add_argument(
+        "--gated", action="store_true",
+        help="the conversions run activity-gated (neurofeat.models.gating), labelled MODE-D-gated",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
@@ -172,18 +176,24 @@ def main(argv: list[str] | None = None) -> int:
     ann_mj = rows[0]["mj"]
     print(f"[{time.monotonic() - t0:6.0f} s] ann: {rows[0]}", flush=True)
     variants: list[tuple[str, str, int | None, object]] = []
+    suffix = "-gated" if args.gated else ""
     for mode in args.modes:
         for D in args.levels:
-            variants.append((f"{mode}-{D}", mode, D, None))
+            variants.append((f"{mode}-{D}{suffix}", mode, D, None))
     for spec in args.snn:
         label, _, path = spec.partition("=")
         variants.append((label, "checkpoint", None, path))
     for label, mode, D, path in variants:
         if path is None:
             prof = load_model(
-                "snn", recording=rec, resolution=RES, weights=args.ann, D=D, sites=mode
-            ).model
-            ev = None if args.no_auc else convert_to_snn(ann, calib, D=D, sites=mode)
+                "snn", recording=rec, resolution=RES, weights=args.ann, D=D, sites=mode,
+                gated=args.gated,
+            ).model  # fmt: skip
+            ev = None
+            if not args.no_auc:
+                ev = load_model("snn", args.ann, calibrate_on=calib, D=D, sites=mode,
+                                gated=args.gated).model if args.gated else convert_to_snn(
+                    ann, calib, D=D, sites=mode)  # fmt: skip
         else:
             recipe = _recipe_of(path)
             stored = load_model("snn", path, sites=recipe.sites).model
@@ -320,8 +330,9 @@ def _real(folder: Path, args: argparse.Namespace, variants) -> list[dict[str, ob
                 continue
             if ckpt is None:
                 model = load_model(
-                    "snn", recording=rec, resolution=REAL_RES, weights=args.ann, D=D, sites=mode
-                ).model
+                    "snn", recording=rec, resolution=REAL_RES, weights=args.ann, D=D, sites=mode,
+                    gated=args.gated,
+                ).model  # fmt: skip
             else:  # fine-tuned: its own bounds, as trained
                 model = load_model("snn", ckpt, sites=_sites_of(ckpt)).model
             synops = energy.profile(model, surface).totals["synops"]

@@ -89,6 +89,13 @@ def _add_model_options(
         "SuperEvent: seeded random, none ship), random (seeded by --seed), or a checkpoint",
     )
     p.add_argument("--seed", type=seed, default=0, help="seed of --weights random (default 0)")
+    p.add_argument(
+        "--gated",
+        action="store_true",
+        help="gate E-S2Feat (ann, snn) by its input's event activity: positions without events "
+        "in the last 100 ms are zeroed after every norm and bias and masked out of the attention "
+        "(neurofeat.models.gating; not fine-tuned; default: ungated)",
+    )
     if events:
         add_events_options(p)
     p.add_argument(

@@ -191,6 +191,8 @@ def prepare_network(args: argparse.Namespace, name: str, recording: Any, resolut
         calibration_samples=args.calibration_samples,
         D=args.levels,
         sites=args.spiking,
+        # the --compare baseline runs ungated
+        gated=bool(getattr(args, "gated", False)) and name == args.model,
     )
 
 

@@ -132,10 +132,50 @@ class ES2Feat(SuperEvent):
             beta=beta,
         )
 
-    def forward(self, x: torch.Tensor) -> FeatureOutputs:
+    gated = False
+    """Whether the forward pass gates inactive positions (:meth:`set_gated`)."""
+
+    def set_gated(self, on: bool = True) -> ES2Feat:
+        """Gate (or stop gating) the network by the event activity of its input
+        (:mod:`neurofeat.models.gating`); returns the network. No weight changes."""
+        from .gating import gate_output
+
+        for hook in getattr(self, "_gate_hooks", []):
+            hook.remove()
+        self._gate_hooks = []
+        if on:
+            parts = (self.fpn, self.detector, self.descriptor, self.semantic_head,
+                     self.semantic_attention, self.semantic_fusion)  # fmt: skip
+            self._gate_hooks = [
+                m.register_forward_hook(gate_output)
+                for part in parts
+                for m in part.modules()
+                if isinstance(m, (nn.Conv2d, nn.BatchNorm2d))
+            ]
+        self.gated = bool(on)
+        return self
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> FeatureOutputs:
+        """The outputs for ``x``; a gated network (:meth:`set_gated`) computes its activity
+        mask from ``x``, or takes ``mask`` ``[B, 1, H, W]`` (1: active)."""
+        if not self.gated:
+            if mask is not None:
+                raise ValueError(
+                    f"a mask {tuple(mask.shape)} was given to a network that is not gated (input "
+                    f"{tuple(x.shape)}); build it with gated=True or call set_gated()"
+                )
+            return self._forward(x)
+        from .gating import activity_mask, check_mask, gating
+
+        with gating(activity_mask(x) if mask is None else check_mask(mask, x)) as gate:
+            return self._forward(x, gate)
+
+    def _forward(self, x: torch.Tensor, gate: Any = None) -> FeatureOutputs:
         f = self.features(x)
         sem_logits = self.semantic_head(f)  # [B, 1, H, W]
         sem_prob = torch.sigmoid(sem_logits)
+        if gate is not None:
+            sem_prob = gate.gate(sem_prob)  # sigmoid(0) = 0.5 where nothing happens
         sem_cells = self.semantic_site(cells_channels_last(sem_prob, self.cell))  # [B, 64, Hc, Wc]
         logits = self.detector(f, modulation=self.semantic_attention(sem_cells))
         desc_raw = self.semantic_fusion(self.descriptor(f), sem_cells)

@@ -127,6 +127,8 @@ def load_model(
     resolution: tuple[int, int] = (480, 640),
     calibration_samples: int = 4,
     compile: bool = False,
+    gated: bool = False,
+    _gate_first: bool = False,
 ) -> LoadedModel:
     """Build ``name`` with the ``weights`` of the module docstring (None means the default).
 
@@ -149,12 +151,27 @@ def load_model(
             ``resolution`` (height, width), spread over it before its last event
             (``recording.calibration_surfaces``), as the commands do.
         compile: return the network compiled for inference (:func:`neurofeat.models.optimize`).
+        gated: gate the network by its input's event activity (E-S2Feat only, ANN or SNN:
+            :mod:`neurofeat.models.gating`; the SNN is calibrated gated).
 
     Raises:
         ValueError: unknown name, a checkpoint of another architecture, or an SNN to convert
             without ``calibrate_on``.
         FileNotFoundError: a checkpoint path that does not exist.
     """
+    if gated:
+        if compile:
+            raise ValueError("gated=True runs eagerly; it cannot be combined with compile=True")
+        if name not in ("ann", "snn"):
+            raise ValueError(f"gated=True is an E-S2Feat option (ann, snn), not {name!r}'s")
+        loaded = load_model(
+            name, weights, seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma,
+            calibration_method=calibration_method, calibration_note=calibration_note,
+            sites=sites, recording=recording, resolution=resolution,
+            calibration_samples=calibration_samples, _gate_first=True,
+        )  # fmt: skip
+        loaded.origin["gated"] = True
+        return loaded
     if compile:
         from .inference import optimize
 
@@ -199,6 +216,8 @@ def load_model(
                 "weights": {"source": "checkpoint", "path": str(path), "converted": False},
                 "calibration": {"source": "checkpoint"} if name == "snn" else None,
             }
+            if _gate_first:
+                loaded.model.set_gated(True)
             return LoadedModel(name, loaded.model.eval(), f"checkpoint {path}", calibration, origin)
         if loaded.model_name != ann_name:
             raise ValueError(
@@ -208,6 +227,8 @@ def load_model(
         ann, provenance = loaded.model, f"checkpoint {path} (an ANN, converted)"
         origin = {"source": "checkpoint", "path": str(path)}
     ann.eval()
+    if _gate_first:
+        ann.set_gated(True)  # the SNN is then calibrated on gated activations
     if name != "snn":
         return LoadedModel(name, ann, provenance, None, {"weights": origin, "calibration": None})
     batches = calibrate_on() if callable(calibrate_on) else calibrate_on

@@ -43,6 +43,7 @@ from torch import nn
 
 from neurons.ops import compiling_inference
 
+from .gating import current_gate
 from .sites import SpikeSite
 
 __all__ = [
@@ -176,10 +177,15 @@ def _attention(
     scale: float,
     weights_site: nn.Module | None = None,
     v_site: nn.Module | None = None,
+    key_bias: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """``softmax(q kᵀ · scale) v``; the spike sites of ``sites="all"``, if given, see the
-    attention weights and then ``v`` before the two meet."""
-    weights = torch.softmax((q @ k.transpose(-2, -1)).mul_(scale), dim=-1)
+    """``softmax(q kᵀ · scale + key_bias) v``; the spike sites of ``sites="all"``, if given, see
+    the attention weights and then ``v`` before the two meet. ``key_bias`` ``[N, 1, 1, L]``
+    (-1e4 at gated-out keys, :mod:`neurofeat.models.gating`) gives those keys a weight of 0."""
+    logits = (q @ k.transpose(-2, -1)).mul_(scale)
+    if key_bias is not None:
+        logits = logits + key_bias
+    weights = torch.softmax(logits, dim=-1)
     if weights_site is not None:
         weights = weights_site(weights)
     if v_site is not None:
@@ -235,8 +241,10 @@ class PartitionSelfAttention(nn.Module):
             type(m) is SpikeSite for m in (self.q_site, self.k_site, self.v_site, self.attn_site)
         )
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, token_mask: torch.Tensor | None = None) -> torch.Tensor:
         n, length, c = x.shape
+        if token_mask is not None:  # gated: inactive tokens neither attend nor are attended to
+            return self._gated(x, token_mask)
         qkv = self.qkv(x).view(n, length, self.num_heads, 3 * self.dim_head).transpose(1, 2)
         q, k, v = qkv.chunk(3, dim=-1)  # each [N, heads, L, d_h]
         scale = self.dim_head**-0.5
@@ -253,6 +261,21 @@ class PartitionSelfAttention(nn.Module):
         else:
             out = _attention(q, k, v, scale)
         return self.proj(self.proj_site(out.transpose(1, 2).reshape(n, length, c)))
+
+    def _gated(self, x: torch.Tensor, token_mask: torch.Tensor) -> torch.Tensor:
+        """The explicit attention with ``token_mask`` ``[N, L, 1]``: q, k, v and the output of
+        inactive tokens zeroed (after the qkv bias), inactive keys weighted 0."""
+        n, length, c = x.shape
+        qkv = (self.qkv(x) * token_mask).view(n, length, self.num_heads, 3 * self.dim_head)
+        q, k, v = qkv.transpose(1, 2).chunk(3, dim=-1)
+        key_bias = (token_mask.view(n, 1, 1, length) - 1.0) * 1e4
+        if self._sites_spiking():
+            q, k = self.q_site(q), self.k_site(k)
+            out = _attention(q, k, v, self.dim_head**-0.5, self.attn_site, self.v_site, key_bias)
+        else:
+            out = _attention(q, k, v, self.dim_head**-0.5, key_bias=key_bias)
+        out = out.transpose(1, 2).reshape(n, length, c) * token_mask
+        return self.proj(self.proj_site(out)) * token_mask
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, heads={self.num_heads}, dim_head={self.dim_head}"
@@ -297,8 +320,24 @@ class PartitionAttentionBlock(nn.Module):
         return grid_reverse(self.attn(grid_partition(x, p)), p, h, w)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        gate = current_gate()
+        if gate is not None:
+            return self._gated(x, gate.channels_last(x.shape[1], x.shape[2]))
         x = x + self.ls1(self._attend(self.attn_in(self.norm1(x))))
         return x + self.ls2(self.mlp(self.mlp_in(self.norm2(x))))
+
+    def _gated(self, x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        """The block with inactive positions (``m`` ``[B, H, W, 1]`` 0) zeroed after every norm
+        and bias, and masked out of the attention (:mod:`neurofeat.models.gating`)."""
+        _, h, w, _ = x.shape
+        p = self.partition_size
+        part, rev = (window_partition, window_reverse) if self.partition == "window" else (
+            grid_partition, grid_reverse)  # fmt: skip
+        tokens = self.attn_in(self.norm1(x) * m)
+        attended = rev(self.attn(part(tokens, p), token_mask=part(m, p)), p, h, w)
+        x = (x + self.ls1(attended)) * m
+        hidden = self.mlp[0](self.mlp_in(self.norm2(x) * m)) * m
+        return (x + self.ls2(self.mlp[2](self.mlp[1](hidden)) * m)) * m
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, partition={self.partition!r}, size={self.partition_size}"
@@ -328,6 +367,9 @@ class MaxViTStage(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.norm(self.downsample(self.input_site(x)).permute(0, 2, 3, 1))  # -> [B, H, W, C]
+        gate = current_gate()
+        if gate is not None:
+            x = x * gate.channels_last(x.shape[1], x.shape[2])
         x = self.grid_attn(self.window_attn(x))
         return x.permute(0, 3, 1, 2)  # -> [B, C, H, W]
 

@@ -1,0 +1,122 @@
+"""Activity gating: positions without recent events send nothing (an architecture option).
+
+In an event-free region the MCTS is 0, but convolution biases and LayerNorm offsets make the
+features there constant and non-zero, so a spiking network pays for them, and from the first
+grid-attention block on every token carries the whole scene. With ``gated=True``
+(:func:`neurofeat.models.load_model`), the network carries the event-activity mask of its input
+through the backbone, the FPN and the heads:
+
+* **the mask**: a pixel is active where the MCTS has an event of either polarity in its longest
+  window (100 ms), :func:`activity_mask`;
+* **at each resolution** a cell is active where more than :data:`MIN_FRACTION` (20 %) of its
+  pixels are (isolated noise events do not light a cell), dilated by one cell (3x3): the
+  receptive field of the 3x3 convolution that reads the next map, so that an active cell's
+  neighbourhood is computed as the ungated network computes it;
+* **where it acts**: after every norm and every bias (the downsampling LayerNorm of each stage,
+  both norms of every attention block, the qkv and MLP-in projections, the block outputs, and
+  every convolution / BatchNorm output of the FPN and heads), features of inactive positions are
+  set to 0, so they send no spike and cost no synaptic operation;
+* **attention**: inactive tokens are masked out as keys (their logits get -1e4 before the
+  softmax, whose weight underflows to exactly 0) and their own outputs are zeroed, so that the
+  grid attention cannot re-light them.
+
+The gate is a runtime setting of a network (no weights): the shipped weights run gated or not.
+It is not trained here: the gated network's features in active regions lose the context of the
+inactive ones, which a fine-tune would have to recover (see ``benchmarks/README.md``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ["ActivityGate", "activity_mask", "check_mask", "current_gate", "gate_output", "gating"]
+
+MIN_FRACTION = 0.2
+"""A cell below the input's resolution is active where more than this share of its pixels is.
+
+Real sensors fire isolated noise events everywhere: on the shared recordings with 2.9 % of the
+pixels active, nearly every 8x8 cell holds one, so "any pixel" gates almost nothing at 1/8
+(the sparsest / densest synops per pixel of the gated SNN: 0.94 with 0, 0.62 with 0.05, 0.58
+with 0.1, 0.51 with 0.2; ``benchmarks/README.md``, "Activity gating")."""
+
+_GATE: ContextVar[ActivityGate | None] = ContextVar("neurofeat_gate", default=None)
+
+
+def activity_mask(x: torch.Tensor) -> torch.Tensor:
+    """``[B, 1, H, W]`` float 0/1: pixels of the MCTS ``x`` ``[B, 2K, H, W]`` with an event of
+    either polarity in the longest window (channels ``K - 1`` and ``2K - 1``)."""
+    k = x.shape[1] // 2
+    return ((x[:, k - 1 : k] > 0) | (x[:, 2 * k - 1 : 2 * k] > 0)).to(x.dtype)
+
+
+class ActivityGate:
+    """The activity mask of one input at every resolution the network reaches (cached)."""
+
+    def __init__(self, mask: torch.Tensor, min_fraction: float = MIN_FRACTION) -> None:
+        self.mask = mask
+        self.min_fraction = float(min_fraction)
+        self._cache: dict[tuple[int, int], torch.Tensor] = {}
+
+    def at(self, h: int, w: int) -> torch.Tensor:
+        """``[B, 1, h, w]``: a cell is active where any pixel of it is, dilated by one cell."""
+        key = (int(h), int(w))
+        if key not in self._cache:
+            full_h, full_w = self.mask.shape[-2:]
+            if (h, w) == (full_h, full_w):
+                m = self.mask
+            else:  # the share of a cell's pixels that are active, against the threshold
+                share = F.adaptive_avg_pool2d(self.mask, (h, w))
+                m = (share > self.min_fraction).to(self.mask.dtype)
+            self._cache[key] = F.max_pool2d(m, 3, stride=1, padding=1)
+        return self._cache[key]
+
+    def channels_last(self, h: int, w: int) -> torch.Tensor:
+        """``[B, h, w, 1]`` of :meth:`at`, for channels-last maps."""
+        return self.at(h, w).permute(0, 2, 3, 1)
+
+    def gate(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` ``[B, C, h, w]`` with its inactive positions set to 0."""
+        return x * self.at(*x.shape[-2:])
+
+
+def check_mask(mask: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``mask`` as the gate takes it (float ``[B, 1, H, W]``), or ValueError naming both shapes."""
+    if not isinstance(mask, torch.Tensor):
+        raise ValueError(f"mask must be a tensor [B, 1, H, W], got {type(mask).__name__}")
+    want = (x.shape[0], 1, *x.shape[-2:])
+    if tuple(mask.shape) != want:
+        raise ValueError(
+            f"mask of shape {tuple(mask.shape)} does not fit the input {tuple(x.shape)}: "
+            f"expected {want}"
+        )
+    return (mask > 0).to(x.dtype)
+
+
+def gate_output(module: torch.nn.Module, args: tuple, out: torch.Tensor) -> torch.Tensor | None:
+    """Forward hook: a ``[B, C, h, w]`` output with its inactive positions zeroed, when a gated
+    pass is running (else the output as it is)."""
+    gate = _GATE.get()
+    if gate is None or not isinstance(out, torch.Tensor) or out.ndim != 4:
+        return None
+    return gate.gate(out)
+
+
+def current_gate() -> ActivityGate | None:
+    """The gate of the forward pass running now, or None (ungated)."""
+    return _GATE.get()
+
+
+@contextmanager
+def gating(mask: torch.Tensor) -> Iterator[ActivityGate]:
+    """Run the enclosed forward pass gated by ``mask`` ``[B, 1, H, W]``."""
+    gate = ActivityGate(mask)
+    token = _GATE.set(gate)
+    try:
+        yield gate
+    finally:
+        _GATE.reset(token)

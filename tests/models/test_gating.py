@@ -1,0 +1,93 @@
+"""Activity gating (issue 29): inactive positions send nothing, active ones compute as before."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+import energy
+import neurons
+from neurofeat.input import load_sample
+from neurofeat.models import load_model
+from neurofeat.models.gating import ActivityGate, activity_mask
+
+RES = (80, 120)
+
+
+@pytest.fixture(scope="module")
+def sample_x():
+    rec = load_sample()
+    return rec, torch.from_numpy(rec.surface(rec.t_range_us[1], RES))[None]
+
+
+def _corner_only(x: torch.Tensor) -> torch.Tensor:
+    """The sample's surface with its events kept in the top-left 40x40 only."""
+    y = torch.zeros_like(x)
+    y[..., :40, :40] = x[..., :40, :40]
+    return y
+
+
+def test_an_all_active_mask_changes_nothing(sample_x):
+    import copy
+
+    rec, x = sample_x
+    for name in ("ann", "snn"):
+        plain = load_model(name, recording=rec, resolution=RES, calibration_samples=2).model
+        gated = copy.deepcopy(plain).set_gated(True)  # the same weights and bounds
+        ones = torch.ones(1, 1, *RES)
+        with torch.no_grad():
+            a, b = plain(x).to_dict(), gated(x, mask=ones).to_dict()
+        assert all(torch.equal(a[k], b[k]) for k in a), name
+
+
+def test_inactive_positions_send_no_spike_and_cost_less(sample_x):
+    rec, x = sample_x
+    corner = _corner_only(x)
+    snn = load_model("snn", recording=rec, resolution=RES, calibration_samples=2, gated=True,
+                     sites="all", D=16).model  # fmt: skip
+    plain = load_model("snn", recording=rec, resolution=RES, calibration_samples=2, sites="all",
+                       D=16).model  # fmt: skip
+    gate = ActivityGate(activity_mask(corner))
+    with torch.no_grad():
+        snn(corner)
+    sizes = {(RES[0] // s, RES[1] // s) for s in (2, 4, 8)}
+    checked = 0
+    for name, node in neurons.multilevel_nodes(snn):
+        counts = node.last_counts
+        if counts is None or counts.ndim != 4 or counts.shape[0] != 1:
+            continue
+        if tuple(counts.shape[-2:]) in sizes:  # [B, C, h, w]
+            per_position = counts[0].abs().sum(0)
+        elif tuple(counts.shape[1:3]) in sizes:  # channels-last [B, h, w, C]
+            per_position = counts[0].abs().sum(-1)
+        else:
+            continue
+        inactive = gate.at(*per_position.shape)[0, 0] == 0
+        if inactive.any():
+            assert (per_position[inactive] == 0).all(), name
+            checked += 1
+    assert checked >= 20
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", energy.EnergyWarning)  # no undeclared spike op
+        gated_report = energy.profile(snn, corner)
+    plain_report = energy.profile(plain, corner)
+    assert gated_report.totals["synops"] < 0.5 * plain_report.totals["synops"]
+    assert not gated_report.unknown_ops
+
+
+def test_gating_refuses_what_it_cannot_gate(sample_x):
+    rec, x = sample_x
+    ann = load_model("ann").model
+    with pytest.raises(ValueError, match=r"a mask \(1, 1, 80, 120\) was given to a network that "
+                       r"is not gated \(input \(1, 10, 80, 120\)\)"):  # fmt: skip
+        ann(x, mask=torch.ones(1, 1, *RES))
+    gated = load_model("ann", gated=True).model
+    with pytest.raises(ValueError, match=r"mask of shape \(1, 1, 40, 40\) does not fit the input "
+                       r"\(1, 10, 80, 120\): expected \(1, 1, 80, 120\)"):  # fmt: skip
+        gated(x, mask=torch.ones(1, 1, 40, 40))
+    with pytest.raises(ValueError, match="E-S2Feat option"):
+        load_model("superevent", gated=True)
+    with pytest.raises(ValueError, match="cannot be combined with compile"):
+        load_model("ann", gated=True, compile=True)
