@@ -114,18 +114,17 @@ class ManyReport:
         ``_mean``, ``_std``, ``_ci_lo``, ``_ci_hi``, and ``fired_mean`` / ``fired_std`` /
         ``fired_ci_lo`` / ``fired_ci_hi`` for neuron layers (NaN elsewhere); sorted as the
         network runs."""
-        names = list(self.records[0]["layers"]["energy_pj"])
-        data: dict[str, Any] = {"name": names}
+        names = list(dict.fromkeys(n for r in self.records for n in r["layers"]["energy_pj"]))
+        data: dict[str, Any] = {"name": names}  # every layer any input ran, first-seen order
         for c in LAYER_COLUMNS:
             stats = [_interval(np.array([r["layers"][c].get(n, 0) for r in self.records],
                                         dtype=np.float64)) for n in names]  # fmt: skip
             for k, key in enumerate(("mean", "std", "ci_lo", "ci_hi")):
                 data[f"{c}_{key}"] = [s[k] for s in stats]
-        fired = [
-            _interval(np.array([r["firing"][n] for r in self.records]))
-            if n in self.records[0]["firing"] else (float("nan"),) * 4
-            for n in names
-        ]  # fmt: skip
+        fired = []
+        for n in names:  # over the inputs where the neuron ran
+            seen = np.array([r["firing"][n] for r in self.records if n in r["firing"]])
+            fired.append(_interval(seen) if len(seen) else (float("nan"),) * 4)
         for k, key in enumerate(("mean", "std", "ci_lo", "ci_hi")):
             data[f"fired_{key}"] = [s[k] for s in fired]
         return pd.DataFrame(data)
@@ -184,7 +183,8 @@ def profile_many(
             ``(tensor, {name: value})`` pairs (the values go into :attr:`ManyReport.rows`), or a
             ``DataLoader`` whose items are tensors or ``(tensor, ...)`` tuples. Inputs of a batch
             are profiled as one pass (their counts summed): give batches of one for per-input
-            statistics.
+            statistics. In a process group every rank iterates every input and profiles its
+            share: do not shard the inputs again (no ``DistributedSampler``).
         meta: per-input values kept in :attr:`ManyReport.rows` (e.g. ``{"time_s": ...,
             "active_fraction": ...}``), aligned with ``inputs``.
         progress: a callable wrapping the iterable (e.g. ``tqdm``), or None.
@@ -207,7 +207,12 @@ def profile_many(
         for i, item in enumerate(items):
             args, extra = _inputs(item)
             if metas is not None:
-                extra.update(next(metas))
+                try:
+                    extra.update(next(metas))
+                except StopIteration:
+                    raise ValueError(
+                        f"profile_many: meta ends at input {i}, before the inputs"
+                    ) from None
             if i % world != rank:
                 continue
             report = profile(model, *args, **profile_kwargs)

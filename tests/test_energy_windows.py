@@ -127,7 +127,10 @@ def _rank(rank: int, world: int, port: int, argv: list[str]) -> None:
     os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
                       MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))  # fmt: skip
     torch.set_num_threads(1)
-    assert main(argv) == 0
+    code = main(argv)
+    # A spawned child's interpreter exit now and then aborts in a C++ destructor ("terminate
+    # called without an active exception") after its work is done; end it at once instead.
+    os._exit(0 if code == 0 else 1)
 
 
 def test_one_and_two_ranks_give_the_same_report_bit_for_bit(sample, tmp_path, capsys):
@@ -153,6 +156,7 @@ def _failing_rank(rank: int, world: int, port: int, out: str) -> None:
             f.write(str(err))
     finally:
         torch.distributed.destroy_process_group()
+    os._exit(0)  # as _rank: no interpreter teardown in the spawned child
 
 
 def test_a_failing_rank_ends_every_rank_with_its_one_line_error(tmp_path):

@@ -82,7 +82,8 @@ def cmd_export(args: argparse.Namespace) -> None:
     rows = drift({n: want[n] for n in names}, got, spiking)
     measure, limit = DRIFT_TOLERANCE["spiking" if spiking else "dense"]
     h, w = args.resolution
-    worst = max(rows, key=lambda n: rows[n][measure] / limit)
+    outside = [n for n, r in rows.items() if not r["within"]]  # NaN is never within
+    worst = outside[0] if outside else max(rows, key=lambda n: rows[n][measure] / limit)
     print(
         f"{prepared.name} at {h}x{w} -> {args.out} (ONNX opset {ONNX_OPSET}; outputs "
         f"{', '.join(names)}); onnxruntime against PyTorch on the {source}: "

@@ -86,7 +86,7 @@ def over_time(args: argparse.Namespace, command: str) -> None:
     rec = recording(args) if model_name == "snn" else None  # the calibration surfaces
     check_request_memory(args, model_name, rec, res)
     prepared = prepare_network(args, model_name, rec, res)
-    ctx = init_distributed()
+    ctx = init_distributed("gloo")  # the profile runs on the CPU: gloo, whatever the node has
     try:
         stream = stream_surfaces(chunks(max(times[0] - 100_000, t_first), times[-1] + 1),
                                  times, sensor_hw, res)  # fmt: skip
@@ -226,7 +226,7 @@ def over_data(args: argparse.Namespace, command: str) -> None:
 
     import energy
     from neurofeat._progress import bar
-    from neurofeat.app.options import check_outputs, check_plot_path
+    from neurofeat.app.options import check_outputs
     from neurofeat.app.reports import document_header
     from neurofeat.data.prepared import PreparedSequence
     from neurofeat.input.crop import center_crop, valid_crop_size
@@ -234,9 +234,14 @@ def over_data(args: argparse.Namespace, command: str) -> None:
     from neurofeat.models import load_model
 
     check_outputs(args.out, args.plot)
-    check_plot_path(args.plot)
+    if args.plot:
+        raise UsageError("--plot draws a recording's time course; not with DATA folders")
     sources = _data_sources(args)
-    if args.every is None and args.windows is None:
+    if (
+        args.every is None
+        and args.windows is None
+        and not all(isinstance(seq, PreparedSequence) for _, seq in sources)
+    ):
         args.every = "50ms"
 
     def sequence_items(name: str, seq: Any):
@@ -258,12 +263,20 @@ def over_data(args: argparse.Namespace, command: str) -> None:
     h, w = first[2].shape[-2:]
     res = args.resolution or valid_crop_size(h, w)
     args.resolution = res
+    for name, seq in sources[1:]:  # every sequence must hold the crop, before any work
+        size = next(sequence_items(name, seq))[2].shape[-2:] if isinstance(
+            seq, PreparedSequence) else (seq.height, seq.width)  # fmt: skip
+        if size[0] < res[0] or size[1] < res[1]:
+            raise UsageError(
+                f"{name}: its {size[0]}x{size[1]} frames cannot hold the {res[0]}x{res[1]} "
+                f"crop of {sources[0][0]}; pass --resolution at most {size[0]}x{size[1]}"
+            )
     model_name = "snn" if command == "firing-rates" else args.model
     views = _take(sequence_items(*sources[0]), args.calibration_samples)
     calibration = [torch.from_numpy(np.ascontiguousarray(center_crop(s, res)))[None]
                    for _, _, s in views]  # fmt: skip
     prepared = load_model(model_name, args.weights, seed=args.seed, calibrate_on=calibration,
-                          D=args.levels, sites=args.spiking,
+                          D=args.levels, sites=args.spiking, gated=args.gated,
                           calibration_note=f"max over {len(calibration)} surfaces of "
                           f"{sources[0][0]} at {res[0]}x{res[1]}")  # fmt: skip
 
@@ -275,9 +288,21 @@ def over_data(args: argparse.Namespace, command: str) -> None:
                     "sequence": seq_name, "frame": str(when), "active_fraction":
                     active_fraction(cropped)}  # fmt: skip
 
+    from neurofeat.training.distributed import cleanup_distributed, init_distributed
+
     options = _profile_options(args) if command == "energy" else {}
-    many = energy.profile_many(prepared.model, bar(items(), desc=f"{command} data set",
-                                                   unit="surface"), **options)  # fmt: skip
+    ctx = init_distributed("gloo")
+    try:
+        shown = bar(items(), desc=f"{command} data set", unit="surface") if ctx.is_main else (
+            items())  # fmt: skip
+        try:
+            many = energy.profile_many(prepared.model, shown, **options)
+        except RuntimeError as err:
+            raise UsageError(str(err)) from None
+    finally:
+        cleanup_distributed(ctx)
+    if not ctx.is_main:
+        return
     names = ", ".join(n for n, _ in sources)
     head = document_header(command, prepared, res, f"{many.count} surfaces of {len(sources)} "
                            f"sequence(s): {names}")  # fmt: skip

@@ -141,8 +141,8 @@ def energy_text(
     lines += ["", report.summary(), ""]
     layers = report.by_layer()
     shown = top_layers(layers, report.firing, top)
-    count = f"the {top} costliest of {len(layers)} layers" if len(shown) < len(layers) else (
-        f"all {len(layers)} layers")  # fmt: skip
+    count = f"the {top} costliest of {len(layers)} layers" if top is not None and top < len(
+        layers) else f"all {len(layers)} layers"  # fmt: skip
     lines.append(f"layers: {count}, in network order (--top N; --format csv: every layer)")
     lines.append(_format(shown))
     if (layers["name"] == "(root)").any():

@@ -80,7 +80,7 @@ class HelpFormatter(argparse.HelpFormatter):
         value = action.default
         if isinstance(value, tuple) and len(value) == 2 and all(isinstance(v, int) for v in value):
             value = f"{value[0]}x{value[1]}"  # a (height, width) pair, as it is typed
-        return f"{text} (default: {value})".replace("%", "%%")
+        return f"{text} (default: {str(value).replace('%', '%%')})"
 
 
 class Parser(argparse.ArgumentParser):

@@ -178,6 +178,9 @@ class ES2Feat(SuperEvent):
             sem_prob = gate.gate(sem_prob)  # sigmoid(0) = 0.5 where nothing happens
         sem_cells = self.semantic_site(cells_channels_last(sem_prob, self.cell))  # [B, 64, Hc, Wc]
         logits = self.detector(f, modulation=self.semantic_attention(sem_cells))
+        if gate is not None:  # an inactive cell is "no keypoint" (its dustbin), not a flat 1/65
+            idle = 1.0 - gate.at(*logits.shape[-2:])
+            logits = torch.cat([logits[:, :-1], logits[:, -1:] + idle * 1e4], dim=1)
         desc_raw = self.semantic_fusion(self.descriptor(f), sem_cells)
         return FeatureOutputs(
             logits=logits,

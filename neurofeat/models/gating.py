@@ -29,7 +29,6 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from contextvars import ContextVar
 
 import torch
 import torch.nn.functional as F
@@ -44,7 +43,10 @@ pixels active, nearly every 8x8 cell holds one, so "any pixel" gates almost noth
 (the sparsest / densest synops per pixel of the gated SNN: 0.94 with 0, 0.62 with 0.05, 0.58
 with 0.1, 0.51 with 0.2; ``benchmarks/README.md``, "Activity gating")."""
 
-_GATE: ContextVar[ActivityGate | None] = ContextVar("neurofeat_gate", default=None)
+# A plain module global, not a ContextVar: torch.compile traces a read of it (it cannot trace
+# ContextVar.get), and an ungated compiled network keeps one graph. One gated pass at a time
+# per process.
+_GATE: ActivityGate | None = None
 
 
 def activity_mask(x: torch.Tensor) -> torch.Tensor:
@@ -100,7 +102,7 @@ def check_mask(mask: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
 def gate_output(module: torch.nn.Module, args: tuple, out: torch.Tensor) -> torch.Tensor | None:
     """Forward hook: a ``[B, C, h, w]`` output with its inactive positions zeroed, when a gated
     pass is running (else the output as it is)."""
-    gate = _GATE.get()
+    gate = _GATE
     if gate is None or not isinstance(out, torch.Tensor) or out.ndim != 4:
         return None
     return gate.gate(out)
@@ -108,15 +110,16 @@ def gate_output(module: torch.nn.Module, args: tuple, out: torch.Tensor) -> torc
 
 def current_gate() -> ActivityGate | None:
     """The gate of the forward pass running now, or None (ungated)."""
-    return _GATE.get()
+    return _GATE
 
 
 @contextmanager
 def gating(mask: torch.Tensor) -> Iterator[ActivityGate]:
     """Run the enclosed forward pass gated by ``mask`` ``[B, 1, H, W]``."""
-    gate = ActivityGate(mask)
-    token = _GATE.set(gate)
+    global _GATE
+    gate, before = ActivityGate(mask), _GATE
+    _GATE = gate
     try:
         yield gate
     finally:
-        _GATE.reset(token)
+        _GATE = before

@@ -152,7 +152,8 @@ def load_model(
             (``recording.calibration_surfaces``), as the commands do.
         compile: return the network compiled for inference (:func:`neurofeat.models.optimize`).
         gated: gate the network by its input's event activity (E-S2Feat only, ANN or SNN:
-            :mod:`neurofeat.models.gating`; the SNN is calibrated gated).
+            :mod:`neurofeat.models.gating`); an SNN converted here is calibrated gated, an SNN
+            checkpoint keeps the bounds it holds.
 
     Raises:
         ValueError: unknown name, a checkpoint of another architecture, or an SNN to convert

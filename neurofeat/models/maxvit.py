@@ -178,14 +178,18 @@ def _attention(
     weights_site: nn.Module | None = None,
     v_site: nn.Module | None = None,
     key_bias: torch.Tensor | None = None,
+    query_mask: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """``softmax(q kᵀ · scale + key_bias) v``; the spike sites of ``sites="all"``, if given, see
     the attention weights and then ``v`` before the two meet. ``key_bias`` ``[N, 1, 1, L]``
-    (-1e4 at gated-out keys, :mod:`neurofeat.models.gating`) gives those keys a weight of 0."""
+    (-1e4 at gated-out keys, :mod:`neurofeat.models.gating`) gives those keys a weight of 0, and
+    ``query_mask`` ``[N, 1, L, 1]`` zeroes the weights of gated-out queries."""
     logits = (q @ k.transpose(-2, -1)).mul_(scale)
     if key_bias is not None:
         logits = logits + key_bias
     weights = torch.softmax(logits, dim=-1)
+    if query_mask is not None:  # gated-out queries attend to nothing (no spike, no product)
+        weights = weights * query_mask
     if weights_site is not None:
         weights = weights_site(weights)
     if v_site is not None:
@@ -269,11 +273,13 @@ class PartitionSelfAttention(nn.Module):
         qkv = (self.qkv(x) * token_mask).view(n, length, self.num_heads, 3 * self.dim_head)
         q, k, v = qkv.transpose(1, 2).chunk(3, dim=-1)
         key_bias = (token_mask.view(n, 1, 1, length) - 1.0) * 1e4
+        rows = token_mask.view(n, 1, length, 1)
         if self._sites_spiking():
             q, k = self.q_site(q), self.k_site(k)
-            out = _attention(q, k, v, self.dim_head**-0.5, self.attn_site, self.v_site, key_bias)
+            out = _attention(q, k, v, self.dim_head**-0.5, self.attn_site, self.v_site, key_bias,
+                             rows)  # fmt: skip
         else:
-            out = _attention(q, k, v, self.dim_head**-0.5, key_bias=key_bias)
+            out = _attention(q, k, v, self.dim_head**-0.5, key_bias=key_bias, query_mask=rows)
         out = out.transpose(1, 2).reshape(n, length, c) * token_mask
         return self.proj(self.proj_site(out)) * token_mask
 

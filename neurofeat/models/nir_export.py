@@ -137,15 +137,26 @@ def _module_map(
 
     def flatten(m: nn.Flatten) -> Any:
         shape = shapes[id(m)]
-        return nir.Flatten(input_type={"input": np.array(shape[1:])}, start_dim=m.start_dim - 1,
-                           end_dim=m.end_dim if m.end_dim < 0 else m.end_dim - 1)  # fmt: skip
+        if m.start_dim == 0 or m.end_dim == 0:
+            raise ValueError("Flatten over the batch dimension: NIR shapes leave the batch out")
+
+        def drop_batch(d: int) -> int:  # NIR's dims count without the batch
+            return d if d < 0 else d - 1
+
+        return nir.Flatten(
+            input_type={"input": np.array(shape[1:])},
+            start_dim=drop_batch(m.start_dim),
+            end_dim=drop_batch(m.end_dim),
+        )
 
     def avgpool(m: nn.AvgPool2d) -> Any:
         def pair(v: Any) -> np.ndarray:
             return np.array(v if isinstance(v, (tuple, list)) else (v, v))
 
-        if m.ceil_mode or not m.count_include_pad:
-            raise ValueError("AvgPool2d with ceil_mode or count_include_pad=False: not NIR's")
+        if m.ceil_mode or not m.count_include_pad or m.divisor_override is not None:
+            raise ValueError(
+                "AvgPool2d with ceil_mode, count_include_pad=False or divisor_override: not NIR's"
+            )
         return nir.AvgPool2d(kernel_size=pair(m.kernel_size), stride=pair(m.stride or
                              m.kernel_size), padding=pair(m.padding))  # fmt: skip
 

@@ -91,3 +91,42 @@ def test_gating_refuses_what_it_cannot_gate(sample_x):
         load_model("superevent", gated=True)
     with pytest.raises(ValueError, match="cannot be combined with compile"):
         load_model("ann", gated=True, compile=True)
+
+
+def test_gated_queries_attend_to_nothing_and_idle_cells_are_no_keypoint(sample_x):
+    from neurofeat.models.maxvit import window_partition
+
+    rec, x = sample_x
+    corner = _corner_only(x)
+    snn = load_model("snn", recording=rec, resolution=RES, calibration_samples=2, gated=True,
+                     sites="all", D=16).model  # fmt: skip
+    with torch.no_grad():
+        out = snn(corner)
+    site = snn.backbone.stages[0].window_attn.attn.attn_site  # the attention weights' neuron
+    gate = ActivityGate(activity_mask(corner))
+    h, w = RES[0] // 2, RES[1] // 2
+    rows = window_partition(gate.channels_last(h, w), snn.backbone.config.partition_size)
+    counts = site.last_counts  # [groups, heads, L, L]
+    idle = rows[..., 0] == 0  # [groups, L]
+    assert idle.any() and (counts.abs().sum(dim=(1, 3))[idle] == 0).all()
+    prob = out["prob"][0]  # an idle cell is "no keypoint", not a flat 1/65
+    cells = gate.at(RES[0] // 8, RES[1] // 8)[0, 0] == 0
+    idle_px = cells.repeat_interleave(8, 0).repeat_interleave(8, 1)
+    assert idle_px.any() and prob[idle_px].max() < 1e-6 < prob[~idle_px].max()
+
+
+def test_many_report_layers_take_every_layer_any_input_ran():
+    import pandas as pd
+
+    from energy.many import ManyReport
+
+    def rec(names, fired):
+        return {"layers": {c: dict.fromkeys(names, 1) for c in ("energy_pj", "synops", "macs")},
+                "firing": fired}  # fmt: skip
+
+    report = ManyReport(pd.DataFrame(), None, [rec(["a", "n"], {"n": 0.1}),
+                                               rec(["a", "b"], {"m": 0.3})])  # fmt: skip
+    layers = report.layers().set_index("name")
+    assert list(layers.index) == ["a", "n", "b"]
+    assert layers.loc["n", "fired_mean"] == pytest.approx(0.1)
+    assert layers.loc["b", "energy_pj_mean"] == pytest.approx(0.5)  # 0 where it did not run
