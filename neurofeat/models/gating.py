@@ -59,9 +59,9 @@ def activity_mask(x: torch.Tensor) -> torch.Tensor:
 class ActivityGate:
     """The activity mask of one input at every resolution the network reaches (cached)."""
 
-    def __init__(self, mask: torch.Tensor, min_fraction: float = MIN_FRACTION) -> None:
+    def __init__(self, mask: torch.Tensor, min_fraction: float | None = None) -> None:
         self.mask = mask
-        self.min_fraction = float(min_fraction)
+        self.min_fraction = float(MIN_FRACTION if min_fraction is None else min_fraction)
         self._cache: dict[tuple[int, int], torch.Tensor] = {}
 
     def at(self, h: int, w: int) -> torch.Tensor:
