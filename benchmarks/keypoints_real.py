@@ -11,7 +11,7 @@ the profiled one.
 
 Usage::
 
-    python benchmarks/keypoints_real.py [--realdata ../shared/realdata] [--threads 2]
+    python benchmarks/keypoints_real.py [--realdata ../shared/realdata] [--threads 2] [--gated]
 """
 
 from __future__ import annotations
@@ -48,6 +48,10 @@ def main() -> None:
     default = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
     parser.add_argument("--realdata", type=Path, default=default)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--gated", action="store_true",
+        help="also the activity-gated networks (neurofeat.models.gating), labelled ann-g / snn-g",
+    )  # fmt: skip
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     files = sorted(p for p in args.realdata.glob("*") if p.suffix.lower() in CAMERA_FORMATS)
@@ -65,8 +69,11 @@ def main() -> None:
         surface = torch.from_numpy(rec.surface(t_last, res))
         support = event_support(surface)
         active = 100 * float((surface > 0).any(0).float().mean())
-        for name in ("ann", "snn"):
-            prepared = load_model(name, recording=rec, resolution=res)
+        variants = [(n, False) for n in ("ann", "snn")]
+        variants += [(n, True) for n in ("ann", "snn")] if args.gated else []
+        for name, gated in variants:
+            prepared = load_model(name, recording=rec, resolution=res, gated=gated)
+            label = f"{name}-g" if gated else name
             with torch.no_grad():
                 prob = prepared.model(surface[None])["prob"][0]
             for rule, kwargs in (
@@ -76,7 +83,7 @@ def main() -> None:
                 kp = detect_keypoints(prob, **kwargs)
                 edge, free = shares(kp.xy.numpy(), support.numpy())
                 print(
-                    f"{path.name:<32}{name:>6}{res[0]:>4}x{res[1]:<4}{rule:>9}{len(kp):>6}"
+                    f"{path.name:<32}{label:>6}{res[0]:>4}x{res[1]:<4}{rule:>9}{len(kp):>6}"
                     f"{edge:>8.1f}{free:>14.1f}{active:>13.1f}",
                     flush=True,
                 )
