@@ -143,6 +143,11 @@ def register(subparsers: Any) -> None:
         "--plot", metavar="FILE.png", help="write the recall curves here (default: none)"
     )
     e.add_argument("--compile", action="store_true", help=COMPILE_HELP)
+    e.add_argument(
+        "--gated", action="store_true",
+        help="score the E-S2Feat networks (ann, snn) activity-gated (neurofeat.models.gating; "
+        "default: ungated; superevent always ungated)",
+    )  # fmt: skip
     add_progress_option(e)
     e.set_defaults(func=cmd_eval)
 
@@ -226,8 +231,9 @@ def _load(args: argparse.Namespace, methods: tuple[str, ...], calibrate_on: Any)
         if getattr(args, f"{name}_weights")
     }
     return load_eval_models(
-        methods, weights, calibrate_on, seed=args.seed, D=args.levels, sites=args.spiking
-    )
+        methods, weights, calibrate_on, seed=args.seed, D=args.levels, sites=args.spiking,
+        gated=args.gated,
+    )  # fmt: skip
 
 
 def _write_result(args: argparse.Namespace, result: Any, loaded: dict[str, Any]) -> None:

@@ -101,6 +101,7 @@ def load_eval_models(
     D: int = 32,
     gamma: float = 0.1,
     sites: str = "paper",
+    gated: bool = False,
 ) -> dict[str, LoadedModel]:
     """The networks of the learned methods among ``methods``, from
     :func:`~neurofeat.models.load_model`.
@@ -111,6 +112,8 @@ def load_eval_models(
     here is calibrated on ``calibrate_on`` (batches, or a function returning them, e.g.
     :func:`calibration_surfaces` of the first sequence), converted with ``D``, ``gamma`` and
     ``sites`` (:func:`neurofeat.models.convert_to_snn`). Each result says which weights it holds.
+    ``gated`` gates the E-S2Feat networks (``ann``, ``snn``) by their input's event activity
+    (:mod:`neurofeat.models.gating`); SuperEvent stays ungated.
     """
     weights = dict(weights or {})
     unknown = [k for k in weights if k not in LEARNED_METHODS]
@@ -132,6 +135,7 @@ def load_eval_models(
             D=D,
             gamma=gamma,
             sites=sites,
+            gated=gated and name in ("ann", "snn"),
         )
         for name in methods
         if name in LEARNED_METHODS

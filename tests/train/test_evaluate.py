@@ -187,3 +187,19 @@ def test_contradicting_fine_tune_options_end_in_one_line_naming_both(tmp_path, c
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
     assert not out.exists()  # refused before any simulation or labelling
+
+
+def test_eval_gated_scores_the_gated_network(ecd_sequence_dir, capsys):
+    protocol = ["--thresholds", "1:2", "--partial-thresholds", "--max-pairs", "1"]
+    args = _cli(["eval", str(ecd_sequence_dir), "--methods", "ann", *protocol, "--format", "json",
+                 "--gated"])  # fmt: skip
+    args.func(args)
+    doc = json.loads(capsys.readouterr().out)
+    from neurofeat.evaluation.sequences import load_eval_models
+
+    loaded = load_eval_models(("ann", "orb"), gated=True)
+    assert loaded["ann"].model.gated and doc["summary"][0]["method"] == "ann"
+    cfg = EvalConfig(methods=("ann",), thresholds_deg=(1.0, 2.0), require_all_thresholds=False,
+                     max_pairs_per_sequence=1)  # fmt: skip
+    gated = evaluate_sequences([ecd_sequence_dir], cfg, {"ann": loaded["ann"].model})
+    assert doc["summary"] == json.loads(json.dumps(gated.to_dict()["summary"]))
