@@ -62,8 +62,6 @@ def over_time(args: argparse.Namespace, command: str) -> None:
     """The windowed ``energy`` (``command="energy"``) or ``firing-rates`` report."""
     import torch
 
-    import energy
-    from neurofeat._progress import bar
     from neurofeat.app.inputs import (
         check_request_memory,
         event_stream,
@@ -74,7 +72,6 @@ def over_time(args: argparse.Namespace, command: str) -> None:
     from neurofeat.app.options import check_outputs, check_plot_path, since_start
     from neurofeat.app.reports import document_header
     from neurofeat.input.timeline import stream_surfaces
-    from neurofeat.training.distributed import cleanup_distributed, init_distributed
 
     check_outputs(args.out, args.plot)
     check_plot_path(args.plot)
@@ -86,23 +83,15 @@ def over_time(args: argparse.Namespace, command: str) -> None:
     rec = recording(args) if model_name == "snn" else None  # the calibration surfaces
     check_request_memory(args, model_name, rec, res)
     prepared = prepare_network(args, model_name, rec, res)
-    ctx = init_distributed("gloo")  # the profile runs on the CPU: gloo, whatever the node has
-    try:
-        stream = stream_surfaces(chunks(max(times[0] - 100_000, t_first), times[-1] + 1),
-                                 times, sensor_hw, res)  # fmt: skip
-        items = (
-            (torch.from_numpy(s)[None], {"time_s": (t - t_first) / 1e6, "active_fraction": a})
-            for t, s, a in stream
-        )
-        shown = bar(items, desc=f"{command} windows", total=len(times), unit="window")
-        options = _profile_options(args) if command == "energy" else {}
-        try:
-            many = energy.profile_many(prepared.model, shown if ctx.is_main else items, **options)
-        except RuntimeError as err:
-            raise UsageError(str(err)) from None
-    finally:
-        cleanup_distributed(ctx)
-    if not ctx.is_main:
+    stream = stream_surfaces(chunks(max(times[0] - 100_000, t_first), times[-1] + 1),
+                             times, sensor_hw, res)  # fmt: skip
+    items = (
+        (torch.from_numpy(s)[None], {"time_s": (t - t_first) / 1e6, "active_fraction": a})
+        for t, s, a in stream
+    )
+    options = _profile_options(args) if command == "energy" else {}
+    many = _profile_ranks(prepared.model, items, options, f"{command} windows", len(times))
+    if many is None:  # a rank other than 0: rank 0 writes the report
         return
     every = args.every if args.every is not None else f"{args.windows} windows"
     span = f"{since_start(times[0], t_first)} to {since_start(times[-1], t_first)}"
@@ -118,6 +107,26 @@ def over_time(args: argparse.Namespace, command: str) -> None:
         emit(many.rows.to_csv(index=False), args.out)
     else:
         emit(_text(many, doc, command, args), args.out)
+
+
+def _profile_ranks(model: Any, items: Any, options: dict, desc: str, total: int | None) -> Any:
+    """:func:`energy.profile_many` of ``items``, in a gloo process group under ``torchrun`` (the
+    profile runs on the CPU, whatever the node has); the report on rank 0, None elsewhere. A
+    rank's failure is every rank's one-line error."""
+    import energy
+    from neurofeat._progress import bar
+    from neurofeat.training.distributed import cleanup_distributed, init_distributed
+
+    ctx = init_distributed("gloo")
+    try:
+        shown = bar(items, desc=desc, total=total, unit="surface") if ctx.is_main else items
+        try:
+            many = energy.profile_many(model, shown, **options)
+        except RuntimeError as err:
+            raise UsageError(str(err)) from None
+    finally:
+        cleanup_distributed(ctx)
+    return many if ctx.is_main else None
 
 
 def _profile_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -224,8 +233,6 @@ def over_data(args: argparse.Namespace, command: str) -> None:
     import numpy as np
     import torch
 
-    import energy
-    from neurofeat._progress import bar
     from neurofeat.app.options import check_outputs
     from neurofeat.app.reports import document_header
     from neurofeat.data.prepared import PreparedSequence
@@ -288,20 +295,9 @@ def over_data(args: argparse.Namespace, command: str) -> None:
                     "sequence": seq_name, "frame": str(when), "active_fraction":
                     active_fraction(cropped)}  # fmt: skip
 
-    from neurofeat.training.distributed import cleanup_distributed, init_distributed
-
     options = _profile_options(args) if command == "energy" else {}
-    ctx = init_distributed("gloo")
-    try:
-        shown = bar(items(), desc=f"{command} data set", unit="surface") if ctx.is_main else (
-            items())  # fmt: skip
-        try:
-            many = energy.profile_many(prepared.model, shown, **options)
-        except RuntimeError as err:
-            raise UsageError(str(err)) from None
-    finally:
-        cleanup_distributed(ctx)
-    if not ctx.is_main:
+    many = _profile_ranks(prepared.model, items(), options, f"{command} data set", None)
+    if many is None:
         return
     names = ", ".join(n for n, _ in sources)
     head = document_header(command, prepared, res, f"{many.count} surfaces of {len(sources)} "
