@@ -247,23 +247,13 @@ def _write_result(args: argparse.Namespace, result: Any, loaded: dict[str, Any])
 
         head = document_header("eval", None, args.crop, ", ".join(map(str, args.sequences)))
         head["models"] = {name: m.header() for name, m in loaded.items()}
+        from neurofeat.evaluation.results import json_default
+
         doc = {**head, **result.to_dict()}
-        text = json.dumps(doc, indent=1, default=_json_value) + "\n"
+        text = json.dumps(doc, indent=1, default=json_default) + "\n"
     else:
         text = result.format_table()
     emit(text, args.out)
-
-
-def _json_value(value: Any) -> Any:
-    import numpy as np
-
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating):
-        return float(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    raise TypeError(f"cannot write {type(value).__name__} to JSON")
 
 
 def _models(loaded: dict[str, Any], compile: bool) -> dict[str, Any]:

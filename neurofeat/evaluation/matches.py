@@ -41,7 +41,7 @@ from torch import nn
 from neurofeat.atomic import atomic_write_text
 from neurofeat.data.prepared import PreparedSequence, SuperGlueMatches
 from neurofeat.evaluation.config import CLASSICAL_METHODS, LEARNED_METHODS, MatchesConfig
-from neurofeat.evaluation.results import _json_default
+from neurofeat.evaluation.results import json_default
 from neurofeat.evaluation.sequences import (
     _classical_features,
     _Features,
@@ -228,7 +228,7 @@ class MatchesResult:
         out = Path(path)
         if not out.parent.is_dir():
             raise FileNotFoundError(f"folder of the JSON output does not exist: {out.parent}")
-        text = json.dumps(self.to_dict(), indent=1, default=_json_default) + "\n"
+        text = json.dumps(self.to_dict(), indent=1, default=json_default) + "\n"
         return atomic_write_text(out, text)
 
 

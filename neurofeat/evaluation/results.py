@@ -21,7 +21,7 @@ from neurofeat.evaluation.pose import (
     pose_auc,
 )
 
-__all__ = ["EvalResult"]
+__all__ = ["EvalResult", "json_default"]
 
 
 @dataclass
@@ -94,7 +94,7 @@ class EvalResult:
         out = Path(path)
         if not out.parent.is_dir():
             raise FileNotFoundError(f"folder of the JSON output does not exist: {out.parent}")
-        text = json.dumps(self.to_dict(), indent=1, default=_json_default) + "\n"
+        text = json.dumps(self.to_dict(), indent=1, default=json_default) + "\n"
         return atomic_write_text(out, text)
 
     def plot(self, path: str | os.PathLike[str]) -> Path:
@@ -102,7 +102,8 @@ class EvalResult:
         return plot_recall_curves(self.errors(), path)
 
 
-def _json_default(value: Any) -> Any:
+def json_default(value: Any) -> Any:
+    """``json.dumps(default=...)`` for the NumPy scalars of the result tables."""
     if isinstance(value, (np.integer,)):
         return int(value)
     if isinstance(value, (np.floating,)):
