@@ -65,6 +65,7 @@ def over_time(args: argparse.Namespace, command: str) -> None:
     from neurofeat.app.inputs import (
         check_request_memory,
         event_stream,
+        open_events,
         prepare_network,
         recording,
         resolution,
@@ -75,12 +76,13 @@ def over_time(args: argparse.Namespace, command: str) -> None:
 
     check_outputs(args.out, args.plot)
     check_plot_path(args.plot)
-    chunks, sensor_hw, t_first, t_last, source = event_stream(args)
+    opened = open_events(args)  # one source: its scan serves the stream and the calibration
+    chunks, sensor_hw, t_first, t_last, source = event_stream(args, opened)
     times = _times(args, t_first, t_last)
     sensor = SimpleNamespace(height=sensor_hw[0], width=sensor_hw[1])
     args.resolution = res = resolution(args, sensor)
     model_name = "snn" if command == "firing-rates" else args.model
-    rec = recording(args) if model_name == "snn" else None  # the calibration surfaces
+    rec = recording(args, source=opened) if model_name == "snn" else None  # calibration
     check_request_memory(args, model_name, rec, res)
     prepared = prepare_network(args, model_name, rec, res)
     stream = stream_surfaces(chunks(max(times[0] - 100_000, t_first), times[-1] + 1),

@@ -15,6 +15,8 @@ __all__ = [
     "DEFAULT_HW",
     "RESOLUTION_HELP",
     "add_events_options",
+    "event_stream",
+    "open_events",
     "prepare_network",
     "profiled_input",
     "recording",
@@ -60,9 +62,12 @@ def add_events_options(p: argparse.ArgumentParser, *, positional: bool = False) 
     )
 
 
-def recording(args: argparse.Namespace, path: str | None = None) -> Any:
+def open_events(args: argparse.Namespace, path: str | None = None) -> Any:
+    """``--events`` (or ``path``; the sample without either), opened: a recording in memory
+    (:class:`neurofeat.input.Recording`: the sample, files read whole) or a source that streams
+    from disk (a camera file, an ECD ``events.txt``, HDF5 / ``.npz`` windows)."""
     from neurofeat.data.camera import camera_format
-    from neurofeat.input.recording import load_recording
+    from neurofeat.input.recording import load_recording, open_windows
     from neurofeat.input.sample import load_sample
 
     path = path if path is not None else args.events
@@ -73,16 +78,24 @@ def recording(args: argparse.Namespace, path: str | None = None) -> Any:
     if camera_format(path) is not None and Path(path).is_file():
         from neurofeat.data.camera import CameraFile
 
-        return _windows(args, CameraFile(path, sensor_hw=args.sensor_size))
+        return CameraFile(path, sensor_hw=args.sensor_size)
     ecd = _ecd_events(path, args.sensor_size)
     if ecd is not None:
-        return _windows(args, ecd)
-    from neurofeat.input.recording import open_windows
-
+        return ecd
     h5 = open_windows(path, args.sensor_size) if Path(path).exists() else None
-    if h5 is not None:  # HDF5 (EDS, DSEC, TUM-VIE): the windows, not the whole file
-        return _windows(args, h5)
+    if h5 is not None:  # HDF5 (EDS, DSEC, TUM-VIE) or .npz: the windows, not the whole file
+        return h5
     return load_recording(path, sensor_hw=args.sensor_size)
+
+
+def recording(args: argparse.Namespace, path: str | None = None, source: Any = None) -> Any:
+    """The recording the commands take their surfaces from: in memory as it is, or a streaming
+    ``source`` (:func:`open_events`, opened here unless given) read as the windows the command
+    needs (:func:`_windows`)."""
+    from neurofeat.input.recording import Recording
+
+    source = open_events(args, path) if source is None else source
+    return source if isinstance(source, Recording) else _windows(args, source)
 
 
 def _ecd_events(path: str, sensor_hw: tuple[int, int] | None) -> Any:
@@ -196,48 +209,33 @@ def prepare_network(args: argparse.Namespace, name: str, recording: Any, resolut
     )
 
 
-def event_stream(args: argparse.Namespace) -> tuple[Any, tuple[int, int], int, int, str]:
-    """``(chunks(t_start, t_end), sensor_hw, t_first, t_last, source)`` of ``--events`` (the
-    sample without it): the events streamed in time order, for surfaces along the recording
-    (``--every`` / ``--windows``). Camera files, ECD ``events.txt`` and HDF5 / ``.npz`` files
-    stream from disk; other recordings are read whole."""
-    from neurofeat.data.camera import camera_format
-    from neurofeat.input.recording import load_recording, open_windows
-    from neurofeat.input.sample import load_sample
+def event_stream(
+    args: argparse.Namespace, source: Any = None
+) -> tuple[Any, tuple[int, int], int, int, str]:
+    """``(chunks(t_start, t_end), sensor_hw, t_first, t_last, name)`` of ``source`` (from
+    :func:`open_events`; opened here unless given): the events streamed in time order, for
+    surfaces along the recording (``--every`` / ``--windows``). Camera files, ECD
+    ``events.txt`` and HDF5 / ``.npz`` files stream from disk; other recordings are in memory."""
+    from neurofeat.data import ECDSequence
+    from neurofeat.input.recording import Recording
 
-    path = args.events
-    source: Any = None
-    if path is None:
-        if args.sensor_size is not None:
-            raise UsageError("--sensor-size needs --events (the sample stores its size)")
-        rec = load_sample()
-    elif camera_format(path) is not None and Path(path).is_file():
-        from neurofeat.data.camera import CameraFile
-
-        source = CameraFile(path, sensor_hw=args.sensor_size)
-    else:
-        source = _ecd_events(path, args.sensor_size)
-        if source is None and Path(path).exists():
-            source = open_windows(path, args.sensor_size)
-        rec = None if source is not None else load_recording(path, sensor_hw=args.sensor_size)
-    if source is None:  # a recording in memory
+    source = open_events(args) if source is None else source
+    if isinstance(source, Recording):
         step = 1 << 20
 
         def from_memory(t_start: int, t_end: int) -> Any:
-            events = rec.events
+            events = source.events
             for i in range(0, len(events), step):
                 yield events.slice(i, min(i + step, len(events)))
 
-        t_first, t_last = rec.t_range_us
-        return from_memory, (rec.height, rec.width), t_first, t_last, rec.source
-    scan = source.scan()
-
-    from neurofeat.data import ECDSequence
+        t_first, t_last = source.t_range_us
+        return from_memory, (source.height, source.width), t_first, t_last, source.source
+    scan = source.scan()  # cached on the source: the calibration windows reuse it
 
     def from_disk(t_start: int, t_end: int) -> Any:
         if isinstance(source, ECDSequence):  # an ECD events.txt streams from its start
             return source.iter_events()
         return source.iter_events(t_start, t_end)
 
-    name = str(getattr(source, "path", path))
+    name = str(getattr(source, "path", args.events))
     return from_disk, tuple(source.sensor_hw), scan.t_first_us, scan.t_last_us, name
