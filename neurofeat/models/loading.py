@@ -128,7 +128,6 @@ def load_model(
     calibration_samples: int = 4,
     compile: bool = False,
     gated: bool = False,
-    _gate_first: bool = False,
 ) -> LoadedModel:
     """Build ``name`` with the ``weights`` of the module docstring (None means the default).
 
@@ -160,30 +159,43 @@ def load_model(
             without ``calibrate_on``.
         FileNotFoundError: a checkpoint path that does not exist.
     """
+    if gated and compile:
+        raise ValueError("gated=True runs eagerly; it cannot be combined with compile=True")
+    if gated and name not in ("ann", "snn"):
+        raise ValueError(f"gated=True is an E-S2Feat option (ann, snn), not {name!r}'s")
+    loaded = _load(
+        name, weights, seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma,
+        calibration_method=calibration_method, calibration_note=calibration_note, sites=sites,
+        recording=recording, resolution=resolution, calibration_samples=calibration_samples,
+        gated=gated,
+    )  # fmt: skip
     if gated:
-        if compile:
-            raise ValueError("gated=True runs eagerly; it cannot be combined with compile=True")
-        if name not in ("ann", "snn"):
-            raise ValueError(f"gated=True is an E-S2Feat option (ann, snn), not {name!r}'s")
-        loaded = load_model(
-            name, weights, seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma,
-            calibration_method=calibration_method, calibration_note=calibration_note,
-            sites=sites, recording=recording, resolution=resolution,
-            calibration_samples=calibration_samples, _gate_first=True,
-        )  # fmt: skip
         loaded.origin["gated"] = True
-        return loaded
     if compile:
         from .inference import optimize
 
-        loaded = load_model(
-            name, weights, seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma,
-            calibration_method=calibration_method, calibration_note=calibration_note,
-            sites=sites, recording=recording, resolution=resolution,
-            calibration_samples=calibration_samples,
-        )  # fmt: skip
         loaded.model = optimize(loaded.model)
-        return loaded
+    return loaded
+
+
+def _load(
+    name: str,
+    weights: str | os.PathLike[str] | None,
+    *,
+    seed: int,
+    calibrate_on: Batches | Callable[[], Batches] | None,
+    D: int,
+    gamma: float,
+    calibration_method: str,
+    calibration_note: str | None,
+    sites: str,
+    recording: object | None,
+    resolution: tuple[int, int],
+    calibration_samples: int,
+    gated: bool,
+) -> LoadedModel:
+    """:func:`load_model` without the compile step; ``gated`` gates the network before an SNN
+    is converted from it, so that its calibration sees gated activations."""
     if recording is not None and calibrate_on is None:
         calibrate_on, note = _recording_calibration(
             recording, resolution, calibration_samples, calibration_method
@@ -217,7 +229,7 @@ def load_model(
                 "weights": {"source": "checkpoint", "path": str(path), "converted": False},
                 "calibration": {"source": "checkpoint"} if name == "snn" else None,
             }
-            if _gate_first:
+            if gated:
                 loaded.model.set_gated(True)
             return LoadedModel(name, loaded.model.eval(), f"checkpoint {path}", calibration, origin)
         if loaded.model_name != ann_name:
@@ -228,7 +240,7 @@ def load_model(
         ann, provenance = loaded.model, f"checkpoint {path} (an ANN, converted)"
         origin = {"source": "checkpoint", "path": str(path)}
     ann.eval()
-    if _gate_first:
+    if gated:
         ann.set_gated(True)  # the SNN is then calibrated on gated activations
     if name != "snn":
         return LoadedModel(name, ann, provenance, None, {"weights": origin, "calibration": None})
