@@ -5,14 +5,13 @@ from __future__ import annotations
 import io
 import os
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .reconcile import Comparison
-from .report import EnergyReport, write_atomic
+from .report import EnergyReport, with_others, write_atomic
 
 __all__ = ["plot_energy", "plot_firing_rates", "save_figure"]
 
@@ -72,7 +71,7 @@ def plot_energy(
     if comp is None:
         df = report.by_layer()  # type: ignore[union-attr]
         df = df[df["energy_pj"] > 0].sort_values("energy_pj", ascending=False)
-        df = _with_others(df, top, ["energy_pj", "macs", "acs"])
+        df = with_others(df, top, "energy_pj", ["energy_pj", "macs", "acs"])
         df = df.iloc[::-1]
         fig = _new_figure(9, 0.3 * len(df) + 1.5)
         ax = fig.add_subplot()
@@ -90,7 +89,7 @@ def plot_energy(
         df = comp.table.copy()
         df["peak"] = df[[f"energy_pj_{la}", f"energy_pj_{lb}"]].max(axis=1)
         df = df[df["peak"] > 0].sort_values("peak", ascending=False)
-        df = _with_others(df, top, [f"energy_pj_{la}", f"energy_pj_{lb}"])
+        df = with_others(df, top, "peak", [f"energy_pj_{la}", f"energy_pj_{lb}"])
         df = df.iloc[::-1]
         fig = _new_figure(9, 0.4 * len(df) + 1.5)
         ax = fig.add_subplot()
@@ -108,19 +107,6 @@ def plot_energy(
     if path is not None:
         save_figure(fig, path)
     return fig
-
-
-def _with_others(df: Any, top: int | None, sums: list[str]) -> Any:
-    """The ``top`` rows of ``df`` and one ``others (K layers)`` row holding the sum of the rest
-    in the columns ``sums``, so that the plot accounts for every layer."""
-    import pandas as pd
-
-    if top is None or len(df) <= top:
-        return df
-    rest = df.iloc[top:]
-    row = {c: rest[c].sum() for c in sums}
-    row["name"] = f"others ({len(rest)} layers)"
-    return pd.concat([df.head(top), pd.DataFrame([row])], ignore_index=True)
 
 
 def plot_firing_rates(report: EnergyReport, path: str | os.PathLike[str] | None = None) -> Figure:

@@ -53,6 +53,7 @@ __all__ = [
     "resolve_include",
     "resolve_recipe",
     "markdown_table",
+    "with_others",
     "write_atomic",
 ]
 
@@ -482,6 +483,20 @@ class EnergyReport:
         if path is not None:
             write_atomic(path, text)
         return text
+
+
+def with_others(
+    df: pd.DataFrame, top: int | None, by: str, sums: list[str], name: str = "name"
+) -> pd.DataFrame:
+    """The ``top`` rows of ``df`` with the largest ``by`` (all when None), in ``df``'s order,
+    then one ``others (K layers)`` row holding the sums of the rest in the columns ``sums``
+    (other columns NaN there), so that a table or plot of the top rows accounts for all."""
+    if top is None or len(df) <= top:
+        return df
+    keep = df.index.isin(df[by].nlargest(top).index)
+    rest = df[~keep]
+    row = {name: f"others ({len(rest)} layers)", **{c: rest[c].sum() for c in sums}}
+    return pd.concat([df[keep], pd.DataFrame([row])], ignore_index=True)
 
 
 def markdown_table(df: pd.DataFrame) -> str:

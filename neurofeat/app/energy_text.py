@@ -12,6 +12,7 @@ from typing import Any
 
 import pandas as pd
 
+from energy.report import with_others
 from neurofeat.app.options import since_start
 
 __all__ = ["ROOT_NOTE", "energy_text", "provenance_lines", "since_start", "top_layers"]  # noqa: F822
@@ -77,12 +78,8 @@ def top_layers(layers: pd.DataFrame, firing: pd.DataFrame, top: int | None) -> p
     table["fired"] = [100 * fired[n] if n in fired else float("nan") for n in table["name"]]
     if top is None or top >= len(table):
         return table
-    keep = table["energy_pj"].nlargest(top).index
-    kept, rest = table.loc[sorted(keep)], table.drop(index=keep)
-    others = rest[["macs", "synops", "acs", "neuron_updates", "energy_pj", "share"]].sum()
-    row = {"name": f"others ({len(rest)} layers)", **others.to_dict(), "fired": float("nan")}
-    table = pd.concat([kept, pd.DataFrame([row])], ignore_index=True)
     counts = ["macs", "synops", "acs", "neuron_updates"]
+    table = with_others(table, top, "energy_pj", [*counts, "energy_pj", "share"])
     table[counts] = table[counts].round().astype("int64")
     return table
 
