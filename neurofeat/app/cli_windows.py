@@ -253,23 +253,28 @@ def over_data(args: argparse.Namespace, command: str) -> None:
     ):
         args.every = "50ms"
 
+    from neurofeat.data.camera import scan_chunks
+
+    scans: dict[int, Any] = {}  # one pass over a sequence's events for its time span
+
     def sequence_items(name: str, seq: Any):
         if isinstance(seq, PreparedSequence):
             for image_id in sorted({i for pair in seq.pairs for i in pair}):
                 s = seq.surface(image_id)
                 yield name, image_id, s
             return
-        from neurofeat.data.camera import scan_chunks
-
-        scan = scan_chunks(seq.iter_events(), seq.root)
+        if id(seq) not in scans:
+            scans[id(seq)] = scan_chunks(seq.iter_events(), seq.root)
+        scan = scans[id(seq)]
         for t, s, _ in stream_surfaces(seq.iter_events(), _times(args, scan.t_first_us,
                                        scan.t_last_us), (seq.height, seq.width)):  # fmt: skip
             yield name, (t - scan.t_first_us) / 1e6, s
 
-    first = next(sequence_items(*sources[0]), None)
-    if first is None:
+    # The first sequence's first surfaces: its size, and the SNN's calibration views.
+    views = _take(sequence_items(*sources[0]), args.calibration_samples)
+    if not views:
         raise UsageError(f"{args.data[0]}: no surface to profile")
-    h, w = first[2].shape[-2:]
+    h, w = views[0][2].shape[-2:]
     res = args.resolution or valid_crop_size(h, w)
     args.resolution = res
     for name, seq in sources[1:]:  # every sequence must hold the crop, before any work
@@ -281,7 +286,6 @@ def over_data(args: argparse.Namespace, command: str) -> None:
                 f"crop of {sources[0][0]}; pass --resolution at most {size[0]}x{size[1]}"
             )
     model_name = "snn" if command == "firing-rates" else args.model
-    views = _take(sequence_items(*sources[0]), args.calibration_samples)
     calibration = [torch.from_numpy(np.ascontiguousarray(center_crop(s, res)))[None]
                    for _, _, s in views]  # fmt: skip
     prepared = load_model(model_name, args.weights, seed=args.seed, calibrate_on=calibration,
