@@ -43,7 +43,12 @@ from neurofeat.app.options import (
     seed,
     top_count,
 )
-from neurofeat.app.process import join_negative_values, once_on_ctrl_c, own_warnings_only
+from neurofeat.app.process import (
+    join_negative_values,
+    once_on_ctrl_c,
+    own_warnings_only,
+    quiet_teardown,
+)
 
 __all__ = ["main"]
 
@@ -517,6 +522,7 @@ def _main(argv: Sequence[str] | None) -> int:
         print(f"neurofeat {args.command}: error:{where} {err.strerror or err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C: every file is written atomically, none is left half done
+        quiet_teardown()
         print(f"neurofeat {args.command}: interrupted", file=sys.stderr)
         return 130
     return 0

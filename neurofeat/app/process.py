@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["join_negative_values", "once_on_ctrl_c", "own_warnings_only"]
+__all__ = ["join_negative_values", "once_on_ctrl_c", "own_warnings_only", "quiet_teardown"]
 
 
 def once_on_ctrl_c() -> Any:
@@ -33,6 +33,15 @@ def once_on_ctrl_c() -> Any:
             signal.signal(signal.SIGINT, previous)
 
     return restore
+
+
+def quiet_teardown() -> None:
+    """After a Ctrl-C the process is on its way out: an object that the signal caught half-built
+    (a ``ZipFile`` inside ``np.load`` whose ``__init__`` was cut before ``_writing`` was set)
+    fails in its ``__del__`` when the traceback's frames are freed, and Python prints that as
+    "Exception ignored in ..." plus a traceback. Those are not the user's business: drop them,
+    so that the one line "interrupted" stays the only one."""
+    sys.unraisablehook = lambda unraisable: None
 
 
 @contextlib.contextmanager

@@ -148,6 +148,30 @@ def test_a_second_ctrl_c_still_ends_with_one_line_and_exit_130(tmp_path, gap_s):
     assert proc.returncode == 130 and rest.strip().splitlines() == ["neurofeat train: interrupted"]
 
 
+_HALF_BUILT = """
+import sys, zipfile
+from neurofeat.app import cli
+
+class CutZip(zipfile.ZipFile):  # Ctrl-C inside ZipFile.__init__, before _writing is set
+    def __init__(self, *args, **kwargs):
+        self.fp = open(sys.executable, "rb")
+        raise KeyboardInterrupt
+
+def handler(args):
+    CutZip("any.npz")
+
+cli.COMMANDS["info"] = handler
+sys.exit(cli.main(["info"]))
+"""
+
+
+def test_an_object_the_ctrl_c_left_half_built_prints_nothing_at_teardown():
+    # CI, 2026-12-24: np.load's ZipFile, cut in __init__, printed a 9-line "Exception ignored"
+    proc = subprocess.run([sys.executable, "-c", _HALF_BUILT], capture_output=True, text=True)
+    assert proc.returncode == 130
+    assert proc.stderr.strip().splitlines() == ["neurofeat info: interrupted"]
+
+
 def test_a_disk_that_fills_before_the_first_checkpoint_leaves_no_run_folder(tmp_path):
     # issue 26, item 8: it left an empty run folder (a later run then needed --overwrite)
     import resource
