@@ -14,6 +14,8 @@ checkpoints (``--snn LABEL=CKPT``, e.g. from ``neurofeat train --finetune snn --
    With ``--bootstrap N``: 95 % intervals of every AUC and of its paired difference to the
    ANN (``neurofeat.evaluation.bootstrap``); ``--perturb LABEL ...``: those variants again under
    3 draws of weights x (1 + 1e-6 N(0, 1)), with the share of spike counts that flip.
+   ``--ransac-draws K``: every pair's pose by K seeded RANSAC runs (the AUC their mean; each
+   draw's own AUC is kept too, as ``draws@T``), to tell RANSAC's chance from the network's.
 3. With ``--realdata DIR``: synaptic operations per pixel of ``--real-variants`` and of every
    ``--snn`` checkpoint on every camera file there (240x320 centre crop, the MCTS at the last
    event; conversions calibrated on the file, checkpoints with their own bounds), beside the
@@ -136,12 +138,16 @@ def main(argv: list[str] | None = None) -> int:
         "--gated", action="store_true",
         help="the conversions run activity-gated (neurofeat.models.gating), labelled MODE-D-gated",
     )  # fmt: skip
+    parser.add_argument(
+        "--ransac-draws", type=int, default=1, metavar="K",
+        help="RANSAC runs per pair, seeded 0..K-1; the AUC is their mean (default 1)",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
-    from neurofeat.evaluation import EvalConfig, evaluate_sequences
+    from neurofeat.evaluation import EvalConfig, evaluate_sequences, pose_auc
     from neurofeat.input.sample import load_sample
     from neurofeat.models import convert_to_snn, load_model
 
@@ -158,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         require_all_thresholds=False,
         max_pairs_per_sequence=args.max_pairs,
         max_depth_ratio=1e4,
+        ransac_draws=args.ransac_draws,
     )
 
     pair_tables = []
@@ -170,7 +177,14 @@ def main(argv: list[str] | None = None) -> int:
         if label is not None:
             pair_tables.append(res.pairs.assign(method=label))
         row = res.summary.set_index("method").loc[name]
-        return {k: 100 * float(row[k]) for k in ("auc@5", "auc@10", "auc@20")}
+        out = {k: 100 * float(row[k]) for k in ("auc@5", "auc@10", "auc@20")}
+        if args.ransac_draws > 1:  # each RANSAC draw's own AUC
+            for t in (5.0, 10.0, 20.0):
+                out[f"draws@{t:g}"] = [
+                    100 * pose_auc(g["rotation_error_deg"].to_numpy(), [t])[t]
+                    for _, g in res.pairs.groupby("ransac_draw")
+                ]
+        return out
 
     rows = [{"label": "ann", "mode": "-", "D": None, **_energy(ann, x), **auc("ann", ann, "ann")}]
     ann_mj = rows[0]["mj"]

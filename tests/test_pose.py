@@ -5,12 +5,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from neurofeat.evaluation.plots import plot_recall_curves
 from neurofeat.evaluation.pose import (
     FAILURE_ERROR_DEG,
     PairMatches,
     estimate_relative_pose,
     evaluate_pairs,
-    plot_recall_curves,
+    mean_pose_auc,
     pose_auc,
     recall_curve,
     relative_pose,
@@ -282,6 +283,47 @@ def test_evaluate_pairs_on_simulated_sequence_with_ground_truth_keypoints():
     np.testing.assert_allclose(
         table["gt_angle_deg"].iloc[:-1].to_numpy(), pairs["angle_deg"].to_numpy(), atol=1e-9
     )
+
+
+def _noisy_pairs(rng, outliers=0.6, n_pairs=12):
+    """Pairs of true correspondences with many outliers, where RANSAC's samples matter."""
+    poses = _trajectory(rate_deg_s=40.0, duration_s=2.0, hz=50.0, speed_m_s=2.0)
+    pts = _scene(rng)
+    items = []
+    for row in select_pairs(poses).iloc[:n_pairs].itertuples():
+        ua, va = _project(pts, poses[row.ref])
+        ub, vb = _project(pts, poses[row.query])
+        keep = np.flatnonzero(va & vb)[:120]
+        ia = np.searchsorted(np.flatnonzero(va), keep)
+        ib = np.searchsorted(np.flatnonzero(vb), keep)
+        n_out = int(len(keep) * outliers)
+        ib[:n_out] = rng.integers(0, int(vb.sum()), n_out)
+        noisy_b = ub[vb] + rng.normal(0, 0.7, ub[vb].shape)
+        items.append(PairMatches(row.ref, row.query, ua[va], noisy_b, np.stack([ia, ib], 1)))
+    return poses, items
+
+
+def test_ransac_draws_redraw_opencvs_samples_and_the_auc_is_their_mean():
+    poses, items = _noisy_pairs(np.random.default_rng(11))
+    one, s1 = evaluate_pairs(items, poses, K, max_depth_ratio=1e3)
+    # cv2.setRNGSeed does not reach findEssentialMat's RANSAC: another seed, the same answer
+    other_seed, _ = evaluate_pairs(items, poses, K, max_depth_ratio=1e3, seed=5)
+    np.testing.assert_array_equal(one["rotation_error_deg"], other_seed["rotation_error_deg"])
+    table, summary = evaluate_pairs(items, poses, K, max_depth_ratio=1e3, ransac_draws=4)
+    assert len(table) == 4 * len(items) and summary["num_pairs"] == len(items)
+    assert table.groupby(["ref", "query"]).size().eq(4).all()
+    first = table[table["ransac_draw"] == 0].reset_index(drop=True)
+    np.testing.assert_array_equal(first["rotation_error_deg"], one["rotation_error_deg"])
+    by_draw = table.pivot_table(index=["ref", "query"], columns="ransac_draw",
+                                values="rotation_error_deg")  # fmt: skip
+    assert (by_draw.max(axis=1) - by_draw.min(axis=1) > 1e-6).any()  # the draws differ
+    per_draw = [pose_auc(g["rotation_error_deg"].to_numpy())
+                for _, g in table.groupby("ransac_draw")]  # fmt: skip
+    for t in (5.0, 10.0, 20.0):
+        assert summary[f"auc@{t:g}"] == pytest.approx(np.mean([a[t] for a in per_draw]))
+    assert mean_pose_auc(one) == pose_auc(one["rotation_error_deg"].to_numpy())
+    with pytest.raises(ValueError, match="ransac_draws"):
+        evaluate_pairs(items, poses, K, ransac_draws=0)
 
 
 def test_torch_keypoints_and_matches_evaluate_like_numpy():

@@ -111,8 +111,17 @@ def register(subparsers: Any) -> None:
     )  # fmt: skip
     add_spiking_options(e)
     e.add_argument(
-        "--seed", type=seed, default=0, help="seed of random weights, RANSAC and the bootstrap"
+        "--seed",
+        type=seed,
+        default=0,
+        help="seed of random weights, of the RANSAC draws after the first and of the bootstrap",
     )
+    e.add_argument(
+        "--ransac-draws", type=positive_int, default=1, metavar="K",
+        help="pose: RANSAC runs per pair (draw 0 as SuperEvent, the others on the matches in "
+        "seeded orders); the AUC is their mean. One draw moves a pair's error by degrees when "
+        "its matches change at all; use 8 to compare two networks",
+    )  # fmt: skip
     e.add_argument(
         "--epipolar-threshold", type=float, default=2.0, metavar="PX",
         help="matches: Sampson distance below which a match fits the SuperGlue F",
@@ -171,6 +180,8 @@ def cmd_eval(args: argparse.Namespace) -> None:
         raise ValueError(f"--reference {args.reference}: not one of the methods {methods}")
     if args.protocol == "matches" and (args.bootstrap or args.reference):
         raise ValueError("--bootstrap and --reference are for --protocol pose")
+    if args.protocol == "matches" and args.ransac_draws != 1:
+        raise ValueError("--ransac-draws is for --protocol pose")
     if args.protocol == "matches":
         _eval_matches(args, methods)
         return
@@ -205,6 +216,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
         require_all_thresholds=not args.partial_thresholds,
         max_pairs_per_sequence=args.max_pairs,
         seed=args.seed,
+        ransac_draws=args.ransac_draws,
         **options,
     )
     loaded = _load(args, methods, lambda: calibration_surfaces(

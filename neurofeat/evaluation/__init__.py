@@ -18,6 +18,7 @@ from .matches import (
     sampson_distance,
     score_matches,
 )
+from .plots import plot_recall_curves
 from .pose import (
     FAILURE_ERROR_DEG,
     POSE_COLUMNS,
@@ -26,7 +27,7 @@ from .pose import (
     TimedPoses,
     estimate_relative_pose,
     evaluate_pairs,
-    plot_recall_curves,
+    mean_pose_auc,
     pose_auc,
     recall_curve,
     relative_pose,
@@ -75,6 +76,7 @@ __all__ = [
     "load_eval_models",
     "match_features",
     "plot_recall_curves",
+    "mean_pose_auc",
     "pose_auc",
     "prepared_calibration_surfaces",
     "recall_curve",

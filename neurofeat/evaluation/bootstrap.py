@@ -33,22 +33,41 @@ THRESHOLDS = (5.0, 10.0, 20.0)
 
 
 def _errors_by_method(pairs: pd.DataFrame) -> tuple[list[str], np.ndarray]:
-    """``(methods, errors[method, pair])`` with the pairs aligned across methods."""
+    """``(methods, errors[method, pair, draw])`` with the pairs aligned across methods; ``draw``
+    is the RANSAC draw (``ransac_draw``; one draw for a table without that column)."""
     missing = [c for c in (*PAIR_KEY, "method", "rotation_error_deg") if c not in pairs.columns]
     if missing:
         raise ValueError(f"bootstrap_auc: the pairs table lacks the column(s) {missing}")
+    key = [*PAIR_KEY, "ransac_draw"] if "ransac_draw" in pairs.columns else list(PAIR_KEY)
     methods = list(dict.fromkeys(pairs["method"]))
-    keyed = {m: g.set_index(list(PAIR_KEY))["rotation_error_deg"]
+    keyed = {m: g.set_index(key)["rotation_error_deg"]
              for m, g in pairs.groupby("method", sort=False)}  # fmt: skip
     first = keyed[methods[0]]
     for m, errs in keyed.items():
         if errs.index.has_duplicates or set(errs.index) != set(first.index):
             raise ValueError(
                 f"bootstrap_auc: methods {methods[0]!r} and {m!r} were not scored on the same "
-                f"pairs ({len(first)} and {len(errs)}); a paired bootstrap needs one protocol "
-                "for all"
+                f"pairs and RANSAC draws ({len(first)} and {len(errs)} rows); a paired bootstrap "
+                "needs one protocol for all"
             )
-    return methods, np.stack([keyed[m].loc[first.index].to_numpy(dtype=float) for m in methods])
+    # the pairs in the first method's order, each pair's draws side by side
+    frame = first.index.to_frame(index=False)
+    pair_order = frame[list(PAIR_KEY)].drop_duplicates()
+    draws = len(first) // len(pair_order)
+    if len(first) != draws * len(pair_order):
+        raise ValueError("bootstrap_auc: pairs with different numbers of RANSAC draws")
+    if len(key) > len(PAIR_KEY):
+        grid = pair_order.loc[pair_order.index.repeat(draws)].assign(
+            ransac_draw=np.tile(np.sort(frame["ransac_draw"].unique()), len(pair_order))
+        )
+        order = pd.MultiIndex.from_frame(grid)
+    else:
+        order = first.index
+    if draws > 1 and not set(order) == set(first.index):
+        raise ValueError("bootstrap_auc: the pairs do not share one set of RANSAC draws")
+    return methods, np.stack(
+        [keyed[m].loc[order].to_numpy(dtype=float).reshape(-1, draws) for m in methods]
+    )
 
 
 def bootstrap_auc(
@@ -64,6 +83,8 @@ def bootstrap_auc(
     Args:
         pairs: per-pair rows of several methods (:attr:`EvalResult.pairs`: ``sequence``,
             ``method``, ``ref``, ``query``, ``rotation_error_deg``), scored on the same pairs.
+            With several RANSAC draws per pair (``ransac_draw``) a pair is resampled with all
+            its draws, and an AUC is the mean of the draws' AUCs.
         n: bootstrap draws.
         seed: seed of the draws.
         reference: the method differences are taken to (None: no difference columns).
@@ -89,8 +110,9 @@ def bootstrap_auc(
     taus = [float(t) for t in thresholds]
     n_pairs = errors.shape[1]
 
-    def aucs(err: np.ndarray) -> np.ndarray:  # [method, tau]
-        return np.array([[pose_auc(e, taus)[t] for t in taus] for e in err])
+    def aucs(err: np.ndarray) -> np.ndarray:  # [method, tau]: the mean of the draws' AUCs
+        return np.array([[np.mean([pose_auc(e[:, d], taus)[t] for d in range(e.shape[1])])
+                          for t in taus] for e in err])  # fmt: skip
 
     full = aucs(errors)
     rng = np.random.default_rng(seed)

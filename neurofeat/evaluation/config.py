@@ -53,6 +53,10 @@ class EvalConfig:
         oracle_points: ground-truth correspondences per pair for ``oracle``.
         classical: ORB / SIFT settings (the method name overrides ``classical.method``).
         seed: RANSAC and oracle sampling seed.
+        ransac_draws: RANSAC runs per pair (seeds ``seed, seed + 1, ...``), the AUC their mean:
+            a pair's error under one draw moves by degrees when its matches change at all, which
+            swamps small differences between networks (see
+            :func:`~neurofeat.evaluation.pose.evaluate_pairs`). 1: SuperEvent's protocol.
     """
 
     methods: tuple[str, ...] = ("superevent", "ann", "snn", "orb")
@@ -71,6 +75,7 @@ class EvalConfig:
     oracle_points: int = 300
     classical: ClassicalConfig = field(default_factory=ClassicalConfig)
     seed: int = 0
+    ransac_draws: int = 1
 
     def __post_init__(self) -> None:
         methods = tuple(self.methods)
@@ -98,7 +103,7 @@ class EvalConfig:
                 raise ValueError(f"EvalConfig.{name} must be > 0, got {value!r}")
         if not (np.isfinite(self.skip_start_s) and self.skip_start_s >= 0):
             raise ValueError(f"EvalConfig.skip_start_s must be >= 0, got {self.skip_start_s!r}")
-        for name in ("batch_size", "oracle_points"):
+        for name in ("batch_size", "oracle_points", "ransac_draws"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"EvalConfig.{name} must be a positive int, got {value!r}")

@@ -25,18 +25,14 @@ Conventions
 
 from __future__ import annotations
 
-import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Protocol
 
 import cv2
 import numpy as np
 import pandas as pd
 from scipy.spatial.transform import Rotation
-
-from neurofeat.atomic import atomic_save_figure
 
 __all__ = [
     "POSE_COLUMNS",
@@ -51,8 +47,8 @@ __all__ = [
     "rotation_error_deg",
     "recall_curve",
     "pose_auc",
+    "mean_pose_auc",
     "evaluate_pairs",
-    "plot_recall_curves",
 ]
 
 
@@ -295,8 +291,11 @@ def estimate_relative_pose(
         dist_coeffs: OpenCV distortion ``k1 k2 p1 p2 [k3 ...]`` or None (ECD's ``calib.txt``).
         ransac_threshold_px: max distance to the epipolar line, pixels (1.0 ECD, 3.0 EDS).
         confidence: RANSAC confidence.
-        seed: seeds OpenCV's RNG (``cv2.setRNGSeed``) before RANSAC for reproducible results;
-            None leaves OpenCV's RNG alone.
+        seed: seeds OpenCV's global RNG (``cv2.setRNGSeed``); None leaves it alone. Measured
+            with OpenCV 4.x: ``findEssentialMat``'s RANSAC does not use that RNG (it starts its
+            own at a fixed state on every call), so the same matches in the same order give the
+            same pose whatever the seed; :func:`evaluate_pairs`'s ``ransac_draws`` re-draws
+            the samples by reordering the matches.
         max_depth_ratio: ``distanceThresh`` of ``cv2.recoverPose``: triangulated points farther
             than this many baselines (``|t| = 1``) fail the cheirality check. 50 is OpenCV's
             default and what SuperEvent's evaluation uses; it makes nearly pure rotations (depth /
@@ -422,6 +421,19 @@ def pose_auc(
     return out
 
 
+def mean_pose_auc(
+    table: pd.DataFrame, thresholds_deg: Sequence[float] = DEFAULT_AUC_THRESHOLDS_DEG
+) -> dict[float, float]:
+    """:func:`pose_auc` of a per-pair table's ``rotation_error_deg``; with several RANSAC draws
+    per pair (``ransac_draw``), the mean of the draws' AUCs. (Pooling the draws' errors into one
+    curve is not the same: the trapezoid rule scores repeated errors lower.)"""
+    if "ransac_draw" not in table.columns or table["ransac_draw"].nunique() < 2:
+        return pose_auc(table["rotation_error_deg"].to_numpy(), thresholds_deg)
+    per_draw = [pose_auc(g["rotation_error_deg"].to_numpy(), thresholds_deg)
+                for _, g in table.groupby("ransac_draw", sort=True)]  # fmt: skip
+    return {t: float(np.mean([a[t] for a in per_draw])) for t in per_draw[0]}
+
+
 # --------------------------------------------------------------------------- evaluation
 
 
@@ -473,6 +485,7 @@ def evaluate_pairs(
     confidence: float = 0.99999,
     seed: int | None = 0,
     max_depth_ratio: float = 50.0,
+    ransac_draws: int = 1,
 ) -> tuple[pd.DataFrame, dict[str, float]]:
     """Relative pose, rotation error and inlier ratio of every pair, and the AUCs.
 
@@ -482,9 +495,16 @@ def evaluate_pairs(
         camera_matrix, dist_coeffs, ransac_threshold_px, confidence, seed, max_depth_ratio: see
             :func:`estimate_relative_pose`.
         auc_thresholds_deg: AUC thresholds (5, 10, 20).
+        ransac_draws: RANSAC runs per pair: draw 0 on the matches as given (SuperEvent's
+            protocol), draw ``d`` on them in an order seeded by ``(seed, d)``. RANSAC's minimal
+            samples follow the matches, so any change of the matches (one flipped spike count)
+            re-draws them, and a pair's error can move by degrees; the AUC of ``K`` draws is
+            the mean of the per-draw AUCs (:func:`mean_pose_auc`), whose RANSAC variance falls
+            as ``1 / K``.
 
     Returns:
-        ``(table, summary)``. ``table`` has one row per pair: ``ref``, ``query``, ``dt_s``,
+        ``(table, summary)``. ``table`` has one row per pair and draw: ``ref``, ``query``,
+        ``ransac_draw``, ``dt_s``,
         ``gt_angle_deg``, ``num_keypoints_a``, ``num_keypoints_b``, ``num_matches``,
         ``num_inliers``, ``inlier_ratio`` (inliers / matches, 0 without matches), ``success``,
         ``rotation_error_deg`` (180 on failure). ``summary`` has ``"auc@5"`` etc. (fractions in
@@ -493,6 +513,8 @@ def evaluate_pairs(
     """
     arr = validate_poses(poses)
     k, d = _check_camera(camera_matrix, dist_coeffs)
+    if isinstance(ransac_draws, bool) or not isinstance(ransac_draws, int) or ransac_draws < 1:
+        raise ValueError(f"ransac_draws must be a positive int, got {ransac_draws!r}")
     rows = []
     for pair in pairs:
         if not isinstance(pair, PairMatches):
@@ -502,31 +524,44 @@ def evaluate_pairs(
                 raise ValueError(f"pair {name} index {idx} is outside the {arr.shape[0]} poses")
         pa, pb = pair.matched_points()
         r_gt, _ = relative_pose(arr[pair.ref], arr[pair.query])
-        est = estimate_relative_pose(
-            pa, pb, k, d if d.size else None, ransac_threshold_px, confidence, seed, max_depth_ratio
-        )
-        err = rotation_error_deg(est.rotation if est.success else None, r_gt)
         n_match = int(pa.shape[0])
-        rows.append(
-            {
-                "ref": int(pair.ref),
-                "query": int(pair.query),
-                "dt_s": float(arr[pair.query, 0] - arr[pair.ref, 0]),
-                "gt_angle_deg": float(np.degrees(Rotation.from_matrix(r_gt).magnitude())),
-                "num_keypoints_a": int(len(_as_points(pair.keypoints_a, "keypoints_a"))),
-                "num_keypoints_b": int(len(_as_points(pair.keypoints_b, "keypoints_b"))),
-                "num_matches": n_match,
-                "num_inliers": int(est.num_inliers),
-                "inlier_ratio": est.num_inliers / n_match if n_match else 0.0,
-                "success": bool(est.success),
-                "rotation_error_deg": err,
-            }
-        )
+        for draw in range(ransac_draws):
+            # OpenCV's RANSAC draws its samples from an RNG of its own that no seed reaches
+            # (cv2.setRNGSeed leaves it alone): draw d > 0 hands it the matches in an order
+            # seeded by (seed, d), which re-draws its minimal samples; draw 0 is the given order
+            order = (
+                np.random.default_rng([seed or 0, draw]).permutation(len(pa))
+                if draw
+                else slice(None)
+            )
+            est = estimate_relative_pose(
+                pa[order], pb[order], k, d if d.size else None, ransac_threshold_px, confidence,
+                seed, max_depth_ratio,
+            )  # fmt: skip
+            rows.append(
+                {
+                    "ref": int(pair.ref),
+                    "query": int(pair.query),
+                    "ransac_draw": draw,
+                    "dt_s": float(arr[pair.query, 0] - arr[pair.ref, 0]),
+                    "gt_angle_deg": float(np.degrees(Rotation.from_matrix(r_gt).magnitude())),
+                    "num_keypoints_a": int(len(_as_points(pair.keypoints_a, "keypoints_a"))),
+                    "num_keypoints_b": int(len(_as_points(pair.keypoints_b, "keypoints_b"))),
+                    "num_matches": n_match,
+                    "num_inliers": int(est.num_inliers),
+                    "inlier_ratio": est.num_inliers / n_match if n_match else 0.0,
+                    "success": bool(est.success),
+                    "rotation_error_deg": rotation_error_deg(
+                        est.rotation if est.success else None, r_gt
+                    ),
+                }
+            )
     table = pd.DataFrame(
         rows,
         columns=[
             "ref",
             "query",
+            "ransac_draw",
             "dt_s",
             "gt_angle_deg",
             "num_keypoints_a",
@@ -541,56 +576,10 @@ def evaluate_pairs(
     if table.empty:
         raise ValueError("pairs is empty: nothing to evaluate")
     summary: dict[str, float] = {
-        f"auc@{tau:g}": v
-        for tau, v in pose_auc(table["rotation_error_deg"].to_numpy(), auc_thresholds_deg).items()
+        f"auc@{tau:g}": v for tau, v in mean_pose_auc(table, auc_thresholds_deg).items()
     }
     summary["mean_inlier_ratio"] = float(table["inlier_ratio"].mean())
     summary["improved_ratio"] = float((table["rotation_error_deg"] < table["gt_angle_deg"]).mean())
     summary["failure_ratio"] = float((~table["success"]).mean())
-    summary["num_pairs"] = float(len(table))
+    summary["num_pairs"] = float(len(table) // ransac_draws)
     return table, summary
-
-
-def plot_recall_curves(
-    errors_by_method: Mapping[str, Sequence[float] | np.ndarray],
-    path: str | os.PathLike[str],
-    max_error_deg: float = 20.0,
-    auc_thresholds_deg: Sequence[float] = DEFAULT_AUC_THRESHOLDS_DEG,
-) -> Path:
-    """Plot the recall curves of several methods (one line each) and write the figure atomically.
-
-    Args:
-        errors_by_method: ``{"ann": errors, "snn": ..., "orb": ...}``, rotation errors in degrees.
-        path: output file; the format follows the suffix (``.png``, ``.pdf``, ``.svg``).
-        max_error_deg: right end of the x axis.
-        auc_thresholds_deg: AUCs shown in the legend.
-
-    Returns:
-        The written path. The figure is drawn on a ``matplotlib.figure.Figure`` (no pyplot state)
-        into a temporary file in the same folder, then moved into place with ``os.replace``.
-    """
-    from matplotlib.figure import Figure
-
-    if not errors_by_method:
-        raise ValueError("errors_by_method is empty: give at least one method's errors")
-    out = Path(path)
-    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
-        raise ValueError(f"path must end in .png, .pdf or .svg, got {str(out)!r}")
-    if not out.parent.is_dir():
-        raise FileNotFoundError(f"folder of path does not exist: {str(out.parent)!r}")
-    fig = Figure(figsize=(5.0, 3.5), dpi=120)
-    ax = fig.add_subplot()
-    for name, errs in errors_by_method.items():
-        x, y = recall_curve(errs)
-        auc = pose_auc(errs, auc_thresholds_deg)
-        label = f"{name} (" + ", ".join(f"@{t:g}: {100 * v:.1f}" for t, v in auc.items()) + ")"
-        ax.step(np.append(x, max_error_deg), np.append(y, y[-1]), where="post", label=label)
-    for t in auc_thresholds_deg:
-        ax.axvline(float(t), color="0.8", linewidth=0.8, zorder=0)
-    ax.set_xlim(0.0, max_error_deg)
-    ax.set_ylim(0.0, 1.0)
-    ax.set_xlabel("rotation error threshold [deg]")
-    ax.set_ylabel("recall (fraction of pairs)")
-    ax.legend(fontsize="small", title="AUC [%]")
-    fig.tight_layout()
-    return atomic_save_figure(fig, out)

@@ -16,9 +16,9 @@ import pandas as pd
 from neurofeat.atomic import atomic_write_text
 from neurofeat.evaluation.bootstrap import bootstrap_auc, format_bootstrap
 from neurofeat.evaluation.config import EvalConfig
+from neurofeat.evaluation.plots import plot_recall_curves
 from neurofeat.evaluation.pose import (
-    plot_recall_curves,
-    pose_auc,
+    mean_pose_auc,
 )
 
 __all__ = ["EvalResult", "json_default"]
@@ -98,7 +98,7 @@ class EvalResult:
         return atomic_write_text(out, text)
 
     def plot(self, path: str | os.PathLike[str]) -> Path:
-        """Recall curves of all methods (:func:`neurofeat.evaluation.pose.plot_recall_curves`)."""
+        """Recall curves of all methods (:func:`neurofeat.evaluation.plots.plot_recall_curves`)."""
         return plot_recall_curves(self.errors(), path)
 
 
@@ -114,12 +114,16 @@ def json_default(value: Any) -> Any:
 
 
 def _summary_row(table: pd.DataFrame) -> dict[str, float]:
-    auc = pose_auc(table["rotation_error_deg"].to_numpy())
+    auc = mean_pose_auc(table)
     return {
         "auc@5": auc[5.0],
         "auc@10": auc[10.0],
         "auc@20": auc[20.0],
         "mean_inlier_ratio": float(table["inlier_ratio"].mean()),
         "failure_ratio": float((~table["success"].astype(bool)).mean()),
-        "num_pairs": int(len(table)),
+        "num_pairs": int(
+            len(table.drop_duplicates(["ref", "query"]))
+            if "sequence" not in table
+            else len(table.drop_duplicates(["sequence", "ref", "query"]))
+        ),
     }

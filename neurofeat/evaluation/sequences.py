@@ -403,7 +403,7 @@ def evaluate_sequences(
                 ]  # fmt: skip
             table, _ = evaluate_pairs(
                 matches, poses, k.matrix, k.dist_coeffs, thresholds[name],
-                seed=cfg.seed, max_depth_ratio=cfg.max_depth_ratio,
+                seed=cfg.seed, max_depth_ratio=cfg.max_depth_ratio, ransac_draws=cfg.ransac_draws,
             )  # fmt: skip
             table.insert(0, "method", m)
             table.insert(0, "sequence", name)

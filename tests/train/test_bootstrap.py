@@ -52,6 +52,29 @@ def test_the_interval_is_the_percentile_interval_of_paired_draws():
     assert width > 2 * (snn["diff@5_hi"] - snn["diff@5_lo"])
 
 
+def test_a_pair_is_resampled_with_all_its_ransac_draws():
+    rng = np.random.default_rng(3)
+    a = rng.exponential(4.0, (80, 3))  # [pair, draw]
+    b = a * rng.uniform(0.8, 1.4, (80, 3))
+    rows = [{"sequence": "s", "method": m, "ref": i, "query": i + 1, "ransac_draw": d,
+             "rotation_error_deg": float(e[i, d])}
+            for m, e in (("ann", a), ("snn", b)) for d in (2, 0, 1) for i in range(80)]  # fmt: skip
+    table = bootstrap_auc(pd.DataFrame(rows), n=200, seed=4, reference="ann")
+
+    def auc(e):  # the mean of the draws' AUCs
+        return np.mean([pose_auc(e[:, d])[5.0] for d in range(3)])
+
+    draw = np.random.default_rng(4)
+    diffs = []
+    for _ in range(200):
+        idx = draw.integers(0, 80, 80)
+        diffs.append(auc(b[idx]) - auc(a[idx]))
+    snn = table.set_index("method").loc["snn"]
+    assert snn["pairs"] == 80
+    assert snn["auc@5"] == pytest.approx(auc(b)) and snn["diff@5"] == pytest.approx(auc(b) - auc(a))
+    assert (snn["diff@5_lo"], snn["diff@5_hi"]) == pytest.approx(np.percentile(diffs, [2.5, 97.5]))
+
+
 def test_bad_bootstrap_input_names_the_problem():
     p = _pairs({"ann": np.ones(10), "snn": np.ones(10)})
     with pytest.raises(ValueError, match="reference='orb'"):
