@@ -59,6 +59,12 @@ def register(subparsers: Any) -> None:
         help="also train on N simulated sequences (seeds --sim-seed, --sim-seed+1, ...)",
     )  # fmt: skip
     t.add_argument("--sim-seed", type=int, default=100, help="first simulator seed")
+    t.add_argument(
+        "--sim-scenes", choices=("dense", "sparse", "mixed"), default="dense",
+        help="simulated scenes: dense (textures everywhere), sparse (plain facades and floor, "
+        "one or two photo boards: 5-27 %% of the pixels fire, as on real recordings), or mixed "
+        "(every second sequence sparse)",
+    )  # fmt: skip
     t.add_argument("--sim-duration", type=positive_seconds, default=1.0, help="simulated seconds")
     t.add_argument(
         "--labels", metavar="DIR",
@@ -86,6 +92,12 @@ def register(subparsers: Any) -> None:
         "default: train --model as it is)",
     )  # fmt: skip
     add_spiking_options(t, inherit=True)
+    t.add_argument(
+        "--gated", action="store_true", default=None,
+        help="train the activity-gated network (positions without recent events send nothing; "
+        "recorded in the checkpoint, which then loads gated; default: as the starting "
+        "checkpoint, else off)",
+    )  # fmt: skip
     t.add_argument(
         "--spike-penalty", type=float, default=None, metavar="LAMBDA",
         help="SNN fine-tuning: add LAMBDA x the mean absolute spike count per neuron to the "
@@ -263,6 +275,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         label_weight=args.label_weight,
         distill_weight=args.distill_weight,
         calibration_method=args.bound_method,
+        gated=args.gated,
     )
     check_run_folder(config.checkpoint_path, resume=args.resume, overwrite=args.overwrite)
     # The crop is the dataset's: resolved here (from the checkpoint's recipe where not given),
@@ -302,8 +315,10 @@ def _label_and_train(args: argparse.Namespace, config: Any, prepared: list, fold
     ]
     for k in range(args.simulate):
         seed = args.sim_seed + k
-        seq = simulate(SimulatorConfig(duration_s=args.sim_duration, seed=seed))
-        sources.append(SequenceSource.from_simulated(seq, name=f"sim_{seed}"))
+        sparse = args.sim_scenes == "sparse" or (args.sim_scenes == "mixed" and k % 2 == 1)
+        seq = simulate(SimulatorConfig(duration_s=args.sim_duration, seed=seed, sparse=sparse))
+        name = f"sim_sparse_{seed}" if sparse else f"sim_{seed}"
+        sources.append(SequenceSource.from_simulated(seq, name=name))
     names = [s.name for s in sources]
     if len(set(names)) != len(names):
         raise ValueError(f"sequence names must be unique (they name the label folders): {names}")

@@ -122,6 +122,11 @@ def _fit_texture(texture: np.ndarray, texels_per_m: float, extent_m: float) -> n
     return cv2.resize(texture, (width, height), interpolation=cv2.INTER_AREA)
 
 
+def _plain(rng: np.random.Generator) -> np.ndarray:
+    """A texture of one grey in ``[0.25, 0.6]``: no event where it fills the view."""
+    return np.full((8, 8), rng.uniform(0.25, 0.6), dtype=np.float32)
+
+
 def _sky_texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:
     """Smooth sky: a vertical gradient plus heavily blurred noise ("clouds"), in ``[0.55, 0.9]``."""
     noise = rng.standard_normal((16, 16)).astype(np.float32)
@@ -138,6 +143,7 @@ def make_scene(
     num_boards: int = 3,
     num_buildings: int = 3,
     focal_px: float = 200.0,
+    sparse: bool = False,
 ) -> Scene:
     """A random outdoor-like scene in the world frame of a camera at the origin looking along +z
     (``y`` down).
@@ -148,8 +154,16 @@ def make_scene(
     sets the texture resolution: about ``TEXELS_PER_PIXEL`` texels per image pixel at each
     surface's nominal distance, so textures are slightly magnified (bilinear, smooth) rather than
     minified (aliasing flicker would fire spurious events everywhere).
+
+    ``sparse=True`` makes a scene like the shared real recordings, where most pixels see no
+    event: the facades and the floor are plain (one grey each: a moving camera sees them change
+    only at their outlines) and one or two boards (drawn) carry a photo, so
+    events come from a few textured boards, the skyline and the sensor's noise (measured:
+    ``benchmarks/README.md``, "Sparse simulated scenes").
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1]))
+    if sparse:
+        num_boards = min(num_boards, int(rng.integers(1, 3)))
     planes: list[TexturedPlane] = []
     board_names = rng.choice(
         BOARD_TEXTURES, size=num_boards, replace=num_boards > len(BOARD_TEXTURES)
@@ -177,6 +191,8 @@ def make_scene(
         bottom = 3.0
         tile = 3.0
         tex = _fit_texture(load_texture(name), TEXELS_PER_PIXEL * focal_px / z, tile)
+        if sparse:
+            tex = _plain(rng)
         planes.append(
             TexturedPlane(
                 f"building_{k}_{name}",
@@ -190,6 +206,8 @@ def make_scene(
             )
         )
     floor_tex = _fit_texture(load_texture("grass"), TEXELS_PER_PIXEL * focal_px / 6.0, 3.0)
+    if sparse:
+        floor_tex = _plain(rng)
     planes.append(
         TexturedPlane(
             "floor", (0.0, 1.4, 5.3), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), 10.0, 5.0, floor_tex, 3.0

@@ -144,6 +144,8 @@ class SimulatorConfig:
         scene_seed: seed of :func:`make_scene` (``None``: ``seed``).
         trajectory, events: see :class:`TrajectoryConfig`, :class:`EventModelConfig`.
         with_depth: also output each frame's depth map.
+        sparse: a sparse scene (:func:`make_scene`'s ``sparse``): plain facades and floor, at
+            most two textured boards, so most pixels see only noise, as on real recordings.
     """
 
     width: int = 240
@@ -158,6 +160,7 @@ class SimulatorConfig:
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     events: EventModelConfig = field(default_factory=EventModelConfig)
     with_depth: bool = True
+    sparse: bool = False
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
@@ -494,7 +497,7 @@ def simulate(
     intrinsics = config.intrinsics
     if scene is None:
         scene_seed = config.seed if config.scene_seed is None else config.scene_seed
-        scene = make_scene(scene_seed, focal_px=intrinsics.fx)
+        scene = make_scene(scene_seed, focal_px=intrinsics.fx, sparse=config.sparse)
     seeds = np.random.SeedSequence(int(config.seed)).spawn(4)
     rng_traj, rng_thresh, rng_noise, rng_jitter = (np.random.default_rng(s) for s in seeds)
     trajectory = SmoothTrajectory(config.trajectory, rng_traj)

@@ -401,4 +401,8 @@ def load_checkpoint(
     recipe = payload.get("recipe")
     if recipe is not None and not isinstance(recipe, dict):
         raise CheckpointError(f"checkpoint {path}: malformed field 'recipe': {recipe!r}")
+    if recipe is not None and recipe.get("gated"):  # trained gated: it runs gated
+        if not hasattr(model, "set_gated"):
+            raise CheckpointError(f"checkpoint {path}: a gated recipe for a {model_name!r}")
+        model.set_gated(True)
     return LoadedCheckpoint(model, model_name, payload.get("extra"), restored, recipe)

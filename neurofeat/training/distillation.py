@@ -50,7 +50,11 @@ class DistillationTerms:
 
 
 def distillation_loss(
-    student: Any, teacher: Any, lambda_desc: float = 10.0, eps: float = 1e-6
+    student: Any,
+    teacher: Any,
+    lambda_desc: float = 10.0,
+    eps: float = 1e-6,
+    cells: Tensor | None = None,
 ) -> DistillationTerms:
     """:math:`L_{KD}` of the module docstring between two forwards of the same views.
 
@@ -60,6 +64,8 @@ def distillation_loss(
             head, ``semantic_logits`` ``[B, H, W]``; the teacher's are used as constants.
         lambda_desc: weight of the descriptor term.
         eps: floor of the descriptor norms in the cosine.
+        cells: optional ``[B, 1, Hc, Wc]`` 0/1 weights: the means run over these cells (and
+            their pixels for the semantic term) only; a gated student's closed cells.
     """
     for key in ("logits", "desc_raw"):
         if student[key].shape != teacher[key].shape:
@@ -70,15 +76,28 @@ def distillation_loss(
     t_logits = teacher["logits"].detach()
     log_p_s = F.log_softmax(student["logits"], dim=1)
     log_p_t = F.log_softmax(t_logits, dim=1)
-    det = (log_p_t.exp() * (log_p_t - log_p_s)).sum(1).mean()
+    w = None if cells is None else cells[:, 0].to(t_logits.dtype)
+
+    def mean(values: Tensor, weights: Tensor | None) -> Tensor:
+        return (
+            values.mean()
+            if weights is None
+            else (values * weights).sum() / weights.sum().clamp_min(1)
+        )
+
+    det = mean((log_p_t.exp() * (log_p_t - log_p_s)).sum(1), w)
     cos = F.cosine_similarity(student["desc_raw"], teacher["desc_raw"].detach(), dim=1, eps=eps)
-    desc = (1.0 - cos).mean()
+    desc = mean(1.0 - cos, w)
     s_sem, t_sem = _optional(student, "semantic_logits"), _optional(teacher, "semantic_logits")
     if s_sem is not None and t_sem is not None:
         q = torch.sigmoid(t_sem.detach())
-        bce = F.binary_cross_entropy_with_logits(s_sem, q)
-        entropy = F.binary_cross_entropy_with_logits(t_sem.detach(), q)
-        sem = bce - entropy
+        pw = None
+        if w is not None:
+            cell = s_sem.shape[-1] // w.shape[-1]
+            pw = w.repeat_interleave(cell, -2).repeat_interleave(cell, -1)
+        bce = F.binary_cross_entropy_with_logits(s_sem, q, reduction="none")
+        entropy = F.binary_cross_entropy_with_logits(t_sem.detach(), q, reduction="none")
+        sem = mean(bce - entropy, pw)
     else:
         sem = torch.zeros((), dtype=det.dtype, device=det.device)
     return DistillationTerms(det + lambda_desc * desc + sem, det, desc, sem)

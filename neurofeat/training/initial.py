@@ -33,6 +33,8 @@ def build_training_model(
         model = build_model(
             config.model, seed=config.seed, D=config.D, gamma=config.gamma, sites=config.sites
         )  # an SNN uncalibrated: the checkpoint sets its bounds
+        if config.gated:
+            model.set_gated(True)
         return LoadedModel(config.model, model, f"the checkpoint {config.checkpoint_path}", None)
 
     def calibration_batches() -> list[torch.Tensor]:
@@ -52,6 +54,7 @@ def build_training_model(
             f"{config.calibration_method} over {config.calibration_samples} training views"
         ),
         sites=config.sites,
+        gated=bool(config.gated),
     )
 
 

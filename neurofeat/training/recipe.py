@@ -60,6 +60,8 @@ class Recipe:
         D, gamma, sites: SNN conversion; ``calibration_method``: how its bounds were set.
         spike_penalty: λ of the spike-count regulariser.
         teacher, label_weight, distill_weight: distillation (teacher weights as given).
+        gated: the network is activity-gated (:mod:`neurofeat.models.gating`), an architecture
+            option of the ANN and the SNN alike; a checkpoint that records it loads gated.
     """
 
     desc_similarity: str | None = None
@@ -79,6 +81,7 @@ class Recipe:
     teacher: str | None = None
     label_weight: float | None = None
     distill_weight: float | None = None
+    gated: bool | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values for a checkpoint (``crop`` as a list)."""
@@ -120,6 +123,7 @@ DEFAULTS = Recipe(
     teacher=None,
     label_weight=1.0,
     distill_weight=1.0,
+    gated=False,
 )
 
 #: Fields only an SNN's checkpoint records (an ANN's recipe leaves them None).
@@ -147,6 +151,7 @@ FLAGS = {
     "teacher": "--teacher",
     "label_weight": "--label-weight",
     "distill_weight": "--distill-weight",
+    "gated": "--gated",
 }
 
 #: What :func:`recipe_from_checkpoint` returns for a checkpoint that records none.
@@ -296,7 +301,7 @@ LOSS_FIELDS = (
     "lambda_desc", "lambda_d", "positive_margin", "negative_margin", "semantic_weight",
     "desc_normalization", "desc_similarity",
 )  # fmt: skip
-CONFIG_FIELDS = (*LOSS_FIELDS, *SNN_FIELDS)
+CONFIG_FIELDS = (*LOSS_FIELDS, *SNN_FIELDS, "gated")
 
 
 def resolve_config(

@@ -74,6 +74,16 @@ class SpikeCounts:
         return torch.stack(self.values).mean()
 
 
+def _active_cells(model: nn.Module, x: torch.Tensor, hw: Any) -> torch.Tensor | None:
+    """``[2B, 1, Hc, Wc]`` 0/1: the cells a gated network computes (its gate at the heads'
+    resolution, :mod:`neurofeat.models.gating`), or None for a network that is not gated."""
+    if not getattr(unwrap_model(model), "gated", False):
+        return None
+    from neurofeat.models.gating import ActivityGate, activity_mask
+
+    return ActivityGate(activity_mask(x)).at(*hw)
+
+
 def compute_loss(
     model: nn.Module,
     batch: dict[str, Any],
@@ -94,6 +104,10 @@ def compute_loss(
     distill_weight * L_KD`` (:func:`neurofeat.training.distillation.distillation_loss` of the
     two forwards of the same views, with the label loss's ``lambda_desc``); ``distill`` holds
     ``L_KD``.
+
+    A gated network (:mod:`neurofeat.models.gating`) is scored where its gate is open: labels
+    and the teacher's outputs at the cells it closes (which it sets to "no keypoint", descriptor
+    0) are left out, as they cannot be met there (an ungated teacher is the richer one).
     """
     device = next(unwrap_model(model).parameters()).device
     b = batch["mcts_a"].shape[0]
@@ -107,23 +121,34 @@ def compute_loss(
     def get(key: str) -> torch.Tensor:
         return batch[key].to(device)
 
+    cells = _active_cells(model, x, out.logits.shape[-2:])  # None: not gated
+    if cells is None:
+        gate_a = gate_b = None
+    else:  # a gated network says "nothing" where nothing happened: no label can be met there
+        pixels = cells.repeat_interleave(x.shape[-2] // cells.shape[-2], -2)
+        pixels = pixels.repeat_interleave(x.shape[-1] // cells.shape[-1], -1)[:, 0] > 0
+        gate_a, gate_b = pixels[:b], pixels[b:]
+
+    def valid(key: str, gate: torch.Tensor | None) -> torch.Tensor:
+        return get(key) if gate is None else get(key).bool() & gate
+
     targets = PairTargets(
         keypoint_map_a=get("keypoints_a"),
         keypoint_map_b=get("keypoints_b"),
         correspondence=get("correspondence"),
         pair_valid=get("pair_valid"),
-        valid_mask_a=get("valid_a"),
-        valid_mask_b=get("valid_b"),
+        valid_mask_a=valid("valid_a", gate_a),
+        valid_mask_b=valid("valid_b", gate_b),
         semantic_a=get("semantic_a") if semantic else None,
         semantic_b=get("semantic_b") if semantic else None,
-        semantic_valid_a=get("semantic_valid_a") if semantic else None,
-        semantic_valid_b=get("semantic_valid_b") if semantic else None,
+        semantic_valid_a=valid("semantic_valid_a", gate_a) if semantic else None,
+        semantic_valid_b=valid("semantic_valid_b", gate_b) if semantic else None,
     )
     losses = pair_loss(outputs_a, targets, outputs_b, config)
     if teacher is not None:
         with torch.no_grad():
             taught = teacher(x)
-        kd = distillation_loss(out, taught, (config or LossConfig()).lambda_desc)
+        kd = distillation_loss(out, taught, (config or LossConfig()).lambda_desc, cells=cells)
         losses.distill = kd.total
         losses.total = label_weight * losses.total + distill_weight * kd.total
     if counts.values:

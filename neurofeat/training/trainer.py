@@ -116,6 +116,8 @@ class TrainConfig:
         time_budget_s: stop after the first epoch that ends past this many seconds of training
             (or earlier if the next epoch is predicted to end past it); None = no limit.
         num_workers: DataLoader worker processes.
+        gated: train the activity-gated network (:mod:`neurofeat.models.gating`; recorded in
+            the recipe, so the checkpoint loads gated).
         D, gamma: SNN conversion (MSF levels, spiking GELU/SiLU step).
         sites: SNN conversion sites, ``"paper"`` or ``"all"``
             (:func:`neurofeat.models.convert_to_snn`).
@@ -167,6 +169,7 @@ class TrainConfig:
     max_steps_per_epoch: int | None = None
     time_budget_s: float | None = None
     num_workers: int = 0
+    gated: bool | None = None
     D: int | None = None
     gamma: float | None = None
     sites: str | None = None
@@ -291,7 +294,7 @@ class TrainConfig:
     @property
     def resolved(self) -> bool:
         """Whether every recipe field this run uses is set (see :func:`resolve_config`)."""
-        needed = CONFIG_FIELDS if self.model == "snn" else LOSS_FIELDS
+        needed = CONFIG_FIELDS if self.model == "snn" else (*LOSS_FIELDS, "gated")
         return all(getattr(self, n) is not None for n in needed if n != "teacher")
 
 

@@ -185,6 +185,31 @@ def test_scene_uses_real_photographs_and_a_sky_plane():
     assert 0.0 <= camera.min() and camera.max() <= 1.0 and camera.std() > 0.1
 
 
+def _active_fraction(seq, window_us=100_000):
+    """Share of pixels with an event in the last 100 ms of the sequence."""
+    ev = seq.events
+    last = ev.t >= ev.t[-1] - window_us
+    active = np.zeros((seq.intrinsics.height, seq.intrinsics.width), bool)
+    active[ev.y[last], ev.x[last]] = True
+    return float(active.mean())
+
+
+def test_a_sparse_scene_fires_on_a_fraction_of_the_pixels_a_dense_one_does():
+    # issue 29: the training scenes need event-free regions, as the real recordings have
+    scene = make_scene(5, sparse=True)
+    boards = [p for p in scene.planes if p.name.startswith("board_")]
+    plain = [p for p in scene.planes if not p.name.startswith("board_") and not p.is_sky]
+    assert 1 <= len(boards) <= 2 and all(p.texture.std() > 0.05 for p in boards)
+    assert plain and all(float(np.ptp(p.texture)) == 0.0 for p in plain)  # one grey each
+    dense, sparse = (
+        _active_fraction(
+            simulate(SimulatorConfig(duration_s=0.3, seed=5, sparse=s, with_depth=False))
+        )  # fmt: skip
+        for s in (False, True)
+    )
+    assert 0.03 <= sparse <= 0.30 and sparse < 0.6 * dense, (dense, sparse)
+
+
 def test_invalid_configuration_is_rejected():
     with pytest.raises(ValueError, match="SimulatorConfig.duration_s must be positive"):
         SimulatorConfig(duration_s=0)
