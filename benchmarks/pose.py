@@ -116,6 +116,11 @@ def main(argv: list[str] | None = None) -> int:
         help="95 %% intervals of every AUC and of the paired SNN - ANN difference from N "
         "bootstrap draws over pairs (default 2000; 0: none)",
     )  # fmt: skip
+    parser.add_argument(
+        "--ransac-draws", type=int, default=1, metavar="K",
+        help="RANSAC runs per pair, the AUC their mean (EvalConfig.ransac_draws; default 1, "
+        "SuperEvent's protocol; 8 averages out RANSAC's chance when two networks are compared)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -202,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         require_all_thresholds=False,
         max_pairs_per_sequence=args.max_pairs,
         max_depth_ratio=1e4,
+        ransac_draws=args.ransac_draws,
     )
     loaded = load_eval_models(("ann",), {"ann": str(result.checkpoint)})
     models = {"ann": loaded["ann"].model, "snn": snn}
