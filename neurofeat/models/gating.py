@@ -33,7 +33,15 @@ from contextlib import contextmanager
 import torch
 import torch.nn.functional as F
 
-__all__ = ["ActivityGate", "activity_mask", "check_mask", "current_gate", "gate_output", "gating"]
+__all__ = [
+    "ActivityGate",
+    "activity_mask",
+    "check_mask",
+    "current_gate",
+    "gate_output",
+    "gating",
+    "select",
+]
 
 MIN_FRACTION = 0.2
 """A cell below the input's resolution is active where more than this share of its pixels is.
@@ -77,13 +85,28 @@ class ActivityGate:
             self._cache[key] = F.max_pool2d(m, 3, stride=1, padding=1)
         return self._cache[key]
 
+    def keep(self, h: int, w: int) -> torch.Tensor:
+        """``[B, 1, h, w]`` bool of :meth:`at` (True: active), what :func:`select` takes."""
+        key = (-int(h), -int(w))
+        if key not in self._cache:
+            self._cache[key] = self.at(h, w) > 0
+        return self._cache[key]
+
     def channels_last(self, h: int, w: int) -> torch.Tensor:
-        """``[B, h, w, 1]`` of :meth:`at`, for channels-last maps."""
-        return self.at(h, w).permute(0, 2, 3, 1)
+        """``[B, h, w, 1]`` bool of :meth:`keep`, for channels-last maps."""
+        return self.keep(h, w).permute(0, 2, 3, 1)
 
     def gate(self, x: torch.Tensor) -> torch.Tensor:
         """``x`` ``[B, C, h, w]`` with its inactive positions set to 0."""
-        return x * self.at(*x.shape[-2:])
+        return select(x, self.keep(*x.shape[-2:]))
+
+
+def select(x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """``x`` where ``keep`` (bool, broadcast), else 0: the gate is a select, not a product, so
+    the energy counter bills it by its ``where`` rule (one add per element, and spikes stay
+    spikes) rather than as a multiplication by a 0/1 tensor (3.7 pJ a product at fp32-45nm,
+    which cost the gated all D=4 SNN 27 M products on the sample, as much as it saved)."""
+    return torch.where(keep, x, 0.0)
 
 
 def check_mask(mask: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

@@ -43,7 +43,7 @@ from torch import nn
 
 from neurons.ops import compiling_inference
 
-from .gating import current_gate
+from .gating import current_gate, select
 from .sites import SpikeSite
 
 __all__ = [
@@ -183,13 +183,14 @@ def _attention(
     """``softmax(q kᵀ · scale + key_bias) v``; the spike sites of ``sites="all"``, if given, see
     the attention weights and then ``v`` before the two meet. ``key_bias`` ``[N, 1, 1, L]``
     (-1e4 at gated-out keys, :mod:`neurofeat.models.gating`) gives those keys a weight of 0, and
-    ``query_mask`` ``[N, 1, L, 1]`` zeroes the weights of gated-out queries."""
+    ``query_mask`` ``[N, 1, L, 1]`` (bool, False: gated out) zeroes the weights of those
+    queries."""
     logits = (q @ k.transpose(-2, -1)).mul_(scale)
     if key_bias is not None:
         logits = logits + key_bias
     weights = torch.softmax(logits, dim=-1)
     if query_mask is not None:  # gated-out queries attend to nothing (no spike, no product)
-        weights = weights * query_mask
+        weights = select(weights, query_mask)
     if weights_site is not None:
         weights = weights_site(weights)
     if v_site is not None:
@@ -267,21 +268,22 @@ class PartitionSelfAttention(nn.Module):
         return self.proj(self.proj_site(out.transpose(1, 2).reshape(n, length, c)))
 
     def _gated(self, x: torch.Tensor, token_mask: torch.Tensor) -> torch.Tensor:
-        """The explicit attention with ``token_mask`` ``[N, L, 1]``: q, k, v and the output of
-        inactive tokens zeroed (after the qkv bias), inactive keys weighted 0."""
+        """The explicit attention with ``token_mask`` ``[N, L, 1]`` (bool, False: inactive): q,
+        k, v and the output of inactive tokens zeroed (after the qkv bias), inactive keys
+        weighted 0."""
         n, length, c = x.shape
-        qkv = (self.qkv(x) * token_mask).view(n, length, self.num_heads, 3 * self.dim_head)
+        qkv = select(self.qkv(x), token_mask).view(n, length, self.num_heads, 3 * self.dim_head)
         q, k, v = qkv.transpose(1, 2).chunk(3, dim=-1)
-        key_bias = (token_mask.view(n, 1, 1, length) - 1.0) * 1e4
-        rows = token_mask.view(n, 1, length, 1)
+        key_bias = torch.where(token_mask.reshape(n, 1, 1, length), 0.0, -1e4).to(x.dtype)
+        rows = token_mask.reshape(n, 1, length, 1)
         if self._sites_spiking():
             q, k = self.q_site(q), self.k_site(k)
             out = _attention(q, k, v, self.dim_head**-0.5, self.attn_site, self.v_site, key_bias,
                              rows)  # fmt: skip
         else:
             out = _attention(q, k, v, self.dim_head**-0.5, key_bias=key_bias, query_mask=rows)
-        out = out.transpose(1, 2).reshape(n, length, c) * token_mask
-        return self.proj(self.proj_site(out)) * token_mask
+        out = select(out.transpose(1, 2).reshape(n, length, c), token_mask)
+        return select(self.proj(self.proj_site(out)), token_mask)
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, heads={self.num_heads}, dim_head={self.dim_head}"
@@ -333,17 +335,17 @@ class PartitionAttentionBlock(nn.Module):
         return x + self.ls2(self.mlp(self.mlp_in(self.norm2(x))))
 
     def _gated(self, x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-        """The block with inactive positions (``m`` ``[B, H, W, 1]`` 0) zeroed after every norm
-        and bias, and masked out of the attention (:mod:`neurofeat.models.gating`)."""
+        """The block with inactive positions (``m`` ``[B, H, W, 1]`` bool, False) zeroed after
+        every norm and bias, and masked out of the attention (:mod:`neurofeat.models.gating`)."""
         _, h, w, _ = x.shape
         p = self.partition_size
         part, rev = (window_partition, window_reverse) if self.partition == "window" else (
             grid_partition, grid_reverse)  # fmt: skip
-        tokens = self.attn_in(self.norm1(x) * m)
+        tokens = self.attn_in(select(self.norm1(x), m))
         attended = rev(self.attn(part(tokens, p), token_mask=part(m, p)), p, h, w)
-        x = (x + self.ls1(attended)) * m
-        hidden = self.mlp[0](self.mlp_in(self.norm2(x) * m)) * m
-        return (x + self.ls2(self.mlp[2](self.mlp[1](hidden)) * m)) * m
+        x = select(x + self.ls1(attended), m)
+        hidden = select(self.mlp[0](self.mlp_in(select(self.norm2(x), m))), m)
+        return select(x + self.ls2(select(self.mlp[2](self.mlp[1](hidden)), m)), m)
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, partition={self.partition!r}, size={self.partition_size}"
@@ -375,7 +377,7 @@ class MaxViTStage(nn.Module):
         x = self.norm(self.downsample(self.input_site(x)).permute(0, 2, 3, 1))  # -> [B, H, W, C]
         gate = current_gate()
         if gate is not None:
-            x = x * gate.channels_last(x.shape[1], x.shape[2])
+            x = select(x, gate.channels_last(x.shape[1], x.shape[2]))
         x = self.grid_attn(self.window_attn(x))
         return x.permute(0, 3, 1, 2)  # -> [B, C, H, W]
 
