@@ -11,7 +11,8 @@ the profiled one.
 
 Usage::
 
-    python benchmarks/keypoints_real.py [--realdata ../shared/realdata] [--threads 2] [--gated]
+    python benchmarks/keypoints_real.py [--realdata ../shared/realdata] [--threads 2] [--gated] \
+        [--snn LABEL=CKPT ...]
 """
 
 from __future__ import annotations
@@ -52,6 +53,10 @@ def main() -> None:
         "--gated", action="store_true",
         help="also the activity-gated networks (neurofeat.models.gating), labelled ann-g / snn-g",
     )  # fmt: skip
+    parser.add_argument(
+        "--snn", action="append", default=[], metavar="LABEL=CKPT",
+        help="also these SNN checkpoints (their own bounds; a gated recipe runs gated)",
+    )  # fmt: skip
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     files = sorted(p for p in args.realdata.glob("*") if p.suffix.lower() in CAMERA_FORMATS)
@@ -69,11 +74,16 @@ def main() -> None:
         surface = torch.from_numpy(rec.surface(t_last, res))
         support = event_support(surface)
         active = 100 * float((surface > 0).any(0).float().mean())
-        variants = [(n, False) for n in ("ann", "snn")]
-        variants += [(n, True) for n in ("ann", "snn")] if args.gated else []
-        for name, gated in variants:
-            prepared = load_model(name, recording=rec, resolution=res, gated=gated)
-            label = f"{name}-g" if gated else name
+        variants = [(n, False, n) for n in ("ann", "snn")]
+        variants += [(n, True, f"{n}-g") for n in ("ann", "snn")] if args.gated else []
+        variants += [(spec.partition("=")[2], None, spec.partition("=")[0]) for spec in args.snn]
+        for name, gated, label in variants:
+            if gated is None:  # a checkpoint: its recipe's sites and gate
+                from neurofeat.models.checkpoint import load_checkpoint
+
+                prepared = load_checkpoint(name)
+            else:
+                prepared = load_model(name, recording=rec, resolution=res, gated=gated)
             with torch.no_grad():
                 prob = prepared.model(surface[None])["prob"][0]
             for rule, kwargs in (
