@@ -142,6 +142,11 @@ def main(argv: list[str] | None = None) -> int:
         "--ransac-draws", type=int, default=1, metavar="K",
         help="RANSAC runs per pair, seeded 0..K-1; the AUC is their mean (default 1)",
     )  # fmt: skip
+    parser.add_argument(
+        "--no-conversion-auc", action="store_true",
+        help="the pose AUC of the ANN and the --snn checkpoints only (the conversions' energy "
+        "and real-data rows stay)",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
@@ -204,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
                 gated=args.gated,
             ).model  # fmt: skip
             ev = None
-            if not args.no_auc:
+            if not (args.no_auc or args.no_conversion_auc):
                 ev = load_model("snn", args.ann, calibrate_on=calib, D=D, sites=mode,
                                 gated=args.gated).model if args.gated else convert_to_snn(
                     ann, calib, D=D, sites=mode)  # fmt: skip
@@ -235,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
         print(format_bootstrap(boot))
         by_label = boot.set_index("method")
         for r in rows:
+            if r["label"] not in by_label.index:  # --no-conversion-auc
+                continue
             for k, v in by_label.loc[r["label"]].items():
                 if str(k).endswith(("_lo", "_hi")) or str(k).startswith("diff@"):
                     r[k] = 100 * float(v)
@@ -243,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
             vs = bootstrap_auc(pd.concat(pair_tables), args.bootstrap, reference=args.vs)
             print(format_bootstrap(vs))
             by_vs = vs.set_index("method")
-            for r in rows:
+            for r in [r for r in rows if r["label"] in by_vs.index]:
                 for k, v in by_vs.loc[r["label"]].items():
                     if str(k).startswith("diff@"):
                         r["vs" + str(k)[4:]] = 100 * float(v)
@@ -261,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['label']:<18}{r['mode']:>7}{r['D'] or '-':>4}{r['mj']:>8.3f}"
             f"{r.get('ratio', 1.0):>9.3f}{r['gsynops']:>8.3f}{r['gmac_linear']:>7.3f}"
         )
-        if not args.no_auc:
+        if "auc@20" in r:
             d20 = r["auc@20"] - rows[0]["auc@20"]
             line += f"{r['auc@5']:>8.2f}{r['auc@10']:>8.2f}{r['auc@20']:>8.2f}{d20:>+8.2f}"
         print(line)

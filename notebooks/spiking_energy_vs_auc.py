@@ -108,6 +108,36 @@ for r in big["rows"][1:]:
         print(f"  spike counts changed by the noise: {min(flipped):.2%}..{max(flipped):.2%}")
 
 # %% [markdown]
+# ## RANSAC's chance, averaged out
+#
+# OpenCV's RANSAC draws its minimal samples from the order of the matches, so any change of
+# the matches, one flipped spike count or ulp noise in the weights, re-draws them, and one
+# draw moves a pair's error by degrees. The same 1993 pairs with 8 RANSAC draws per pair
+# (`neurofeat eval --ransac-draws 8`; `benchmarks/spiking_protocol_1993_ransac8.json`): the
+# spread of each network's AUC over the draws alone, and the default SNN's spread under weight
+# noise once every AUC is the mean of its 8 draws.
+
+# %%
+avg = json.loads(Path("../benchmarks/spiking_protocol_1993_ransac8.json").read_text())
+print(avg["protocol"])
+for r in avg["rows"]:
+    spread = "  ".join(
+        f"@{t} {min(r[f'draws@{t}']):.2f}..{max(r[f'draws@{t}']):.2f}" for t in (5, 10, 20)
+    )
+    print(f"{r['label']:<16} one draw at a time: {spread}")
+for r in avg["rows"][1:]:
+    cells = [f"@{t} {r[f'diff@{t}']:+.2f} [{r[f'diff@{t}_lo']:+.2f}, {r[f'diff@{t}_hi']:+.2f}]"
+             for t in (5, 10, 20)]  # fmt: skip
+    print(f"{r['label']:<16} SNN/ANN {r['ratio']:.3f}  SNN - ANN (8 draws): " + "  ".join(cells))
+    if "perturbed" in r:
+        for t in (5, 10, 20):
+            seen = [r[f"auc@{t}"]] + [p[f"auc@{t}"] for p in r["perturbed"]]
+            print(
+                f"  weight noise, AUC@{t} (8 draws): {min(seen):.2f}..{max(seen):.2f} "
+                f"(spread {max(seen) - min(seen):.2f})"
+            )
+
+# %% [markdown]
 # ## Do the synaptic operations follow the events?
 #
 # On the shared real recordings (240x320 centre crop, the MCTS at the last event), synaptic
