@@ -147,12 +147,18 @@ def main(argv: list[str] | None = None) -> int:
         help="the pose AUC of the ANN and the --snn checkpoints only (the conversions' energy "
         "and real-data rows stay)",
     )  # fmt: skip
+    parser.add_argument(
+        "--ann-pairs", type=Path, metavar="CSV",
+        help="the ANN's per-pair table: read from CSV if it exists (same test set, pairs and "
+        "RANSAC draws, checked), else evaluated and written there, so that later runs against "
+        "the same ANN skip its evaluation",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
-    from neurofeat.evaluation import EvalConfig, evaluate_sequences, pose_auc
+    from neurofeat.evaluation import EvalConfig, evaluate_sequences, mean_pose_auc, pose_auc
     from neurofeat.input.sample import load_sample
     from neurofeat.models import convert_to_snn, load_model
 
@@ -177,17 +183,23 @@ def main(argv: list[str] | None = None) -> int:
     def auc(name: str, model: torch.nn.Module, label: str | None = None) -> dict[str, float]:
         if args.no_auc:
             return {}
-        c = EvalConfig(**{**cfg.__dict__, "methods": (name,)})
-        res = evaluate_sequences(tests, c, {name: model})
+        stored = args.ann_pairs if label == "ann" else None
+        if stored is not None and stored.is_file():
+            pairs = _stored_pairs(stored, tests, args.ransac_draws)
+        else:
+            c = EvalConfig(**{**cfg.__dict__, "methods": (name,)})
+            pairs = evaluate_sequences(tests, c, {name: model}).pairs
+            if stored is not None:
+                pairs.to_csv(stored, index=False)
         if label is not None:
-            pair_tables.append(res.pairs.assign(method=label))
-        row = res.summary.set_index("method").loc[name]
-        out = {k: 100 * float(row[k]) for k in ("auc@5", "auc@10", "auc@20")}
+            pair_tables.append(pairs.assign(method=label))
+        aucs = mean_pose_auc(pairs)
+        out = {f"auc@{t:g}": 100 * v for t, v in aucs.items()}
         if args.ransac_draws > 1:  # each RANSAC draw's own AUC
             for t in (5.0, 10.0, 20.0):
                 out[f"draws@{t:g}"] = [
                     100 * pose_auc(g["rotation_error_deg"].to_numpy(), [t])[t]
-                    for _, g in res.pairs.groupby("ransac_draw")
+                    for _, g in pairs.groupby("ransac_draw")
                 ]
         return out
 
@@ -280,6 +292,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps({"rows": rows, "real": real}, indent=1) + "\n")
     return 0
+
+
+def _stored_pairs(path: Path, tests: list, draws: int):
+    """The ANN's per-pair table from ``--ann-pairs``, refused unless it was scored on these
+    test sequences with this many RANSAC draws."""
+    import pandas as pd
+
+    pairs = pd.read_csv(path)
+    names = sorted({Path(t).name for t in tests})
+    if sorted(pairs["sequence"].unique()) != names:
+        sys.exit(f"{path}: scored on other sequences than the {len(names)} test sequences here")
+    if pairs["ransac_draw"].nunique() != draws:
+        sys.exit(f"{path}: {pairs['ransac_draw'].nunique()} RANSAC draws, not {draws}")
+    return pairs
 
 
 def _perturbed(model: torch.nn.Module, draw: int, rel: float = 1e-6) -> torch.nn.Module:
