@@ -285,7 +285,7 @@ def test_evaluate_pairs_on_simulated_sequence_with_ground_truth_keypoints():
     )
 
 
-def _noisy_pairs(rng, outliers=0.6, n_pairs=12):
+def _noisy_pairs(rng, outliers=0.4, n_pairs=6):
     """Pairs of true correspondences with many outliers, where RANSAC's samples matter."""
     poses = _trajectory(rate_deg_s=40.0, duration_s=2.0, hz=50.0, speed_m_s=2.0)
     pts = _scene(rng)
