@@ -21,8 +21,10 @@ through the backbone, the FPN and the heads:
   grid attention cannot re-light them.
 
 The gate is a runtime setting of a network (no weights): the shipped weights run gated or not.
-It is not trained here: the gated network's features in active regions lose the context of the
-inactive ones, which a fine-tune would have to recover (see ``benchmarks/README.md``).
+The gated network's features in active regions lose the context of the inactive ones, which a
+fine-tune can recover: ``neurofeat train --finetune snn --gated`` (its losses are taken where
+the gate is open, :func:`neurofeat.training.step.compute_loss`; the checkpoint records the gate
+and loads gated). Measured in ``benchmarks/README.md``, "Activity gating".
 """
 
 from __future__ import annotations
