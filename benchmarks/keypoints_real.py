@@ -33,6 +33,7 @@ from neurofeat.features import DETECT_BORDER, detect_keypoints, event_support  #
 from neurofeat.input.crop import valid_crop_size  # noqa: E402
 from neurofeat.input.recording import load_recording  # noqa: E402
 from neurofeat.models import load_model  # noqa: E402
+from neurofeat.models.checkpoint import load_checkpoint  # noqa: E402
 
 EDGE = 4  # the share "on the border" counts keypoints within this many pixels of the edge
 
@@ -79,8 +80,6 @@ def main() -> None:
         variants += [(spec.partition("=")[2], None, spec.partition("=")[0]) for spec in args.snn]
         for name, gated, label in variants:
             if gated is None:  # a checkpoint: its recipe's sites and gate
-                from neurofeat.models.checkpoint import load_checkpoint
-
                 prepared = load_checkpoint(name)
             else:
                 prepared = load_model(name, recording=rec, resolution=res, gated=gated)

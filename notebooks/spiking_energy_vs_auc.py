@@ -90,22 +90,29 @@ show(fig)
 # difference to the ANN with its 95 % interval, and for the default SNN its AUC under three
 # draws of 1e-6 relative weight noise.
 
+
 # %%
+def against_ann(rows: list[dict]) -> None:
+    """Each SNN's paired difference to the ANN (the first row) and, where it was measured, its
+    AUC spread under weight noise and the share of spike counts the noise changed."""
+    for r in rows[1:]:
+        cells = [f"@{t} {r[f'diff@{t}']:+.2f} [{r[f'diff@{t}_lo']:+.2f}, {r[f'diff@{t}_hi']:+.2f}]"
+                 for t in (5, 10, 20)]  # fmt: skip
+        print(f"{r['label']:<16} SNN/ANN {r['ratio']:.3f}  SNN - ANN: " + "  ".join(cells))
+        if "perturbed" in r:
+            for t in (5, 10, 20):
+                seen = [r[f"auc@{t}"]] + [p[f"auc@{t}"] for p in r["perturbed"]]
+                print(
+                    f"  weight noise, AUC@{t}: {min(seen):.2f}..{max(seen):.2f} "
+                    f"(spread {max(seen) - min(seen):.2f})"
+                )
+            flipped = [p["flipped"] for p in r["perturbed"]]
+            print(f"  spike counts changed by the noise: {min(flipped):.2%}..{max(flipped):.2%}")
+
+
 big = json.loads(Path("../benchmarks/spiking_protocol_1993.json").read_text())
 print(big["protocol"])
-for r in big["rows"][1:]:
-    cells = [f"@{t} {r[f'diff@{t}']:+.2f} [{r[f'diff@{t}_lo']:+.2f}, {r[f'diff@{t}_hi']:+.2f}]"
-             for t in (5, 10, 20)]  # fmt: skip
-    print(f"{r['label']:<10} SNN/ANN {r['ratio']:.3f}  SNN - ANN: " + "  ".join(cells))
-    if "perturbed" in r:
-        for t in (5, 10, 20):
-            seen = [r[f"auc@{t}"]] + [p[f"auc@{t}"] for p in r["perturbed"]]
-            print(
-                f"  weight noise, AUC@{t}: {min(seen):.2f}..{max(seen):.2f} "
-                f"(spread {max(seen) - min(seen):.2f})"
-            )
-        flipped = [p["flipped"] for p in r["perturbed"]]
-        print(f"  spike counts changed by the noise: {min(flipped):.2%}..{max(flipped):.2%}")
+against_ann(big["rows"])
 
 # %% [markdown]
 # ## RANSAC's chance, averaged out
@@ -125,17 +132,7 @@ for r in avg["rows"]:
         f"@{t} {min(r[f'draws@{t}']):.2f}..{max(r[f'draws@{t}']):.2f}" for t in (5, 10, 20)
     )
     print(f"{r['label']:<16} one draw at a time: {spread}")
-for r in avg["rows"][1:]:
-    cells = [f"@{t} {r[f'diff@{t}']:+.2f} [{r[f'diff@{t}_lo']:+.2f}, {r[f'diff@{t}_hi']:+.2f}]"
-             for t in (5, 10, 20)]  # fmt: skip
-    print(f"{r['label']:<16} SNN/ANN {r['ratio']:.3f}  SNN - ANN (8 draws): " + "  ".join(cells))
-    if "perturbed" in r:
-        for t in (5, 10, 20):
-            seen = [r[f"auc@{t}"]] + [p[f"auc@{t}"] for p in r["perturbed"]]
-            print(
-                f"  weight noise, AUC@{t} (8 draws): {min(seen):.2f}..{max(seen):.2f} "
-                f"(spread {max(seen) - min(seen):.2f})"
-            )
+against_ann(avg["rows"])  # every AUC here the mean of 8 RANSAC draws
 
 # %% [markdown]
 # ## Do the synaptic operations follow the events?

@@ -50,24 +50,15 @@ def _errors_by_method(pairs: pd.DataFrame) -> tuple[list[str], np.ndarray]:
                 f"pairs and RANSAC draws ({len(first)} and {len(errs)} rows); a paired bootstrap "
                 "needs one protocol for all"
             )
-    # the pairs in the first method's order, each pair's draws side by side
-    frame = first.index.to_frame(index=False)
-    pair_order = frame[list(PAIR_KEY)].drop_duplicates()
-    draws = len(first) // len(pair_order)
-    if len(first) != draws * len(pair_order):
-        raise ValueError("bootstrap_auc: pairs with different numbers of RANSAC draws")
-    if len(key) > len(PAIR_KEY):
-        grid = pair_order.loc[pair_order.index.repeat(draws)].assign(
-            ransac_draw=np.tile(np.sort(frame["ransac_draw"].unique()), len(pair_order))
-        )
-        order = pd.MultiIndex.from_frame(grid)
-    else:
-        order = first.index
-    if draws > 1 and not set(order) == set(first.index):
+    if "ransac_draw" not in key:
+        return methods, np.stack([keyed[m].loc[first.index].to_numpy(dtype=float)[:, None]
+                                  for m in methods])  # fmt: skip
+    # [pair, draw] per method, the pairs in the first method's order (unique keeps it)
+    order = first.index.droplevel("ransac_draw").unique()
+    grids = [keyed[m].unstack("ransac_draw").loc[order].to_numpy(dtype=float) for m in methods]
+    if np.isnan(grids[0]).any():
         raise ValueError("bootstrap_auc: the pairs do not share one set of RANSAC draws")
-    return methods, np.stack(
-        [keyed[m].loc[order].to_numpy(dtype=float).reshape(-1, draws) for m in methods]
-    )
+    return methods, np.stack(grids)
 
 
 def bootstrap_auc(

@@ -53,7 +53,8 @@ class EvalConfig:
         oracle_points: ground-truth correspondences per pair for ``oracle``.
         classical: ORB / SIFT settings (the method name overrides ``classical.method``).
         seed: RANSAC and oracle sampling seed.
-        ransac_draws: RANSAC runs per pair (seeds ``seed, seed + 1, ...``), the AUC their mean:
+        ransac_draws: RANSAC runs per pair (draw 0 on the matches as given, draw ``d`` on them
+            in an order seeded by ``(seed, d)``), the AUC their mean:
             a pair's error under one draw moves by degrees when its matches change at all, which
             swamps small differences between networks (see
             :func:`~neurofeat.evaluation.pose.evaluate_pairs`). 1: SuperEvent's protocol.

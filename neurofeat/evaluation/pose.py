@@ -525,6 +525,15 @@ def evaluate_pairs(
         pa, pb = pair.matched_points()
         r_gt, _ = relative_pose(arr[pair.ref], arr[pair.query])
         n_match = int(pa.shape[0])
+        common = {  # the pair's own columns, the same for every draw
+            "ref": int(pair.ref),
+            "query": int(pair.query),
+            "dt_s": float(arr[pair.query, 0] - arr[pair.ref, 0]),
+            "gt_angle_deg": float(np.degrees(Rotation.from_matrix(r_gt).magnitude())),
+            "num_keypoints_a": int(len(_as_points(pair.keypoints_a, "keypoints_a"))),
+            "num_keypoints_b": int(len(_as_points(pair.keypoints_b, "keypoints_b"))),
+            "num_matches": n_match,
+        }
         for draw in range(ransac_draws):
             # OpenCV's RANSAC draws its samples from an RNG of its own that no seed reaches
             # (cv2.setRNGSeed leaves it alone): draw d > 0 hands it the matches in an order
@@ -540,14 +549,8 @@ def evaluate_pairs(
             )  # fmt: skip
             rows.append(
                 {
-                    "ref": int(pair.ref),
-                    "query": int(pair.query),
+                    **common,
                     "ransac_draw": draw,
-                    "dt_s": float(arr[pair.query, 0] - arr[pair.ref, 0]),
-                    "gt_angle_deg": float(np.degrees(Rotation.from_matrix(r_gt).magnitude())),
-                    "num_keypoints_a": int(len(_as_points(pair.keypoints_a, "keypoints_a"))),
-                    "num_keypoints_b": int(len(_as_points(pair.keypoints_b, "keypoints_b"))),
-                    "num_matches": n_match,
                     "num_inliers": int(est.num_inliers),
                     "inlier_ratio": est.num_inliers / n_match if n_match else 0.0,
                     "success": bool(est.success),

@@ -121,9 +121,5 @@ def _summary_row(table: pd.DataFrame) -> dict[str, float]:
         "auc@20": auc[20.0],
         "mean_inlier_ratio": float(table["inlier_ratio"].mean()),
         "failure_ratio": float((~table["success"].astype(bool)).mean()),
-        "num_pairs": int(
-            len(table.drop_duplicates(["ref", "query"]))
-            if "sequence" not in table
-            else len(table.drop_duplicates(["sequence", "ref", "query"]))
-        ),
+        "num_pairs": int((table["ransac_draw"] == 0).sum()),  # one draw 0 per pair
     }

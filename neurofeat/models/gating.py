@@ -38,6 +38,7 @@ import torch.nn.functional as F
 __all__ = [
     "ActivityGate",
     "activity_mask",
+    "cells_to_pixels",
     "check_mask",
     "current_gate",
     "gate_output",
@@ -73,6 +74,7 @@ class ActivityGate:
         self.mask = mask
         self.min_fraction = float(MIN_FRACTION if min_fraction is None else min_fraction)
         self._cache: dict[tuple[int, int], torch.Tensor] = {}
+        self._keep: dict[tuple[int, int], torch.Tensor] = {}
 
     def at(self, h: int, w: int) -> torch.Tensor:
         """``[B, 1, h, w]``: a cell is active where any pixel of it is, dilated by one cell."""
@@ -89,10 +91,10 @@ class ActivityGate:
 
     def keep(self, h: int, w: int) -> torch.Tensor:
         """``[B, 1, h, w]`` bool of :meth:`at` (True: active), what :func:`select` takes."""
-        key = (-int(h), -int(w))
-        if key not in self._cache:
-            self._cache[key] = self.at(h, w) > 0
-        return self._cache[key]
+        key = (int(h), int(w))
+        if key not in self._keep:
+            self._keep[key] = self.at(h, w) > 0
+        return self._keep[key]
 
     def channels_last(self, h: int, w: int) -> torch.Tensor:
         """``[B, h, w, 1]`` bool of :meth:`keep`, for channels-last maps."""
@@ -101,6 +103,12 @@ class ActivityGate:
     def gate(self, x: torch.Tensor) -> torch.Tensor:
         """``x`` ``[B, C, h, w]`` with its inactive positions set to 0."""
         return select(x, self.keep(*x.shape[-2:]))
+
+
+def cells_to_pixels(cells: torch.Tensor, cell: int) -> torch.Tensor:
+    """A ``[..., Hc, Wc]`` cell map at pixel resolution ``[..., Hc*cell, Wc*cell]``: each cell's
+    value on each of its ``cell x cell`` pixels."""
+    return cells.repeat_interleave(cell, -2).repeat_interleave(cell, -1)
 
 
 def select(x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:

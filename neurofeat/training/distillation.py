@@ -36,6 +36,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from neurofeat.models.gating import cells_to_pixels
+
 __all__ = ["DistillationTerms", "distillation_loss", "load_teacher"]
 
 
@@ -91,10 +93,7 @@ def distillation_loss(
     s_sem, t_sem = _optional(student, "semantic_logits"), _optional(teacher, "semantic_logits")
     if s_sem is not None and t_sem is not None:
         q = torch.sigmoid(t_sem.detach())
-        pw = None
-        if w is not None:
-            cell = s_sem.shape[-1] // w.shape[-1]
-            pw = w.repeat_interleave(cell, -2).repeat_interleave(cell, -1)
+        pw = None if w is None else cells_to_pixels(w, s_sem.shape[-1] // w.shape[-1])
         bce = F.binary_cross_entropy_with_logits(s_sem, q, reduction="none")
         entropy = F.binary_cross_entropy_with_logits(t_sem.detach(), q, reduction="none")
         sem = mean(bce - entropy, pw)

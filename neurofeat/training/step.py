@@ -125,8 +125,9 @@ def compute_loss(
     if cells is None:
         gate_a = gate_b = None
     else:  # a gated network says "nothing" where nothing happened: no label can be met there
-        pixels = cells.repeat_interleave(x.shape[-2] // cells.shape[-2], -2)
-        pixels = pixels.repeat_interleave(x.shape[-1] // cells.shape[-1], -1)[:, 0] > 0
+        from neurofeat.models.gating import cells_to_pixels
+
+        pixels = cells_to_pixels(cells, x.shape[-1] // cells.shape[-1])[:, 0] > 0
         gate_a, gate_b = pixels[:b], pixels[b:]
 
     def valid(key: str, gate: torch.Tensor | None) -> torch.Tensor:
