@@ -104,6 +104,19 @@ def register(subparsers: Any) -> None:
         "loss, so that fewer spikes fire (default: the starting checkpoint's, else 0: off)",
     )  # fmt: skip
     t.add_argument(
+        "--spike-penalty-at", choices=("all", "active", "inactive"), default=None,
+        help="SNN fine-tuning: where --spike-penalty counts spikes: at all positions, only where "
+        "the input's activity gate is open (the fair count of a --gated network) or only where it "
+        "is closed (a loss on spikes where nothing happened, the alternative to gating; "
+        "default: the starting checkpoint's, else all)",
+    )  # fmt: skip
+    t.add_argument(
+        "--event-free-weight", type=float, default=None, metavar="W",
+        help="SNN fine-tuning: add W x the keypoint probability on event-free pixels (no event "
+        "in the 5x5 patch, the rule of neurofeat detect) to the loss, so that the network "
+        "itself keeps keypoints off them (default: the starting checkpoint's, else 0: off)",
+    )  # fmt: skip
+    t.add_argument(
         "--teacher", metavar="shipped|PATH", default=None,
         help="SNN fine-tuning: distil from this frozen ANN, shipped or an ANN checkpoint of the "
         "student's architecture (detector KL, descriptor cosine, semantic KL; default: none, "
@@ -269,6 +282,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         D=args.levels,
         sites=args.spiking,
         spike_penalty=args.spike_penalty,
+        spike_penalty_at=args.spike_penalty_at,
+        event_free_weight=args.event_free_weight,
         desc_similarity=args.desc_similarity,
         overwrite=args.overwrite,
         teacher=args.teacher,

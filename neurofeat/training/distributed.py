@@ -25,7 +25,9 @@ __all__ = [
     "all_reduce_mean",
     "broadcast_buffers",
     "cleanup_distributed",
+    "device_for",
     "init_distributed",
+    "rank0_decides",
     "unwrap_model",
     "wrap_model",
 ]
@@ -151,3 +153,24 @@ def all_reduce_mean(value: torch.Tensor, ctx: DistributedContext) -> torch.Tenso
     out = value.detach().clone()
     dist.all_reduce(out, op=dist.ReduceOp.SUM)
     return out / ctx.world_size
+
+
+def device_for(setting: str, ctx: DistributedContext) -> torch.device:
+    """The device of ``TrainConfig.device`` (``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"auto"``) on
+    this rank: with DDP, ``"cuda"`` and ``"auto"`` take ``cuda:LOCAL_RANK``."""
+    if setting == "auto":
+        return torch.device(f"cuda:{ctx.local_rank}" if torch.cuda.is_available() else "cpu")
+    if setting == "cuda" and ctx.distributed:
+        return torch.device(f"cuda:{ctx.local_rank}")
+    if setting.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"TrainConfig.device={setting!r} but CUDA is not available")
+    return torch.device(setting)
+
+
+def rank0_decides(flag: bool, ctx: DistributedContext) -> bool:
+    """Rank 0's decision, on every rank (time budgets must not diverge across ranks)."""
+    if not ctx.distributed:
+        return flag
+    t = torch.tensor([1 if flag else 0])
+    dist.broadcast(t, src=0)
+    return bool(t.item())

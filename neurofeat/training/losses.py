@@ -151,7 +151,9 @@ class LossComponents:
     ``total = det + lambda_desc * desc + semantic_weight * sem``. ``spikes`` is the mean absolute
     spike count per neuron of an SNN's forward (0 for an ANN), set by the trainer, which adds
     ``spike_penalty * spikes`` to ``total`` when asked to; ``distill`` the distillation loss
-    from a teacher (0 without one, :mod:`neurofeat.training.distillation`).
+    from a teacher (0 without one, :mod:`neurofeat.training.distillation`); ``event_free`` the
+    keypoint probability on event-free pixels (:func:`neurofeat.training.step.event_free_loss`,
+    0 unless weighed in).
     """
 
     total: Tensor
@@ -160,16 +162,17 @@ class LossComponents:
     sem: Tensor
     spikes: Tensor | None = None
     distill: Tensor | None = None
+    event_free: Tensor | None = None
 
     def __post_init__(self) -> None:
-        for name in ("spikes", "distill"):
+        for name in ("spikes", "distill", "event_free"):
             if getattr(self, name) is None:
                 zero = torch.zeros((), dtype=self.total.dtype, device=self.total.device)
                 setattr(self, name, zero)
 
     def as_floats(self) -> dict[str, float]:
         """Detached Python floats, for logs (``{"total": ..., "det": ..., ...}``)."""
-        terms = ("total", "det", "desc", "sem", "spikes", "distill")
+        terms = ("total", "det", "desc", "sem", "spikes", "distill", "event_free")
         return {k: float(getattr(self, k).detach()) for k in terms}
 
 

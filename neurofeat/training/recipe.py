@@ -58,7 +58,9 @@ class Recipe:
             desc_normalization: the other loss settings of ``LossConfig``.
         crop: training crop ``(h, w)``; ``random_crop``: random instead of centred.
         D, gamma, sites: SNN conversion; ``calibration_method``: how its bounds were set.
-        spike_penalty: λ of the spike-count regulariser.
+        spike_penalty: λ of the spike-count regulariser; ``spike_penalty_at``: where it counts
+            (``"all"``, ``"active"``, ``"inactive"``); ``event_free_weight``: weight of the
+            keypoint probability on event-free pixels.
         teacher, label_weight, distill_weight: distillation (teacher weights as given).
         gated: the network is activity-gated (:mod:`neurofeat.models.gating`), an architecture
             option of the ANN and the SNN alike; a checkpoint that records it loads gated.
@@ -78,6 +80,8 @@ class Recipe:
     sites: str | None = None
     calibration_method: str | None = None
     spike_penalty: float | None = None
+    spike_penalty_at: str | None = None
+    event_free_weight: float | None = None
     teacher: str | None = None
     label_weight: float | None = None
     distill_weight: float | None = None
@@ -120,6 +124,8 @@ DEFAULTS = Recipe(
     sites="paper",
     calibration_method="max",
     spike_penalty=0.0,
+    spike_penalty_at="all",
+    event_free_weight=0.0,
     teacher=None,
     label_weight=1.0,
     distill_weight=1.0,
@@ -128,8 +134,8 @@ DEFAULTS = Recipe(
 
 #: Fields only an SNN's checkpoint records (an ANN's recipe leaves them None).
 SNN_FIELDS = (
-    "D", "gamma", "sites", "calibration_method", "spike_penalty", "teacher", "label_weight",
-    "distill_weight",
+    "D", "gamma", "sites", "calibration_method", "spike_penalty", "spike_penalty_at",
+    "event_free_weight", "teacher", "label_weight", "distill_weight",
 )  # fmt: skip
 
 #: How each field is spelt on the ``neurofeat train`` command line, for the notes.
@@ -148,6 +154,8 @@ FLAGS = {
     "sites": "--spiking",
     "calibration_method": "--bound-method",
     "spike_penalty": "--spike-penalty",
+    "spike_penalty_at": "--spike-penalty-at",
+    "event_free_weight": "--event-free-weight",
     "teacher": "--teacher",
     "label_weight": "--label-weight",
     "distill_weight": "--distill-weight",

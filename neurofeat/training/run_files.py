@@ -22,7 +22,9 @@ __all__ = [
     "write_logs",
 ]
 
-LOG_FIELDS = ("epoch", "step", "total", "det", "desc", "sem", "spikes", "distill", "lr")
+LOG_FIELDS = (
+    "epoch", "step", "total", "det", "desc", "sem", "spikes", "distill", "event_free", "lr",
+)  # fmt: skip
 
 
 def _csv_row(row: dict[str, float]) -> str:

@@ -57,7 +57,9 @@ from neurofeat.training.distributed import (
     DistributedContext,
     all_reduce_mean,
     broadcast_buffers,
+    device_for,
     init_distributed,
+    rank0_decides,
     unwrap_model,
     wrap_model,
 )
@@ -73,7 +75,13 @@ from neurofeat.training.run_files import (
     write_logs,
 )
 from neurofeat.training.runlock import check_run_folder, dataset_identity, run_lock
-from neurofeat.training.step import SpikeCounts, compute_loss, reset_states, validation_loss
+from neurofeat.training.step import (
+    SPIKE_POSITIONS,
+    SpikeCounts,
+    compute_loss,
+    reset_states,
+    validation_loss,
+)
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -88,7 +96,7 @@ __all__ = [
 CHECKPOINT_NAME = "last.pt"
 #: What ``TrainConfig.calibration_method`` takes (``neurons.calibrate``'s methods).
 CALIBRATION_METHODS = ("max", "percentile", "mse")
-_TERMS = ("total", "det", "desc", "sem", "spikes", "distill")
+_TERMS = ("total", "det", "desc", "sem", "spikes", "distill", "event_free")
 # Config fields that must agree between a run and its resumption (the recipe's fields are
 # checked by resolve_config, which refuses a resumption with another objective).
 _RESUME_FIELDS = ("model", "batch_size", "lr", "seed", "max_steps_per_epoch", "val_pairs")
@@ -126,6 +134,11 @@ class TrainConfig:
             the S multi-level neurons, averaged over neurons, so that λ weighs the average
             neuron the same whatever D and the number of sites. Its gradient flows through the
             neurons' surrogate gradients (``n_s = output_s / step_s``, straight-through).
+        spike_penalty_at: where the regulariser counts spikes: ``"all"``, ``"active"`` or
+            ``"inactive"`` positions of the input's activity gate (per sample;
+            :data:`neurofeat.training.step.SPIKE_POSITIONS`).
+        event_free_weight: weight of the keypoint probability on event-free pixels
+            (:func:`neurofeat.training.step.event_free_loss`; 0 = off).
         calibration_samples: views used to calibrate the SNN's bounds.
         calibration_method: ``"max"``, ``"percentile"`` or ``"mse"`` (``neurons.calibrate``;
             ``"mse"`` picks each MSF bound that brings its output closest to the ANN's).
@@ -174,6 +187,8 @@ class TrainConfig:
     gamma: float | None = None
     sites: str | None = None
     spike_penalty: float | None = None
+    spike_penalty_at: str | None = None
+    event_free_weight: float | None = None
     calibration_samples: int = 4
     calibration_method: str | None = None
     teacher: str | None = None
@@ -228,17 +243,19 @@ class TrainConfig:
             raise ValueError(str(exc).replace("LossConfig.", "TrainConfig.")) from None
         if self.sites not in (None, "paper", "all"):
             raise ValueError(f"TrainConfig.sites must be 'paper' or 'all', got {self.sites!r}")
-        if self.spike_penalty is not None and not (
-            math.isfinite(self.spike_penalty) and self.spike_penalty >= 0
-        ):
+        for name in ("spike_penalty", "event_free_weight"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"TrainConfig.{name} must be a finite number >= 0, got {value!r}")
+            if (value or 0) > 0 and self.model != "snn":
+                raise ValueError(
+                    f"TrainConfig.{name} applies to SNN fine-tuning (model='snn'), not to "
+                    f"{self.model!r}"
+                )
+        if self.spike_penalty_at not in (None, *SPIKE_POSITIONS):
             raise ValueError(
-                f"TrainConfig.spike_penalty must be a finite number >= 0, "
-                f"got {self.spike_penalty!r}"
-            )
-        if (self.spike_penalty or 0) > 0 and self.model != "snn":
-            raise ValueError(
-                "TrainConfig.spike_penalty applies to SNN fine-tuning (model='snn'), not to "
-                f"{self.model!r}"
+                f"TrainConfig.spike_penalty_at must be one of {', '.join(SPIKE_POSITIONS)}, "
+                f"got {self.spike_penalty_at!r}"
             )
         if self.time_budget_s is not None and not self.time_budget_s > 0:
             raise ValueError(f"TrainConfig.time_budget_s must be > 0, got {self.time_budget_s!r}")
@@ -368,25 +385,16 @@ def _check_resumable(extra: Any, cfg: TrainConfig, path: Path) -> None:
 # --------------------------------------------------------------------------- loop
 
 
-def _device(cfg: TrainConfig, ctx: DistributedContext) -> torch.device:
-    if cfg.device == "auto":
-        return torch.device(f"cuda:{ctx.local_rank}" if torch.cuda.is_available() else "cpu")
-    if cfg.device == "cuda" and ctx.distributed:
-        return torch.device(f"cuda:{ctx.local_rank}")
-    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"TrainConfig.device={cfg.device!r} but CUDA is not available")
-    return torch.device(cfg.device)
-
-
-def _agree(flag: bool, ctx: DistributedContext) -> bool:
-    """Rank 0's decision, on every rank (time budgets must not diverge across ranks)."""
-    if not ctx.distributed:
-        return flag
-    import torch.distributed as dist
-
-    t = torch.tensor([1 if flag else 0])
-    dist.broadcast(t, src=0)
-    return bool(t.item())
+def _loss_settings(config: TrainConfig, teacher: Any) -> dict[str, Any]:
+    """:func:`compute_loss`'s settings of a resolved ``config`` (training and validation)."""
+    distil = teacher is not None
+    return {
+        "spike_penalty": config.spike_penalty or 0.0, "teacher": teacher,
+        "label_weight": config.label_weight if distil else 1.0,
+        "distill_weight": config.distill_weight if distil else 1.0,
+        "spike_penalty_at": config.spike_penalty_at or "all",
+        "event_free_weight": config.event_free_weight or 0.0,
+    }  # fmt: skip
 
 
 def train(
@@ -431,7 +439,7 @@ def train(
 
 def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> TrainResult:
     out_dir = Path(config.out_dir)
-    device = _device(config, ctx)
+    device = device_for(config.device, ctx)
     torch.manual_seed(config.seed)
     np.random.seed(config.seed % 2**32)  # noqa: NPY002 (legacy global RNG, saved too)
     random.seed(config.seed)
@@ -544,11 +552,7 @@ def _epochs(
         for i, batch in enumerate(loader):
             if i >= steps:
                 break
-            losses = compute_loss(
-                net, batch, loss_cfg, config.spike_penalty or 0.0, teacher,
-                1.0 if teacher is None else config.label_weight,
-                1.0 if teacher is None else config.distill_weight,
-            )  # fmt: skip
+            losses = compute_loss(net, batch, loss_cfg, **_loss_settings(config, teacher))
             if not torch.isfinite(losses.total):
                 raise FloatingPointError(
                     f"loss became {float(losses.total)} at epoch {epoch}, step {global_step}; "
@@ -575,8 +579,7 @@ def _epochs(
         summary.update({k: float(np.mean([r[k] for r in rows])) for k in _TERMS})
         if val_set is not None:
             summary.update(validation_loss(
-                net, val_set, config.batch_size, loss_cfg, _TERMS, config.spike_penalty or 0.0,
-                teacher, config.label_weight, config.distill_weight,
+                net, val_set, config.batch_size, loss_cfg, _TERMS, **_loss_settings(config, teacher)
             ))  # fmt: skip
         history["epochs"].append(summary)
         if ctx.is_main:
@@ -591,7 +594,7 @@ def _epochs(
             elapsed = time.monotonic() - t_start
             epoch_s = time.monotonic() - t_epoch
             over = elapsed + epoch_s > config.time_budget_s and epoch + 1 < config.epochs
-            if _agree(over, ctx):
+            if rank0_decides(over, ctx):
                 stopped = True
                 break
     return epoch, stopped

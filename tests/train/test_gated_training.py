@@ -81,11 +81,15 @@ def test_a_gated_fine_tune_records_the_gate_and_its_checkpoint_loads_gated(tiny_
     config = TrainConfig(
         out_dir=str(tmp_path / "run"), model="snn", init_checkpoint="random", epochs=1,
         max_steps_per_epoch=1, D=4, sites="all", gated=True, spike_penalty=1.0,
+        spike_penalty_at="active", event_free_weight=5.0,
     )  # fmt: skip
     result = train(config, tiny_dataset)
     assert result.model.gated
+    assert result.history["steps"][0]["event_free"] > 0  # logged (and in steps.csv)
     loaded = load_checkpoint(result.checkpoint)
     assert loaded.recipe["gated"] is True and loaded.model.gated
+    assert loaded.recipe["spike_penalty_at"] == "active"
+    assert loaded.recipe["event_free_weight"] == 5.0
     again = train(TrainConfig(out_dir=str(tmp_path / "run"), model="snn", resume=True,
                               epochs=2, max_steps_per_epoch=1), tiny_dataset)  # fmt: skip
     assert again.model.gated  # resuming keeps the gate (it is in the recipe)

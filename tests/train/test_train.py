@@ -42,7 +42,7 @@ def test_two_epochs_equal_one_epoch_then_resume(straight_run, tiny_dataset, tmp_
 def test_training_writes_checkpoint_logs_and_plot(straight_run):
     result, out = straight_run
     lines = (out / "log.csv").read_text().strip().splitlines()
-    assert lines[0] == "epoch,step,total,det,desc,sem,spikes,distill,lr"
+    assert lines[0] == "epoch,step,total,det,desc,sem,spikes,distill,event_free,lr"
     assert len(lines) == 3
     doc = json.loads((out / "log.json").read_text())
     assert [e["epoch"] for e in doc["epochs"]] == [0, 1] and doc["config"]["lr"] == 1e-3
