@@ -21,6 +21,7 @@ __all__ = [
     "compute_loss",
     "event_free_loss",
     "reset_states",
+    "spatial_layout",
     "validation_loss",
 ]
 
@@ -54,7 +55,9 @@ def _views(out: Any, b: int) -> tuple[dict[str, torch.Tensor], dict[str, torch.T
     )
 
 
-def spatial_layout(shape: torch.Size, hw: tuple[int, int], batch: int) -> tuple[bool, int, int] | None:
+def spatial_layout(
+    shape: torch.Size, hw: tuple[int, int], batch: int
+) -> tuple[bool, int, int] | None:
     """``(channels_last, h, w)`` of a neuron's output of ``shape`` in a network whose input is
     ``batch`` x ``hw``: a map ``[B, C, h, w]`` or ``[B, h, w, C]`` at an integer stride of the
     input; None for anything else (the token layouts inside attention: window / grid groups,
@@ -240,7 +243,11 @@ def compute_loss(
 
 
 def validation_loss(
-    net: nn.Module, pairs: Any, batch_size: int, config: LossConfig, terms: tuple[str, ...],
+    net: nn.Module,
+    pairs: Any,
+    batch_size: int,
+    config: LossConfig,
+    terms: tuple[str, ...],
     **loss_settings: Any,
 ) -> dict[str, float]:
     """Mean loss terms ``val_<term>`` over the held-out ``pairs`` (a dataset of labelled pairs),
