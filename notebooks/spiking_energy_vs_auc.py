@@ -164,6 +164,47 @@ else:
     print("no real recordings were measured (benchmarks/spiking.py without --realdata)")
 
 # %% [markdown]
+# ## Activity gating: a cost that follows the events (issue 29)
+#
+# `--gated` carries the MCTS's activity mask through the network and zeroes the positions
+# without recent events after every norm and bias; the fine-tunes below are SNN-native
+# (`neurofeat train --finetune snn`, distilled from the ANN, with the spike-count
+# regulariser) on dense and sparse simulated scenes. The alternative to the gate is the
+# ungated network fine-tuned with the spike penalty counted only where the gate would be
+# closed (`--spike-penalty-at inactive`). What `benchmarks/spiking.py` and
+# `benchmarks/keypoints_real.py` measured (`benchmarks/gated_results.json`, commands in
+# `benchmarks/README.md`, "Activity gating"): synaptic operations per pixel on each shared
+# recording against its share of active pixels, the strict energy against the ANN at 160x240
+# on the sample, the paired AUC difference on 1993 pairs x 8 RANSAC draws, and keypoints on
+# event-free patches with the detect rule off.
+
+# %%
+gated = json.loads(Path("../benchmarks/gated_results.json").read_text())
+ft = gated["finetunes"]
+print(ft["protocol"])
+against_ann(ft["rows"])
+per_file = pd.DataFrame(gated["real_finetunes"]).set_index("file").sort_values("event_pixels")
+variants = [c for c in per_file.columns if c != "event_pixels"]
+print(per_file.round(3).to_string())
+fig = Figure(figsize=(7.5, 4))
+ax = fig.subplots()
+for v in variants:
+    ax.plot(100 * per_file["event_pixels"], per_file[v], marker="o", label=v)
+ax.set_xlabel("pixels with an event in the last 100 ms [%]")
+ax.set_ylabel("synaptic operations per pixel")
+ax.set_ylim(bottom=0)
+ax.legend(fontsize=7)
+show(fig)
+sparsest, densest = per_file.index[0], per_file.index[-1]
+for v in variants:
+    ratio = per_file.loc[sparsest, v] / per_file.loc[densest, v]
+    print(f"{v:<28} sparsest / densest synops per pixel = {ratio:.3f} (target <= 0.5)")
+kp = pd.DataFrame(gated["keypoints_event_free"]).pivot(index="file", columns="model",
+                                                        values="event_free_pct")  # fmt: skip
+print("\nkeypoints on event-free 5x5 patches [%], detect rule off (snn: today's converted SNN)")
+print(kp.round(1).to_string())
+
+# %% [markdown]
 # ## One figure, recomputed
 #
 # The energy of the `all` conversion with the stored D, from the shipped weights on the shipped

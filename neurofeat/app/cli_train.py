@@ -99,6 +99,12 @@ def register(subparsers: Any) -> None:
         "checkpoint, else off)",
     )  # fmt: skip
     t.add_argument(
+        "--gate-threshold", type=float, default=None, metavar="F",
+        help="with --gated: a cell below the input's resolution is active where more than this "
+        "share of its pixels is (at 1/2 resolution 0.2 means any pixel of its 2x2, 0.3 two; "
+        "default: the starting checkpoint's, else 0.2)",
+    )  # fmt: skip
+    t.add_argument(
         "--spike-penalty", type=float, default=None, metavar="LAMBDA",
         help="SNN fine-tuning: add LAMBDA x the mean absolute spike count per neuron to the "
         "loss, so that fewer spikes fire (default: the starting checkpoint's, else 0: off)",
@@ -291,6 +297,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         distill_weight=args.distill_weight,
         calibration_method=args.bound_method,
         gated=args.gated,
+        gate_threshold=args.gate_threshold,
     )
     check_run_folder(config.checkpoint_path, resume=args.resume, overwrite=args.overwrite)
     # The crop is the dataset's: resolved here (from the checkpoint's recipe where not given),

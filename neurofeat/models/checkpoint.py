@@ -404,5 +404,5 @@ def load_checkpoint(
     if recipe is not None and recipe.get("gated"):  # trained gated: it runs gated
         if not hasattr(model, "set_gated"):
             raise CheckpointError(f"checkpoint {path}: a gated recipe for a {model_name!r}")
-        model.set_gated(True)
+        model.set_gated(True, threshold=recipe.get("gate_threshold"))
     return LoadedCheckpoint(model, model_name, payload.get("extra"), restored, recipe)

@@ -134,11 +134,18 @@ class ES2Feat(SuperEvent):
 
     gated = False
     """Whether the forward pass gates inactive positions (:meth:`set_gated`)."""
+    gate_threshold: float | None = None
+    """The gate's cell threshold (None: :data:`neurofeat.models.gating.MIN_FRACTION`)."""
 
-    def set_gated(self, on: bool = True) -> ES2Feat:
+    def set_gated(self, on: bool = True, threshold: float | None = None) -> ES2Feat:
         """Gate (or stop gating) the network by the event activity of its input
-        (:mod:`neurofeat.models.gating`); returns the network. No weight changes."""
-        from .gating import gate_output
+        (:mod:`neurofeat.models.gating`); ``threshold`` sets the share of a cell's pixels that
+        must be active (None keeps the network's, by default ``MIN_FRACTION``); returns the
+        network. No weight changes."""
+        from .gating import check_threshold, gate_output
+
+        if threshold is not None:
+            self.gate_threshold = check_threshold(threshold)
 
         for hook in getattr(self, "_gate_hooks", []):
             hook.remove()
@@ -167,7 +174,8 @@ class ES2Feat(SuperEvent):
             return self._forward(x)
         from .gating import activity_mask, check_mask, gating
 
-        with gating(activity_mask(x) if mask is None else check_mask(mask, x)) as gate:
+        mask = activity_mask(x) if mask is None else check_mask(mask, x)
+        with gating(mask, self.gate_threshold) as gate:
             return self._forward(x, gate)
 
     def _forward(self, x: torch.Tensor, gate: Any = None) -> FeatureOutputs:

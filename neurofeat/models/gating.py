@@ -40,6 +40,7 @@ __all__ = [
     "activity_mask",
     "cells_to_pixels",
     "check_mask",
+    "check_threshold",
     "current_gate",
     "gate_output",
     "gating",
@@ -146,11 +147,21 @@ def current_gate() -> ActivityGate | None:
     return _GATE
 
 
+def check_threshold(threshold: object) -> float:
+    """``threshold`` as a gate's :data:`MIN_FRACTION` (a number in [0, 1)), or ValueError."""
+    if isinstance(threshold, bool) or not isinstance(threshold, (int, float)):
+        raise ValueError(f"gate threshold must be a number in [0, 1), got {threshold!r}")
+    if not 0.0 <= float(threshold) < 1.0:
+        raise ValueError(f"gate threshold must be in [0, 1), got {threshold!r}")
+    return float(threshold)
+
+
 @contextmanager
-def gating(mask: torch.Tensor) -> Iterator[ActivityGate]:
-    """Run the enclosed forward pass gated by ``mask`` ``[B, 1, H, W]``."""
+def gating(mask: torch.Tensor, min_fraction: float | None = None) -> Iterator[ActivityGate]:
+    """Run the enclosed forward pass gated by ``mask`` ``[B, 1, H, W]`` (cells active above
+    ``min_fraction``, default :data:`MIN_FRACTION`)."""
     global _GATE
-    gate, before = ActivityGate(mask), _GATE
+    gate, before = ActivityGate(mask, min_fraction), _GATE
     _GATE = gate
     try:
         yield gate

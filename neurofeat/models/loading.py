@@ -128,6 +128,7 @@ def load_model(
     calibration_samples: int = 4,
     compile: bool = False,
     gated: bool = False,
+    gate_threshold: float | None = None,
 ) -> LoadedModel:
     """Build ``name`` with the ``weights`` of the module docstring (None means the default).
 
@@ -153,6 +154,8 @@ def load_model(
         gated: gate the network by its input's event activity (E-S2Feat only, ANN or SNN:
             :mod:`neurofeat.models.gating`); an SNN converted here is calibrated gated, an SNN
             checkpoint keeps the bounds it holds.
+        gate_threshold: with ``gated``, the share of a cell's pixels that must be active
+            (None: a gated checkpoint's own, else ``gating.MIN_FRACTION``, 0.2).
 
     Raises:
         ValueError: unknown name, a checkpoint of another architecture, or an SNN to convert
@@ -163,14 +166,18 @@ def load_model(
         raise ValueError("gated=True runs eagerly; it cannot be combined with compile=True")
     if gated and name not in ("ann", "snn"):
         raise ValueError(f"gated=True is an E-S2Feat option (ann, snn), not {name!r}'s")
+    if gate_threshold is not None and not gated:
+        raise ValueError(f"gate_threshold={gate_threshold!r} needs gated=True")
     loaded = _load(
         name, weights, seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma,
         calibration_method=calibration_method, calibration_note=calibration_note, sites=sites,
         recording=recording, resolution=resolution, calibration_samples=calibration_samples,
-        gated=gated,
+        gated=gated, gate_threshold=gate_threshold,
     )  # fmt: skip
     if gated:
         loaded.origin["gated"] = True
+        if loaded.model.gate_threshold is not None:
+            loaded.origin["gate_threshold"] = loaded.model.gate_threshold
     if compile:
         from .inference import optimize
 
@@ -193,6 +200,7 @@ def _load(
     resolution: tuple[int, int],
     calibration_samples: int,
     gated: bool,
+    gate_threshold: float | None = None,
 ) -> LoadedModel:
     """:func:`load_model` without the compile step; ``gated`` gates the network before an SNN
     is converted from it, so that its calibration sees gated activations."""
@@ -230,7 +238,7 @@ def _load(
                 "calibration": {"source": "checkpoint"} if name == "snn" else None,
             }
             if gated:
-                loaded.model.set_gated(True)
+                loaded.model.set_gated(True, threshold=gate_threshold)
             return LoadedModel(name, loaded.model.eval(), f"checkpoint {path}", calibration, origin)
         if loaded.model_name != ann_name:
             raise ValueError(
@@ -241,7 +249,7 @@ def _load(
         origin = {"source": "checkpoint", "path": str(path)}
     ann.eval()
     if gated:
-        ann.set_gated(True)  # the SNN is then calibrated on gated activations
+        ann.set_gated(True, threshold=gate_threshold)  # the SNN is calibrated gated
     if name != "snn":
         return LoadedModel(name, ann, provenance, None, {"weights": origin, "calibration": None})
     batches = calibrate_on() if callable(calibrate_on) else calibrate_on

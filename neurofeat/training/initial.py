@@ -34,7 +34,7 @@ def build_training_model(
             config.model, seed=config.seed, D=config.D, gamma=config.gamma, sites=config.sites
         )  # an SNN uncalibrated: the checkpoint sets its bounds
         if config.gated:
-            model.set_gated(True)
+            model.set_gated(True, threshold=config.gate_threshold)
         return LoadedModel(config.model, model, f"the checkpoint {config.checkpoint_path}", None)
 
     def calibration_batches() -> list[torch.Tensor]:
@@ -55,6 +55,7 @@ def build_training_model(
         ),
         sites=config.sites,
         gated=bool(config.gated),
+        gate_threshold=config.gate_threshold if config.gated else None,
     )
 
 

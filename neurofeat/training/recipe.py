@@ -63,7 +63,9 @@ class Recipe:
             keypoint probability on event-free pixels.
         teacher, label_weight, distill_weight: distillation (teacher weights as given).
         gated: the network is activity-gated (:mod:`neurofeat.models.gating`), an architecture
-            option of the ANN and the SNN alike; a checkpoint that records it loads gated.
+            option of the ANN and the SNN alike; a checkpoint that records it loads gated;
+            ``gate_threshold``: its cell threshold (the share of a cell's pixels that must be
+            active).
     """
 
     desc_similarity: str | None = None
@@ -86,6 +88,7 @@ class Recipe:
     label_weight: float | None = None
     distill_weight: float | None = None
     gated: bool | None = None
+    gate_threshold: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values for a checkpoint (``crop`` as a list)."""
@@ -130,6 +133,7 @@ DEFAULTS = Recipe(
     label_weight=1.0,
     distill_weight=1.0,
     gated=False,
+    gate_threshold=0.2,  # neurofeat.models.gating.MIN_FRACTION
 )
 
 #: Fields only an SNN's checkpoint records (an ANN's recipe leaves them None).
@@ -160,6 +164,7 @@ FLAGS = {
     "label_weight": "--label-weight",
     "distill_weight": "--distill-weight",
     "gated": "--gated",
+    "gate_threshold": "--gate-threshold",
 }
 
 #: What :func:`recipe_from_checkpoint` returns for a checkpoint that records none.
@@ -309,7 +314,7 @@ LOSS_FIELDS = (
     "lambda_desc", "lambda_d", "positive_margin", "negative_margin", "semantic_weight",
     "desc_normalization", "desc_similarity",
 )  # fmt: skip
-CONFIG_FIELDS = (*LOSS_FIELDS, *SNN_FIELDS, "gated")
+CONFIG_FIELDS = (*LOSS_FIELDS, *SNN_FIELDS, "gated", "gate_threshold")
 
 
 def resolve_config(

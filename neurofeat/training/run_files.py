@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import random
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,7 @@ from neurofeat.atomic import atomic_save_figure, atomic_write_text
 __all__ = [
     "LOG_FIELDS",
     "StepLog",
+    "check_resumable",
     "check_same_dataset",
     "rng_state",
     "set_rng_state",
@@ -164,3 +166,22 @@ def check_same_dataset(extra: dict, now: dict | None, path: Path) -> None:
             f"cannot resume from {path}: the dataset differs ({'; '.join(diff)}); resume on the "
             "same sequences and labels, or start a new run (--overwrite)"
         )
+
+
+def check_resumable(extra: Any, cfg: Any, path: Path, compared: tuple[str, ...]) -> None:
+    """ValueError unless the checkpoint at ``path`` (its ``extra``) was written by the trainer
+    with the same ``compared`` settings as ``cfg`` (a dataclass, the ``TrainConfig``; a field
+    added after the checkpoint was written had its default then)."""
+    if not isinstance(extra, dict) or extra.get("trainer") != "neurofeat.train":
+        raise ValueError(
+            f"{path} was not written by neurofeat.training.trainer; cannot resume from it"
+        )
+    stored = extra.get("config", {})
+    defaults = {f.name: f.default for f in fields(cfg)}
+    diff = [
+        f"{k}: checkpoint {stored.get(k, defaults[k])!r}, now {getattr(cfg, k)!r}"
+        for k in compared
+        if stored.get(k, defaults[k]) != getattr(cfg, k)
+    ]
+    if diff:
+        raise ValueError(f"cannot resume from {path}: the settings differ ({'; '.join(diff)})")

@@ -190,7 +190,7 @@ def compute_loss(
     if gated or spike_penalty_at != "all":  # the gate the network computes (or would)
         from neurofeat.models.gating import ActivityGate, activity_mask
 
-        gate = ActivityGate(activity_mask(x))
+        gate = ActivityGate(activity_mask(x), getattr(unwrap_model(model), "gate_threshold", None))
     reset_states(model)
     with SpikeCounts(model, gate, spike_penalty_at, x) as counts:
         out = model(x)

@@ -38,7 +38,7 @@ import math
 import random
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +51,7 @@ from neurofeat.models import (
     MODEL_NAMES,
 )
 from neurofeat.models.checkpoint import load_checkpoint, save_checkpoint
+from neurofeat.models.gating import check_threshold
 from neurofeat.training.dataset import PairDataset, collate_pairs
 from neurofeat.training.distillation import load_teacher
 from neurofeat.training.distributed import (
@@ -69,6 +70,7 @@ from neurofeat.training.prepared import PreparedPairDataset
 from neurofeat.training.recipe import CONFIG_FIELDS, LOSS_FIELDS, Recipe, resolve_config
 from neurofeat.training.run_files import (
     StepLog,
+    check_resumable,
     check_same_dataset,
     rng_state,
     set_rng_state,
@@ -125,7 +127,8 @@ class TrainConfig:
             (or earlier if the next epoch is predicted to end past it); None = no limit.
         num_workers: DataLoader worker processes.
         gated: train the activity-gated network (:mod:`neurofeat.models.gating`; recorded in
-            the recipe, so the checkpoint loads gated).
+            the recipe, so the checkpoint loads gated); ``gate_threshold``: its cell threshold,
+            the share of a cell's pixels that must be active (default 0.2).
         D, gamma: SNN conversion (MSF levels, spiking GELU/SiLU step).
         sites: SNN conversion sites, ``"paper"`` or ``"all"``
             (:func:`neurofeat.models.convert_to_snn`).
@@ -183,6 +186,7 @@ class TrainConfig:
     time_budget_s: float | None = None
     num_workers: int = 0
     gated: bool | None = None
+    gate_threshold: float | None = None
     D: int | None = None
     gamma: float | None = None
     sites: str | None = None
@@ -252,6 +256,14 @@ class TrainConfig:
                     f"TrainConfig.{name} applies to SNN fine-tuning (model='snn'), not to "
                     f"{self.model!r}"
                 )
+        if self.gate_threshold is not None:
+            try:
+                check_threshold(self.gate_threshold)
+            except ValueError:
+                raise ValueError(
+                    f"TrainConfig.gate_threshold must be a number in [0, 1), "
+                    f"got {self.gate_threshold!r}"
+                ) from None
         if self.spike_penalty_at not in (None, *SPIKE_POSITIONS):
             raise ValueError(
                 f"TrainConfig.spike_penalty_at must be one of {', '.join(SPIKE_POSITIONS)}, "
@@ -311,7 +323,7 @@ class TrainConfig:
     @property
     def resolved(self) -> bool:
         """Whether every recipe field this run uses is set (see :func:`resolve_config`)."""
-        needed = CONFIG_FIELDS if self.model == "snn" else (*LOSS_FIELDS, "gated")
+        needed = CONFIG_FIELDS if self.model == "snn" else (*LOSS_FIELDS, "gated", "gate_threshold")
         return all(getattr(self, n) is not None for n in needed if n != "teacher")
 
 
@@ -363,23 +375,6 @@ def _save(
     return save_checkpoint(
         cfg.checkpoint_path, model, model_name=name, extra=extra, recipe=recipe.to_dict()
     )
-
-
-def _check_resumable(extra: Any, cfg: TrainConfig, path: Path) -> None:
-    if not isinstance(extra, dict) or extra.get("trainer") != "neurofeat.train":
-        raise ValueError(
-            f"{path} was not written by neurofeat.training.trainer; cannot resume from it"
-        )
-    stored = extra.get("config", {})
-    # A field added after the checkpoint was written had its default then.
-    defaults = {f.name: f.default for f in fields(TrainConfig)}
-    diff = [
-        f"{k}: checkpoint {stored.get(k, defaults[k])!r}, now {getattr(cfg, k)!r}"
-        for k in _RESUME_FIELDS
-        if stored.get(k, defaults[k]) != getattr(cfg, k)
-    ]
-    if diff:
-        raise ValueError(f"cannot resume from {path}: the settings differ ({'; '.join(diff)})")
 
 
 # --------------------------------------------------------------------------- loop
@@ -454,7 +449,7 @@ def _train(config: TrainConfig, dataset: Any, ctx: Any, recipe: Recipe) -> Train
         built = build_training_model(config, dataset, for_resume=True)
         model = built.model
         loaded = load_checkpoint(path, model)
-        _check_resumable(loaded.extra, config, path)
+        check_resumable(loaded.extra, config, path, _RESUME_FIELDS)
         check_same_dataset(loaded.extra, identity, path)
         extra = loaded.extra
         start_epoch, global_step = int(extra["epoch"]) + 1, int(extra["global_step"])

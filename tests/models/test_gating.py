@@ -130,3 +130,42 @@ def test_many_report_layers_take_every_layer_any_input_ran():
     assert list(layers.index) == ["a", "n", "b"]
     assert layers.loc["n", "fired_mean"] == pytest.approx(0.1)
     assert layers.loc["b", "energy_pj_mean"] == pytest.approx(0.5)  # 0 where it did not run
+
+
+def test_the_gate_threshold_is_the_networks_own_and_travels_with_its_checkpoint(tmp_path):
+    from neurofeat.models import build_model
+    from neurofeat.models.checkpoint import load_checkpoint, save_checkpoint
+    from neurofeat.models.gating import MIN_FRACTION, check_threshold, current_gate
+    from neurofeat.training.recipe import DEFAULTS
+
+    assert DEFAULTS.gate_threshold == MIN_FRACTION  # the recipe's default is the gate's
+    seen: list[float] = []
+
+    def thresholds_seen(model) -> list[float]:
+        seen.clear()
+        handle = model.detector.register_forward_hook(
+            lambda *a: seen.append(current_gate().min_fraction)
+        )
+        with torch.no_grad():
+            model(torch.zeros(1, 10, *RES))
+        handle.remove()
+        return list(seen)
+
+    net = build_model("ann", seed=0).set_gated(True)
+    assert thresholds_seen(net) == [MIN_FRACTION]
+    net.set_gated(True, threshold=0.3)
+    assert thresholds_seen(net) == [0.3]
+    assert thresholds_seen(net.set_gated(False).set_gated(True)) == [0.3]  # kept, not reset
+    path = save_checkpoint(
+        tmp_path / "g.pt", net, model_name="ann", recipe={"gated": True, "gate_threshold": 0.3}
+    )
+    assert thresholds_seen(load_checkpoint(path).model) == [0.3]
+    assert load_model("ann", path, gated=True).origin["gate_threshold"] == 0.3
+    assert thresholds_seen(load_model("ann", "random", gated=True, gate_threshold=0.25).model) == [
+        0.25
+    ]
+    with pytest.raises(ValueError, match="needs gated=True"):
+        load_model("ann", "random", gate_threshold=0.3)
+    for bad in (1.0, -0.1, "0.3", True):
+        with pytest.raises(ValueError, match=r"gate threshold must be"):
+            check_threshold(bad)
