@@ -183,6 +183,8 @@ gated = json.loads(Path("../benchmarks/gated_results.json").read_text())
 ft = gated["finetunes"]
 print(ft["protocol"])
 against_ann(ft["rows"])
+for r in ft["energy_only"]:
+    print(f"{r['label']:<16} SNN/ANN {r['ratio']:.3f}  (a conversion, not fine-tuned)")
 per_file = pd.DataFrame(gated["real_finetunes"]).set_index("file").sort_values("event_pixels")
 variants = [c for c in per_file.columns if c != "event_pixels"]
 print(per_file.round(3).to_string())

@@ -162,7 +162,8 @@ def test_total_loss_weights_descriptor_by_ten():
     parts = total_loss(torch.tensor(1.0), torch.tensor(0.25), torch.tensor(0.5))
     assert parts.total.item() == pytest.approx(1.0 + 10 * 0.25 + 0.5)
     assert parts.as_floats() == {
-        "total": 4.0, "det": 1.0, "desc": 0.25, "sem": 0.5, "spikes": 0.0, "distill": 0.0
+        "total": 4.0, "det": 1.0, "desc": 0.25, "sem": 0.5, "spikes": 0.0, "distill": 0.0,
+        "event_free": 0.0,
     }  # fmt: skip
     assert total_loss(torch.tensor(2.0)).total.item() == 2.0
 

@@ -91,7 +91,9 @@ def _add_model_options(
         metavar=WEIGHTS_METAVAR,
         default="shipped",
         help="shipped (default: the trained E-S2Feat ANN weights that ship with neurofeat; "
-        "SuperEvent: seeded random, none ship), random (seeded by --seed), or a checkpoint",
+        "SuperEvent: seeded random, none ship), shipped-gated (snn only: the activity-gated "
+        "spike-driven SNN that ships, fine-tuned gated), random (seeded by --seed), or a "
+        "checkpoint",
     )
     p.add_argument("--seed", type=seed, default=0, help="seed of --weights random (default 0)")
     p.add_argument(

@@ -71,7 +71,13 @@ from neurofeat.features.keypoints import (
 from neurofeat.features.matching import mutual_nearest_neighbours
 from neurofeat.input.crop import crop_offset, valid_crop_size
 from neurofeat.input.mcts import surfaces_at_times
-from neurofeat.models import RANDOM_WEIGHTS, SHIPPED_WEIGHTS, LoadedModel, load_model
+from neurofeat.models import (
+    RANDOM_WEIGHTS,
+    SHIPPED_GATED_WEIGHTS,
+    SHIPPED_WEIGHTS,
+    LoadedModel,
+    load_model,
+)
 
 __all__ = [
     "CLASSICAL_METHODS",
@@ -122,7 +128,8 @@ def load_eval_models(
             f"weights given for {unknown}; only {', '.join(LEARNED_METHODS)} take weights"
         )
     for name, path in weights.items():
-        if str(path) not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS) and not Path(path).is_file():
+        named = (SHIPPED_WEIGHTS, SHIPPED_GATED_WEIGHTS, RANDOM_WEIGHTS)
+        if str(path) not in named and not Path(path).is_file():
             raise FileNotFoundError(f"checkpoint for {name!r} not found: {path}")
     if "snn" not in weights and "ann" in weights:
         weights["snn"] = weights["ann"]

@@ -30,7 +30,7 @@ from torch import nn
 
 from .checkpoint import load_checkpoint
 from .es2feat import convert_to_snn
-from .names import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
+from .names import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_GATED_WEIGHTS, SHIPPED_WEIGHTS
 from .registry import build_model, count_parameters, model_names
 
 __all__ = [
@@ -38,10 +38,13 @@ __all__ = [
     "RANDOM_WEIGHTS",
     "SHIPPED_ANN",
     "SHIPPED_ANN_RECIPE",
+    "SHIPPED_GATED_SNN",
+    "SHIPPED_GATED_WEIGHTS",
     "SHIPPED_WEIGHTS",
     "LoadedModel",
     "load_model",
     "prepare_model",
+    "shipped_gated_snn_path",
     "shipped_weights_path",
 ]
 
@@ -56,12 +59,24 @@ SHIPPED_ANN_RECIPE = (
     "39.7/52.1/61.7, benchmarks/README.md)"
 )
 
+SHIPPED_GATED_SNN = "es2feat_snn_gated_all4.pt"
+"""The shipped activity-gated SNN (``neurofeat/assets``), ``weights="shipped-gated"``: the
+shipped ANN converted with ``sites="all"``, D=4, gated with a cell threshold of 0.3 and
+fine-tuned gated as an SNN (distilled from the ANN, spike-count regulariser where the gate is
+open, a loss on keypoints at event-free pixels); the command lines and its measured figures are
+in ``benchmarks/README.md``, "Activity gating"."""
+
 Batches = Iterable[torch.Tensor]
 
 
 def shipped_weights_path() -> Path:
     """Where the shipped E-S2Feat ANN weights lie inside the installed package."""
     return Path(str(resources.files("neurofeat") / "assets" / SHIPPED_ANN))
+
+
+def shipped_gated_snn_path() -> Path:
+    """Where the shipped activity-gated SNN lies inside the installed package."""
+    return Path(str(resources.files("neurofeat") / "assets" / SHIPPED_GATED_SNN))
 
 
 @dataclass
@@ -74,7 +89,8 @@ class LoadedModel:
         weights: where the weights came from (the shipped file, a checkpoint path, or the seed).
         calibration: how the SNN's neuron bounds were set (None for ANNs).
         origin: the same as fields, for JSON documents: ``{"weights": {"source": "shipped" |
-            "random" | "checkpoint", "file" | "seed" | "path": ..., "converted": bool},
+            "shipped-gated" | "random" | "checkpoint", "file" | "seed" | "path": ...,
+            "converted": bool},
             "calibration": None | {"source": "checkpoint"} | {"source": "calibrated",
             "method": ..., "batches": n, "D": ..., "sites": ...}}``.
     """
@@ -168,6 +184,8 @@ def load_model(
         raise ValueError(f"gated=True is an E-S2Feat option (ann, snn), not {name!r}'s")
     if gate_threshold is not None and not gated:
         raise ValueError(f"gate_threshold={gate_threshold!r} needs gated=True")
+    if weights == SHIPPED_GATED_WEIGHTS:
+        return _shipped_gated(name, compile, gate_threshold)
     loaded = _load(
         name, weights, seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma,
         calibration_method=calibration_method, calibration_note=calibration_note, sites=sites,
@@ -183,6 +201,31 @@ def load_model(
 
         loaded.model = optimize(loaded.model)
     return loaded
+
+
+def _shipped_gated(name: str, compile: bool, gate_threshold: float | None) -> LoadedModel:
+    """``load_model(name, "shipped-gated")``: the shipped gated SNN, as it was trained."""
+    if name != "snn":
+        raise ValueError(
+            f"weights {SHIPPED_GATED_WEIGHTS!r} hold the gated spike-driven SNN; use them with "
+            f"'snn', not {name!r}"
+        )
+    if compile:
+        raise ValueError("the shipped gated SNN runs eagerly; it cannot be combined with compile")
+    model = load_checkpoint(shipped_gated_snn_path()).model.eval()
+    if gate_threshold is not None:
+        model.set_gated(True, threshold=gate_threshold)
+    origin = {
+        "weights": {"source": SHIPPED_GATED_WEIGHTS, "file": SHIPPED_GATED_SNN, "converted": False},
+        "calibration": {"source": "checkpoint"},
+        "gated": True,
+        "gate_threshold": model.gate_threshold,
+    }
+    provenance = (
+        f"the activity-gated SNN shipped with neurofeat ({SHIPPED_GATED_SNN}: all sites, D=4, "
+        "fine-tuned gated, benchmarks/README.md 'Activity gating')"
+    )
+    return LoadedModel(name, model, provenance, "bounds from the checkpoint", origin)
 
 
 def _load(

@@ -47,3 +47,33 @@ def test_snn_default_is_the_shipped_ann_converted_and_calibrated():
     assert all(torch.equal(v, ann_state[k]) for k, v in shared.items())
     with pytest.raises(ValueError, match="recording"):
         load_model("snn")
+
+
+def test_the_shipped_gated_snn_runs_gated_and_costs_what_the_events_ask():
+    """``weights="shipped-gated"`` (issue 29): the all-sites D=4 SNN fine-tuned gated, with the
+    gate threshold it was trained with; on the sample at 160x240 it needs at most 0.21 of the
+    ANN's energy under strict counting (the paper's 4.8x), and events in a corner only cost a
+    fraction of the whole surface's."""
+    import energy
+    from neurofeat.input import load_sample
+    from neurofeat.models import SHIPPED_GATED_WEIGHTS, shipped_gated_snn_path
+
+    path = shipped_gated_snn_path()
+    assert path.is_file() and os.path.getsize(path) <= 10_000_000
+    loaded = load_model("snn", SHIPPED_GATED_WEIGHTS)
+    net = loaded.model
+    assert net.gated and net.gate_threshold == 0.3
+    assert loaded.origin["weights"]["source"] == "shipped-gated"
+    assert net.spiking_sites == "all"
+    rec = load_sample()
+    x = torch.from_numpy(rec.surface(rec.t_range_us[1], (160, 240)))[None]
+    snn_pj = energy.profile(net, x).totals["energy_pj"]
+    ann_pj = energy.profile(load_model("ann").model, x).totals["energy_pj"]
+    assert snn_pj / ann_pj <= 0.21
+    corner = torch.zeros_like(x)
+    corner[..., :40, :60] = x[..., :40, :60]
+    full_synops = energy.profile(net, x).totals["synops"]
+    assert energy.profile(net, corner).totals["synops"] < 0.25 * full_synops
+    assert energy.profile(net, torch.zeros_like(x)).totals["synops"] == 0  # nothing happened
+    with pytest.raises(ValueError, match="use them with 'snn', not 'ann'"):
+        load_model("ann", SHIPPED_GATED_WEIGHTS)
