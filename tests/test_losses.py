@@ -292,6 +292,7 @@ def test_pair_loss_trains_the_real_es2feat_heads(one_thread):
     terms = parts.as_floats()
     assert terms.pop("spikes") == 0.0  # an ANN fires no spikes
     assert terms.pop("distill") == 0.0  # no teacher
+    assert terms.pop("event_free") == 0.0  # not weighed in
     assert all(np.isfinite(v) and v > 0 for v in terms.values())
     parts.total.backward()
     grads = {n: p.grad for n, p in model.named_parameters() if p.requires_grad}
