@@ -34,7 +34,12 @@ from neurofeat.app.options import (
     size_hw,
     train_config,
 )
-from neurofeat.models.names import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_WEIGHTS
+from neurofeat.models.names import (
+    DEFAULT_WEIGHTS,
+    RANDOM_WEIGHTS,
+    SHIPPED_GATED_WEIGHTS,
+    SHIPPED_WEIGHTS,
+)
 
 __all__ = ["cmd_train", "holds_prepared", "register", "sort_sequences"]
 
@@ -153,8 +158,8 @@ def register(subparsers: Any) -> None:
     t.add_argument(
         "--init", metavar=WEIGHTS_METAVAR, default=DEFAULT_WEIGHTS,
         help="weights to start from: shipped (default: the trained E-S2Feat ANN that ships with "
-        "neurofeat; SuperEvent: seeded random), random (seeded by --seed), or a checkpoint "
-        "(snn: an SNN, or the ANN to convert)",
+        "neurofeat; SuperEvent: seeded random), shipped-gated (snn: the gated SNN that ships), "
+        "random (seeded by --seed), or a checkpoint (snn: an SNN, or the ANN to convert)",
     )  # fmt: skip
     t.add_argument("--epochs", type=non_negative_int, default=10, help="0 with --model snn: "
                    "convert + calibrate only")  # fmt: skip
@@ -246,6 +251,10 @@ def cmd_train(args: argparse.Namespace) -> None:
             )
     if args.calibration and not Path(args.calibration).is_file():
         raise FileNotFoundError(f"--camera-calibration file not found: {args.calibration}")
+    if args.init == SHIPPED_GATED_WEIGHTS:  # the shipped gated SNN is a checkpoint in the package
+        from neurofeat.models.loading import shipped_gated_snn_path
+
+        args.init = str(shipped_gated_snn_path())
     if args.init not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS) and not Path(args.init).is_file():
         raise FileNotFoundError(f"--init checkpoint not found: {args.init}")
     if args.init not in (SHIPPED_WEIGHTS, RANDOM_WEIGHTS):

@@ -81,7 +81,8 @@ class ActivityGate:
         self._keep: dict[tuple[int, int], torch.Tensor] = {}
 
     def at(self, h: int, w: int) -> torch.Tensor:
-        """``[B, 1, h, w]``: a cell is active where any pixel of it is, dilated by one cell."""
+        """``[B, 1, h, w]``: a cell is active where more than ``min_fraction`` of its pixels are
+        (at the input's resolution: where the pixel is), dilated by one cell."""
         key = (int(h), int(w))
         if key not in self._cache:
             full_h, full_w = self.mask.shape[-2:]

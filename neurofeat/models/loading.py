@@ -30,6 +30,7 @@ from torch import nn
 
 from .checkpoint import load_checkpoint
 from .es2feat import convert_to_snn
+from .gating import MIN_FRACTION
 from .names import DEFAULT_WEIGHTS, RANDOM_WEIGHTS, SHIPPED_GATED_WEIGHTS, SHIPPED_WEIGHTS
 from .registry import build_model, count_parameters, model_names
 
@@ -154,7 +155,10 @@ def load_model(
 
     Args:
         name: one of :data:`MODEL_NAMES`.
-        weights: ``"shipped"``, ``"random"`` or a checkpoint path.
+        weights: ``"shipped"``, ``"random"``, a checkpoint path, or ``"shipped-gated"``
+            (``snn`` only): the gated SNN that ships, as it was trained (all sites, D=4, its
+            bounds, gated at its threshold 0.3 unless ``gate_threshold`` says otherwise); the
+            conversion and calibration arguments are not used for it.
         seed: seed of random weights.
         calibrate_on: for an ``snn`` converted here, the MCTS batches to calibrate its neuron
             bounds on, or a function that returns them.
@@ -182,10 +186,10 @@ def load_model(
         raise ValueError("gated=True runs eagerly; it cannot be combined with compile=True")
     if gated and name not in ("ann", "snn"):
         raise ValueError(f"gated=True is an E-S2Feat option (ann, snn), not {name!r}'s")
+    if weights == SHIPPED_GATED_WEIGHTS:  # always gated
+        return _shipped_gated(name, compile, gate_threshold)
     if gate_threshold is not None and not gated:
         raise ValueError(f"gate_threshold={gate_threshold!r} needs gated=True")
-    if weights == SHIPPED_GATED_WEIGHTS:
-        return _shipped_gated(name, compile, gate_threshold)
     loaded = _load(
         name, weights, seed=seed, calibrate_on=calibrate_on, D=D, gamma=gamma,
         calibration_method=calibration_method, calibration_note=calibration_note, sites=sites,
@@ -194,8 +198,8 @@ def load_model(
     )  # fmt: skip
     if gated:
         loaded.origin["gated"] = True
-        if loaded.model.gate_threshold is not None:
-            loaded.origin["gate_threshold"] = loaded.model.gate_threshold
+        own = loaded.model.gate_threshold
+        loaded.origin["gate_threshold"] = MIN_FRACTION if own is None else own
     if compile:
         from .inference import optimize
 

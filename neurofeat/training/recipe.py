@@ -247,22 +247,31 @@ def resolve_recipe(
     notes: list[str] = []
     values: dict[str, Any] = {}
     differing: list[str] = []
+    recorded_as: dict[str, Any] = {}
     for f in fields(Recipe):
         name = f.name
         given, default = getattr(explicit, name), getattr(DEFAULTS, name)
         recorded = getattr(stored, name) if stored is not None and source is not None else None
+        if resume and stored is not None and recorded is None:
+            recorded = default  # a field added after the run's checkpoint: its default then
+        recorded_as[name] = recorded
         if given is not None:
             values[name] = given
             if recorded is not None and given != recorded:
                 differing.append(name)
         else:
             values[name] = recorded if recorded is not None else default
+    if not values["gated"] and explicit.gate_threshold is not None:
+        raise ValueError(
+            f"--gate-threshold {explicit.gate_threshold:g} applies to a gated network; add "
+            "--gated (or start from a gated checkpoint)"
+        )
     if not snn:
         values.update({k: None for k in SNN_FIELDS})
         differing = [k for k in differing if k not in SNN_FIELDS]
     if resume and differing:
         diff = "; ".join(
-            f"{FLAGS[k]}: checkpoint {_shown(k, getattr(stored, k))}, now {_shown(k, values[k])}"
+            f"{FLAGS[k]}: checkpoint {_shown(k, recorded_as[k])}, now {_shown(k, values[k])}"
             for k in differing
         )
         raise ValueError(
@@ -270,7 +279,7 @@ def resolve_recipe(
             "checkpoint's settings, or start a new run (--overwrite)"
         )
     for name in differing:
-        before = getattr(stored, name)
+        before = recorded_as[name]
         was = _said(name, before) if isinstance(before, bool) else _shown(name, before)
         notes.append(f"# {_said(name, values[name])}: the checkpoint was trained with {was}")
     if source is not None and stored is None and not resume:

@@ -80,7 +80,8 @@ class SpikeCounts:
 
     With a ``gate`` (:class:`neurofeat.models.gating.ActivityGate` of the input ``x``) and
     ``at="active"`` / ``"inactive"``, each neuron's mean is taken per sample over the positions
-    where the gate is open / closed (and then over the samples), for the neurons whose output is
+    where the gate is open / closed (and then over the samples that have such positions; 0
+    where none has), for the neurons whose output is
     a map (:func:`spatial_layout`: 91 % of the spikes of the all-sites SNN on a random input,
     measured). The token-layout neurons inside attention (q, k, v, the attention weights, the
     attention output) keep the plain mean with ``"active"`` and are left out with
@@ -116,7 +117,9 @@ class SpikeCounts:
         where = keep if self.at == "active" else ~keep
         counts = (out.abs() * where).flatten(1).sum(1) / module.step
         positions = where.flatten(1).sum(1) * out.shape[-1 if last else 1]
-        self.values.append((counts / positions.clamp(min=1)).mean())
+        some = positions > 0  # samples without such positions do not pull the mean to 0
+        mean = (counts / positions.clamp(min=1))[some].mean() if bool(some.any()) else counts.sum()
+        self.values.append(mean)
 
     def __enter__(self) -> SpikeCounts:
         self._handles = [m.register_forward_hook(self._hook) for m in self._nodes]

@@ -264,6 +264,11 @@ class TrainConfig:
                     f"TrainConfig.gate_threshold must be a number in [0, 1), "
                     f"got {self.gate_threshold!r}"
                 ) from None
+        if self.spike_penalty_at not in (None, "all") and self.model != "snn":
+            raise ValueError(
+                "TrainConfig.spike_penalty_at applies to SNN fine-tuning (model='snn'), not to "
+                f"{self.model!r}"
+            )
         if self.spike_penalty_at not in (None, *SPIKE_POSITIONS):
             raise ValueError(
                 f"TrainConfig.spike_penalty_at must be one of {', '.join(SPIKE_POSITIONS)}, "

@@ -68,12 +68,13 @@ def test_the_count_at_gated_positions_is_the_per_sample_mean_there_by_hand(snn_a
         last, h, w = layout
         keep = gate.keep(h, w)[:, 0]  # [B, h, w]
         where = keep if at == "active" else ~keep
-        per_sample = []
+        per_sample = []  # samples without such positions are left out of the mean
         for s in range(n.shape[0]):
             values = n[s].permute(2, 0, 1) if last else n[s]  # [C, h, w]
             chosen = values[:, where[s]]
-            per_sample.append(float(chosen.mean()) if chosen.numel() else 0.0)
-        by_hand.append(sum(per_sample) / len(per_sample))
+            if chosen.numel():
+                per_sample.append(float(chosen.mean()))
+        by_hand.append(sum(per_sample) / len(per_sample) if per_sample else 0.0)
     assert len(counts.values) == len(by_hand)
     assert len(by_hand) < len(nodes) if at == "inactive" else len(by_hand) == len(nodes)
     torch.testing.assert_close(
@@ -136,3 +137,26 @@ def test_the_new_settings_are_checked():
         SpikeCounts(snn, at="inactive")
     with pytest.raises(ValueError, match="spike positions must be one of"):
         SpikeCounts(snn, at="everywhere")
+
+
+def test_the_new_recipe_fields_resolve_against_old_checkpoints_and_the_gate():
+    from neurofeat.training.recipe import DEFAULTS, Recipe, resolve_recipe
+
+    old = Recipe(**{**DEFAULTS.set_fields(), "spike_penalty_at": None, "event_free_weight": None,
+                    "gate_threshold": None, "gated": True})  # fmt: skip
+    # resuming a run written before the fields existed: its objective had their defaults
+    with pytest.raises(ValueError, match="--spike-penalty-at: checkpoint all, now inactive"):
+        resolve_recipe(Recipe(spike_penalty_at="inactive"), old, source="last.pt", resume=True,
+                       snn=True)  # fmt: skip
+    with pytest.raises(ValueError, match="--gate-threshold: checkpoint 0.2, now 0.5"):
+        resolve_recipe(Recipe(gate_threshold=0.5), old, source="last.pt", resume=True, snn=True)
+    resumed = resolve_recipe(Recipe(), old, source="last.pt", resume=True, snn=True).recipe
+    assert (resumed.spike_penalty_at, resumed.event_free_weight, resumed.gate_threshold) == (
+        "all", 0.0, 0.2)  # fmt: skip
+    # a threshold for a network that is not gated is refused, not recorded and ignored
+    with pytest.raises(ValueError, match="--gate-threshold 0.3 applies to a gated network"):
+        resolve_recipe(Recipe(gate_threshold=0.3), None, source=None, snn=True)
+    assert resolve_recipe(Recipe(gate_threshold=0.3, gated=True), None, source=None,
+                          snn=True).recipe.gate_threshold == 0.3  # fmt: skip
+    with pytest.raises(ValueError, match="spike_penalty_at applies to SNN fine-tuning"):
+        TrainConfig(out_dir="x", model="ann", spike_penalty_at="inactive")
