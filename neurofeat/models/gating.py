@@ -55,8 +55,8 @@ pixels active, nearly every 8x8 cell holds one, so "any pixel" gates almost noth
 (the sparsest / densest synops per pixel of the gated SNN: 0.94 with 0, 0.62 with 0.05, 0.58
 with 0.1, 0.51 with 0.2; ``benchmarks/README.md``, "Activity gating"). The default of a gated
 network; its own threshold is ``set_gated(threshold=)`` / ``train --gate-threshold``, recorded in
-its checkpoint (at 1/2 resolution a cell is 2x2 pixels, so 0.2 means "any pixel" and 0.3 two: the
-shipped gated SNN was fine-tuned at 0.3, which halves the sparsest recording's cost)."""
+its checkpoint (at 1/2 resolution a cell is 2x2 pixels, so 0.2 means "any pixel" and 0.25 two:
+the shipped gated SNN runs at 0.25, which cuts the sparsest recording's cost by 30 %)."""
 
 # A plain module global, not a ContextVar: torch.compile traces a read of it (it cannot trace
 # ContextVar.get), and an ungated compiled network keeps one graph. One gated pass at a time

@@ -62,10 +62,11 @@ SHIPPED_ANN_RECIPE = (
 
 SHIPPED_GATED_SNN = "es2feat_snn_gated_all4.pt"
 """The shipped activity-gated SNN (``neurofeat/assets``), ``weights="shipped-gated"``: the
-shipped ANN converted with ``sites="all"``, D=4, gated with a cell threshold of 0.3 and
-fine-tuned gated as an SNN (distilled from the ANN, spike-count regulariser where the gate is
-open, a loss on keypoints at event-free pixels); the command lines and its measured figures are
-in ``benchmarks/README.md``, "Activity gating"."""
+shipped ANN converted with ``sites="all"``, D=4, fine-tuned gated as an SNN (4400 steps at a cell
+threshold of 0.2, distilled from the ANN, the spike-count regulariser, for the last 1400 where the
+gate is open, and a loss on keypoints at event-free pixels), run at a cell threshold of 0.25;
+the command lines and its measured figures are in ``benchmarks/README.md``, "Activity gating".
+"""
 
 Batches = Iterable[torch.Tensor]
 
@@ -157,7 +158,7 @@ def load_model(
         name: one of :data:`MODEL_NAMES`.
         weights: ``"shipped"``, ``"random"``, a checkpoint path, or ``"shipped-gated"``
             (``snn`` only): the gated SNN that ships, as it was trained (all sites, D=4, its
-            bounds, gated at its threshold 0.3 unless ``gate_threshold`` says otherwise); the
+            bounds, gated at its threshold 0.25 unless ``gate_threshold`` says otherwise); the
             conversion and calibration arguments are not used for it.
         seed: seed of random weights.
         calibrate_on: for an ``snn`` converted here, the MCTS batches to calibrate its neuron

@@ -62,7 +62,7 @@ def test_the_shipped_gated_snn_runs_gated_and_costs_what_the_events_ask():
     assert path.is_file() and os.path.getsize(path) <= 10_000_000
     loaded = load_model("snn", SHIPPED_GATED_WEIGHTS)
     net = loaded.model
-    assert net.gated and net.gate_threshold == 0.3
+    assert net.gated and net.gate_threshold == 0.25
     assert loaded.origin["weights"]["source"] == "shipped-gated"
     assert net.spiking_sites == "all"
     rec = load_sample()
