@@ -151,12 +151,12 @@ def current_gate() -> ActivityGate | None:
     return _GATE
 
 
-def check_threshold(threshold: object) -> float:
-    """``threshold`` as a gate's :data:`MIN_FRACTION` (a number in [0, 1)), or ValueError."""
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, float)):
-        raise ValueError(f"gate threshold must be a number in [0, 1), got {threshold!r}")
-    if not 0.0 <= float(threshold) < 1.0:
-        raise ValueError(f"gate threshold must be in [0, 1), got {threshold!r}")
+def check_threshold(threshold: object, what: str = "gate threshold") -> float:
+    """``threshold`` as a gate's :data:`MIN_FRACTION` (a number in [0, 1)), or ValueError
+    naming it as ``what``."""
+    number = not isinstance(threshold, bool) and isinstance(threshold, (int, float))
+    if not (number and 0.0 <= float(threshold) < 1.0):
+        raise ValueError(f"{what} must be a number in [0, 1), got {threshold!r}")
     return float(threshold)
 
 

@@ -51,6 +51,7 @@ from neurofeat.training.detector_loss import (
 )
 
 __all__ = [
+    "LOSS_TERMS",
     "LossConfig",
     "LossComponents",
     "PairTargets",
@@ -142,6 +143,11 @@ class LossConfig:
             )
 
 
+#: The terms of :class:`LossComponents`, in the order the trainer logs them (``steps.csv``).
+LOSS_TERMS: tuple[str, ...] = ("total", "det", "desc", "sem", "spikes", "distill", "event_free")
+_OPTIONAL_TERMS = ("spikes", "distill", "event_free")  # zero where not set
+
+
 @dataclass
 class LossComponents:
     """The loss terms of one step; ``total`` is what the optimiser differentiates.
@@ -165,15 +171,14 @@ class LossComponents:
     event_free: Tensor | None = None
 
     def __post_init__(self) -> None:
-        for name in ("spikes", "distill", "event_free"):
+        for name in _OPTIONAL_TERMS:
             if getattr(self, name) is None:
                 zero = torch.zeros((), dtype=self.total.dtype, device=self.total.device)
                 setattr(self, name, zero)
 
     def as_floats(self) -> dict[str, float]:
         """Detached Python floats, for logs (``{"total": ..., "det": ..., ...}``)."""
-        terms = ("total", "det", "desc", "sem", "spikes", "distill", "event_free")
-        return {k: float(getattr(self, k).detach()) for k in terms}
+        return {k: float(getattr(self, k).detach()) for k in LOSS_TERMS}
 
 
 @dataclass

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from neurofeat.atomic import atomic_save_figure, atomic_write_text
+from neurofeat.training.losses import LOSS_TERMS
 
 __all__ = [
     "LOG_FIELDS",
@@ -24,9 +25,7 @@ __all__ = [
     "write_logs",
 ]
 
-LOG_FIELDS = (
-    "epoch", "step", "total", "det", "desc", "sem", "spikes", "distill", "event_free", "lr",
-)  # fmt: skip
+LOG_FIELDS = ("epoch", "step", *LOSS_TERMS, "lr")
 
 
 def _csv_row(row: dict[str, float]) -> str:

@@ -185,15 +185,16 @@ def compute_loss(
     :class:`SpikeCounts`); ``event_free_weight`` adds that weight times
     :func:`event_free_loss` of both views (its value in ``event_free``).
     """
-    device = next(unwrap_model(model).parameters()).device
+    net = unwrap_model(model)
+    device = next(net.parameters()).device
     b = batch["mcts_a"].shape[0]
     x = torch.cat([batch["mcts_a"], batch["mcts_b"]]).to(device)
-    gated = bool(getattr(unwrap_model(model), "gated", False))
+    gated = bool(getattr(net, "gated", False))
     gate = None
     if gated or spike_penalty_at != "all":  # the gate the network computes (or would)
         from neurofeat.models.gating import ActivityGate, activity_mask
 
-        gate = ActivityGate(activity_mask(x), getattr(unwrap_model(model), "gate_threshold", None))
+        gate = ActivityGate(activity_mask(x), getattr(net, "gate_threshold", None))
     reset_states(model)
     with SpikeCounts(model, gate, spike_penalty_at, x) as counts:
         out = model(x)

@@ -65,7 +65,7 @@ from neurofeat.training.distributed import (
     wrap_model,
 )
 from neurofeat.training.initial import build_training_model
-from neurofeat.training.losses import LossConfig
+from neurofeat.training.losses import LOSS_TERMS, LossConfig
 from neurofeat.training.prepared import PreparedPairDataset
 from neurofeat.training.recipe import CONFIG_FIELDS, LOSS_FIELDS, Recipe, resolve_config
 from neurofeat.training.run_files import (
@@ -98,7 +98,7 @@ __all__ = [
 CHECKPOINT_NAME = "last.pt"
 #: What ``TrainConfig.calibration_method`` takes (``neurons.calibrate``'s methods).
 CALIBRATION_METHODS = ("max", "percentile", "mse")
-_TERMS = ("total", "det", "desc", "sem", "spikes", "distill", "event_free")
+_TERMS = LOSS_TERMS
 # Config fields that must agree between a run and its resumption (the recipe's fields are
 # checked by resolve_config, which refuses a resumption with another objective).
 _RESUME_FIELDS = ("model", "batch_size", "lr", "seed", "max_steps_per_epoch", "val_pairs")
@@ -257,13 +257,7 @@ class TrainConfig:
                     f"{self.model!r}"
                 )
         if self.gate_threshold is not None:
-            try:
-                check_threshold(self.gate_threshold)
-            except ValueError:
-                raise ValueError(
-                    f"TrainConfig.gate_threshold must be a number in [0, 1), "
-                    f"got {self.gate_threshold!r}"
-                ) from None
+            check_threshold(self.gate_threshold, "TrainConfig.gate_threshold")
         if self.spike_penalty_at not in (None, "all") and self.model != "snn":
             raise ValueError(
                 "TrainConfig.spike_penalty_at applies to SNN fine-tuning (model='snn'), not to "
